@@ -1,0 +1,289 @@
+"""Batched ORCA (optimal reciprocal collision avoidance) velocities, compiled with numba.
+
+This reproduces the agent-agent part of RVO2 (van den Berg et al., "Reciprocal n-body collision
+avoidance", 2011) as the CrowdNav family calls it: every agent builds one ORCA half-plane per
+neighbour, nearest neighbour first, then solves the 2-D linear program of the paper (incremental
+``linear_program_2`` with the ``linear_program_3`` fallback that minimises the largest violation when
+the half-planes are infeasible). There are no static obstacles in this simulator.
+
+RVO2 computes in single precision; this kernel computes in double precision, so velocities agree to
+about 1e-6 m/s except where the linear program is degenerate (overlapping agents), where a rounding
+difference can flip a branch. ``tests/test_orca_rvo2.py`` measures that agreement.
+
+All public kernels take batched arrays: ``(B, N, 2)`` positions and velocities, ``(B, N)`` radii,
+preferred velocities and maximum speeds, and boolean ``present`` (the agent exists and is seen by the
+others) and ``compute`` (its new velocity is wanted) masks.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+#: RVO2's tolerance for parallel lines (``RVO_EPSILON``).
+EPSILON = 1e-5
+
+
+@numba.njit(cache=True, inline="always")
+def _det(ax, ay, bx, by):
+    """2-D cross product (determinant of the 2x2 matrix with rows a, b)."""
+    return ax * by - ay * bx
+
+
+@numba.njit(cache=True)
+def linear_program_1(pt, dr, line_no, radius, opt_x, opt_y, direction_opt):
+    """Optimise on line ``line_no`` subject to lines ``0..line_no-1`` and the speed circle.
+
+    Returns ``(feasible, x, y)``. With ``direction_opt`` the objective is the extreme point in the
+    direction ``opt``; otherwise the point closest to ``opt``.
+    """
+    px, py = pt[line_no, 0], pt[line_no, 1]
+    dx, dy = dr[line_no, 0], dr[line_no, 1]
+    dot = px * dx + py * dy
+    discriminant = dot * dot + radius * radius - (px * px + py * py)
+    if discriminant < 0.0:
+        # The speed circle lies entirely on the wrong side of this line.
+        return False, 0.0, 0.0
+    sqrt_disc = math.sqrt(discriminant)
+    t_left = -dot - sqrt_disc
+    t_right = -dot + sqrt_disc
+
+    for i in range(line_no):
+        denominator = _det(dx, dy, dr[i, 0], dr[i, 1])
+        numerator = _det(dr[i, 0], dr[i, 1], px - pt[i, 0], py - pt[i, 1])
+        if abs(denominator) <= EPSILON:
+            # Lines are (almost) parallel: either line i excludes line_no entirely or not at all.
+            if numerator < 0.0:
+                return False, 0.0, 0.0
+            continue
+        t = numerator / denominator
+        if denominator >= 0.0:
+            t_right = min(t_right, t)  # line i bounds line_no on the right
+        else:
+            t_left = max(t_left, t)  # line i bounds line_no on the left
+        if t_left > t_right:
+            return False, 0.0, 0.0
+
+    if direction_opt:
+        t = t_right if opt_x * dx + opt_y * dy > 0.0 else t_left
+    else:
+        t = dx * (opt_x - px) + dy * (opt_y - py)
+        if t < t_left:
+            t = t_left
+        elif t > t_right:
+            t = t_right
+    return True, px + t * dx, py + t * dy
+
+
+@numba.njit(cache=True)
+def linear_program_2(pt, dr, n_lines, radius, opt_x, opt_y, direction_opt):
+    """Incremental 2-D LP over ``n_lines`` half-planes inside the speed circle.
+
+    Returns ``(fail_line, x, y)``: ``fail_line == n_lines`` on success, otherwise the index of the first
+    line that made the program infeasible, with the result found before it.
+    """
+    if direction_opt:
+        # opt is a unit vector here.
+        rx, ry = opt_x * radius, opt_y * radius
+    elif opt_x * opt_x + opt_y * opt_y > radius * radius:
+        norm = math.sqrt(opt_x * opt_x + opt_y * opt_y)
+        rx, ry = opt_x / norm * radius, opt_y / norm * radius
+    else:
+        rx, ry = opt_x, opt_y
+
+    for i in range(n_lines):
+        if _det(dr[i, 0], dr[i, 1], pt[i, 0] - rx, pt[i, 1] - ry) > 0.0:
+            # The current optimum violates half-plane i: the new optimum lies on line i.
+            ok, nx, ny = linear_program_1(pt, dr, i, radius, opt_x, opt_y, direction_opt)
+            if not ok:
+                return i, rx, ry
+            rx, ry = nx, ny
+    return n_lines, rx, ry
+
+
+@numba.njit(cache=True)
+def linear_program_3(pt, dr, n_lines, begin_line, radius, rx, ry, proj_pt, proj_dr):
+    """Minimise the largest violation of lines ``begin_line..n_lines-1`` (infeasible case).
+
+    Every agent line is treated as soft: a 1-D LP in the space of the projected lines finds the
+    velocity that is least inside the worst violated half-plane.
+    """
+    distance = 0.0
+    for i in range(begin_line, n_lines):
+        if _det(dr[i, 0], dr[i, 1], pt[i, 0] - rx, pt[i, 1] - ry) > distance:
+            n_proj = 0
+            for j in range(i):
+                determinant = _det(dr[i, 0], dr[i, 1], dr[j, 0], dr[j, 1])
+                if abs(determinant) <= EPSILON:
+                    if dr[i, 0] * dr[j, 0] + dr[i, 1] * dr[j, 1] > 0.0:
+                        continue  # parallel, same direction: line j is implied by line i
+                    # parallel, opposite directions: the bisector is the midline
+                    qx = 0.5 * (pt[i, 0] + pt[j, 0])
+                    qy = 0.5 * (pt[i, 1] + pt[j, 1])
+                else:
+                    s = _det(dr[j, 0], dr[j, 1], pt[i, 0] - pt[j, 0], pt[i, 1] - pt[j, 1]) / determinant
+                    qx = pt[i, 0] + s * dr[i, 0]
+                    qy = pt[i, 1] + s * dr[i, 1]
+                ux = dr[j, 0] - dr[i, 0]
+                uy = dr[j, 1] - dr[i, 1]
+                norm = math.sqrt(ux * ux + uy * uy)
+                proj_pt[n_proj, 0] = qx
+                proj_pt[n_proj, 1] = qy
+                proj_dr[n_proj, 0] = ux / norm
+                proj_dr[n_proj, 1] = uy / norm
+                n_proj += 1
+
+            fail, nx, ny = linear_program_2(
+                proj_pt, proj_dr, n_proj, radius, -dr[i, 1], dr[i, 0], True
+            )
+            # Failure here can only come from rounding: the current result is kept then.
+            if fail >= n_proj:
+                rx, ry = nx, ny
+            distance = _det(dr[i, 0], dr[i, 1], pt[i, 0] - rx, pt[i, 1] - ry)
+    return rx, ry
+
+
+@numba.njit(cache=True)
+def orca_half_plane(rel_pos_x, rel_pos_y, rel_vel_x, rel_vel_y, vel_x, vel_y, combined_radius,
+                    inv_time_horizon, inv_time_step, responsibility):
+    """The ORCA half-plane of one agent against one neighbour.
+
+    ``rel_pos`` is neighbour minus agent, ``rel_vel`` agent minus neighbour. Returns the line as
+    ``(point_x, point_y, dir_x, dir_y)``; permitted velocities lie to the left of the direction.
+    ``responsibility`` is the share of the avoidance this agent takes (0.5 is reciprocal).
+    """
+    dist_sq = rel_pos_x * rel_pos_x + rel_pos_y * rel_pos_y
+    combined_radius_sq = combined_radius * combined_radius
+    if dist_sq > combined_radius_sq:
+        # No collision: w points from the centre of the truncation disk to the relative velocity.
+        wx = rel_vel_x - inv_time_horizon * rel_pos_x
+        wy = rel_vel_y - inv_time_horizon * rel_pos_y
+        w_len_sq = wx * wx + wy * wy
+        dot = wx * rel_pos_x + wy * rel_pos_y
+        if dot < 0.0 and dot * dot > combined_radius_sq * w_len_sq:
+            # Closest boundary point lies on the truncation (cut-off) circle.
+            w_len = math.sqrt(w_len_sq)
+            ux_w, uy_w = wx / w_len, wy / w_len
+            dir_x, dir_y = uy_w, -ux_w
+            scale = combined_radius * inv_time_horizon - w_len
+            u_x, u_y = scale * ux_w, scale * uy_w
+        else:
+            # Closest boundary point lies on one of the two legs of the velocity-obstacle cone.
+            leg = math.sqrt(dist_sq - combined_radius_sq)
+            if _det(rel_pos_x, rel_pos_y, wx, wy) > 0.0:
+                dir_x = (rel_pos_x * leg - rel_pos_y * combined_radius) / dist_sq
+                dir_y = (rel_pos_x * combined_radius + rel_pos_y * leg) / dist_sq
+            else:
+                dir_x = -(rel_pos_x * leg + rel_pos_y * combined_radius) / dist_sq
+                dir_y = -(-rel_pos_x * combined_radius + rel_pos_y * leg) / dist_sq
+            proj = rel_vel_x * dir_x + rel_vel_y * dir_y
+            u_x = proj * dir_x - rel_vel_x
+            u_y = proj * dir_y - rel_vel_y
+    else:
+        # Already overlapping: resolve within one time step (cut-off circle of radius r/dt).
+        wx = rel_vel_x - inv_time_step * rel_pos_x
+        wy = rel_vel_y - inv_time_step * rel_pos_y
+        w_len = math.sqrt(wx * wx + wy * wy)
+        if w_len > 0.0:
+            ux_w, uy_w = wx / w_len, wy / w_len
+        else:
+            # Exactly coincident relative state (RVO2 divides by zero here); push straight apart.
+            ux_w, uy_w = 1.0, 0.0
+        dir_x, dir_y = uy_w, -ux_w
+        scale = combined_radius * inv_time_step - w_len
+        u_x, u_y = scale * ux_w, scale * uy_w
+    return vel_x + responsibility * u_x, vel_y + responsibility * u_y, dir_x, dir_y
+
+
+@numba.njit(cache=True)
+def _sorted_neighbours(b, i, pos, present, n_agents, range_sq, max_neighbours, nb_idx, nb_dist):
+    """Indices of agent i's neighbours (present, centre distance^2 < range_sq), nearest first."""
+    count = 0
+    for j in range(n_agents):
+        if j == i or not present[b, j]:
+            continue
+        dx = pos[b, j, 0] - pos[b, i, 0]
+        dy = pos[b, j, 1] - pos[b, i, 1]
+        d = dx * dx + dy * dy
+        if d >= range_sq:
+            continue
+        # insertion sort, keeping at most max_neighbours nearest
+        if count < max_neighbours:
+            count += 1
+        elif d >= nb_dist[count - 1]:
+            continue
+        k = count - 1
+        while k > 0 and d < nb_dist[k - 1]:
+            nb_dist[k] = nb_dist[k - 1]
+            nb_idx[k] = nb_idx[k - 1]
+            k -= 1
+        nb_dist[k] = d
+        nb_idx[k] = j
+    return count
+
+
+@numba.njit(cache=True)
+def orca_velocities(pos, vel, radius, pref_vel, max_speed, present, compute, neighbour_dist,
+                    max_neighbours, time_horizon, time_step, out, group, same_group_shrink):
+    """New ORCA velocities for every agent with ``compute`` set; others get their current velocity.
+
+    Shapes: pos, vel, pref_vel, out (B, N, 2); radius, max_speed (B, N); present, compute (B, N) bool;
+    group (B, N) int. ``radius`` is the radius ORCA uses (padding included). ``max_neighbours < 0``
+    means all. Two agents of the same group (``group >= 0``) use a combined radius smaller by
+    ``same_group_shrink``, so members walk closer together than strangers; with all groups -1 this is
+    plain RVO2.
+    """
+    n_envs, n_agents = pos.shape[0], pos.shape[1]
+    if max_neighbours < 0 or max_neighbours > n_agents:
+        max_neighbours = n_agents
+    range_sq = neighbour_dist * neighbour_dist
+    inv_tau = 1.0 / time_horizon
+    inv_dt = 1.0 / time_step
+    pt = np.empty((n_agents, 2))
+    dr = np.empty((n_agents, 2))
+    proj_pt = np.empty((n_agents, 2))
+    proj_dr = np.empty((n_agents, 2))
+    nb_idx = np.empty(n_agents, dtype=np.int64)
+    nb_dist = np.empty(n_agents)
+    for b in range(n_envs):
+        for i in range(n_agents):
+            if not compute[b, i]:
+                out[b, i, 0] = vel[b, i, 0]
+                out[b, i, 1] = vel[b, i, 1]
+                continue
+            n_nb = _sorted_neighbours(b, i, pos, present, n_agents, range_sq, max_neighbours,
+                                      nb_idx, nb_dist)
+            for k in range(n_nb):
+                j = nb_idx[k]
+                combined = radius[b, i] + radius[b, j]
+                if group[b, i] >= 0 and group[b, i] == group[b, j]:
+                    combined -= same_group_shrink
+                px, py, dx, dy = orca_half_plane(
+                    pos[b, j, 0] - pos[b, i, 0], pos[b, j, 1] - pos[b, i, 1],
+                    vel[b, i, 0] - vel[b, j, 0], vel[b, i, 1] - vel[b, j, 1],
+                    vel[b, i, 0], vel[b, i, 1], combined,
+                    inv_tau, inv_dt, 0.5,
+                )
+                pt[k, 0], pt[k, 1], dr[k, 0], dr[k, 1] = px, py, dx, dy
+            fail, rx, ry = linear_program_2(pt, dr, n_nb, max_speed[b, i],
+                                            pref_vel[b, i, 0], pref_vel[b, i, 1], False)
+            if fail < n_nb:
+                rx, ry = linear_program_3(pt, dr, n_nb, fail, max_speed[b, i], rx, ry,
+                                          proj_pt, proj_dr)
+            out[b, i, 0] = rx
+            out[b, i, 1] = ry
+    return out
+
+
+def goal_directed_velocity(pos: np.ndarray, goal: np.ndarray, speed: np.ndarray) -> np.ndarray:
+    """CrowdNav's ORCA preferred velocity: ``speed`` towards the goal, or the full offset once closer.
+
+    With ``speed == 1`` this is exactly CrowdNav's rule (unit vector, or ``goal - pos`` within 1 m).
+    """
+    offset = goal - pos
+    dist = np.linalg.norm(offset, axis=-1, keepdims=True)
+    speed = np.asarray(speed)[..., None]
+    scale = np.where(dist > speed, speed / np.maximum(dist, 1e-12), 1.0)
+    return offset * scale

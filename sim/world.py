@@ -1,0 +1,310 @@
+"""The batched crowd world: B independent environments x H humans, stepped together.
+
+State lives in arrays with a leading environment axis. A step computes every human's velocity from
+the current state (robot included only when visible), integrates robot and humans, scores the
+robot (collision, success, timeout) and then applies the crowd's random events (goal changes,
+replacement of humans that reached their goal). Randomness comes only from each environment's own
+``numpy.random.Generator``, seeded per episode, so an episode is the same whatever else is batched
+with it.
+
+Example::
+
+    world = CrowdWorld(WorldConfig(), num_envs=4)
+    world.reset(seeds=[0, 1, 2, 3])
+    while not world.done.all():
+        obs = world.observe()
+        result = world.step(obs.robot_goal - obs.robot_pos)   # walk straight at the goal
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from . import spawn
+from .config import WorldConfig
+from .humans import HumanPolicy, make_human_policy
+from .observation import Observation
+from .orca import goal_directed_velocity
+from .social_force import desired_velocity
+
+RUNNING, SUCCESS, COLLISION, TIMEOUT = 0, 1, 2, 3
+OUTCOMES = ("running", "success", "collision", "timeout")
+
+SeedLike = int | np.random.SeedSequence
+
+
+def episode_seed(seed: int, episode: int) -> np.random.SeedSequence:
+    """The seed of episode ``episode`` of a run with base seed ``seed`` (independent streams)."""
+    return np.random.SeedSequence(entropy=int(seed), spawn_key=(int(episode),))
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """What one step did, per environment."""
+
+    outcome: np.ndarray
+    """(B,) int: RUNNING, SUCCESS, COLLISION or TIMEOUT (latched once an episode ends)."""
+    done: np.ndarray
+    """(B,) bool: the episode ended at this step."""
+    progress: np.ndarray
+    """(B,) metres the robot got closer to its goal this step."""
+
+
+class CrowdWorld:
+    """B crowd-navigation environments advanced in lockstep."""
+
+    def __init__(self, config: WorldConfig, num_envs: int, human_policy: HumanPolicy | None = None):
+        if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        self.config = config
+        self.num_envs = int(num_envs)
+        self.num_humans = config.humans.num
+        self.human_policy = human_policy or make_human_policy(config.humans.policy)
+        B, H = self.num_envs, self.num_humans
+        self.robot_pos = np.zeros((B, 2))
+        self.robot_vel = np.zeros((B, 2))
+        self.robot_goal = np.zeros((B, 2))
+        self.human_pos = np.zeros((B, H, 2))
+        self.human_vel = np.zeros((B, H, 2))
+        self.human_goal = np.zeros((B, H, 2))
+        self.human_radius = np.full((B, H), 0.3)
+        self.human_v_max = np.ones((B, H))
+        """Maximum speed of each human (its v_pref)."""
+        self.human_pref_speed = np.ones((B, H))
+        """Magnitude of the preferred velocity ORCA humans aim for."""
+        self.human_rushing = np.zeros((B, H), dtype=bool)
+        self.human_id = np.zeros((B, H), dtype=np.int64)
+        self.human_group = np.full((B, H), -1, dtype=np.int64)
+        self.human_offset = np.zeros((B, H, 2))
+        """Group members' offset from the group centre (their slot in the formation)."""
+        self.group_goal = np.zeros((B, H, 2))
+        self.group_members: list[list[np.ndarray]] = [[] for _ in range(B)]
+        self._active = np.ones((B, H), dtype=bool)
+        self._next_id = np.zeros(B, dtype=np.int64)
+        self.step_count = np.zeros(B, dtype=np.int64)
+        self.outcome = np.zeros(B, dtype=np.int64)
+        self.observed = np.zeros((B, H), dtype=bool)
+        self.relaxed_spawns = 0
+        """Spawns that had to give up the clearance rule (crowded scenes)."""
+        self.rngs: list[np.random.Generator] = [np.random.default_rng(np.random.SeedSequence(0))] * B
+        self._seeded = np.zeros(B, dtype=bool)
+
+    # ------------------------------------------------------------------ reset
+    def reset(self, seeds: Sequence[SeedLike], env_indices: Sequence[int] | None = None) -> None:
+        """Start new episodes in ``env_indices`` (default: all), one seed each."""
+        envs = np.arange(self.num_envs) if env_indices is None else np.asarray(env_indices, dtype=np.int64)
+        seeds = list(seeds)
+        if len(seeds) != len(envs):
+            raise ValueError(f"reset got {len(seeds)} seeds for {len(envs)} environments")
+        for b, seed in zip(envs, seeds):
+            if not 0 <= b < self.num_envs:
+                raise ValueError(f"environment index {b} out of range [0, {self.num_envs})")
+            seq = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(int(seed))
+            self.rngs[b] = np.random.Generator(np.random.PCG64(seq))
+            self._reset_env(int(b))
+        self._seeded[envs] = True
+        self._update_observed()
+
+    def _reset_env(self, b: int) -> None:
+        rng = self.rngs[b]
+        rc = self.config.robot
+        a = rc.arena_half_size
+        while True:
+            start = rng.uniform(-a, a, 2)
+            goal = rng.uniform(-a, a, 2)
+            if np.linalg.norm(goal - start) >= rc.min_start_goal_dist:
+                break
+        self.robot_pos[b], self.robot_goal[b], self.robot_vel[b] = start, goal, 0.0
+        self.step_count[b] = 0
+        self.outcome[b] = RUNNING
+        self._next_id[b] = 0
+        self._active[b] = False
+        groups = self.config.humans.groups
+        if groups is None:
+            self.group_members[b] = []
+            self._spawn_individuals(b, np.arange(self.num_humans))
+        else:
+            self.group_members[b] = spawn.partition_into_groups(rng, self.num_humans, *groups.size_range)
+            for g, members in enumerate(self.group_members[b]):
+                self._spawn_group(b, g, members)
+
+    def _spawn_individuals(self, b: int, slots: np.ndarray) -> None:
+        hc, rc = self.config.humans, self.config.robot
+        self.relaxed_spawns += spawn.spawn_individuals(
+            self.rngs[b], b, slots.astype(np.int64), self.human_pos, self.human_vel, self.human_goal,
+            self.human_radius, self.human_v_max, self.human_pref_speed, self.human_rushing,
+            self.human_id, self.human_group, self.human_offset, self._active, self._next_id,
+            self.robot_pos, self.robot_goal, rc.radius, hc.circle_radius, hc.spawn_noise,
+            hc.spawn_margin, *hc.radius_range, *hc.v_pref_range, self._orca_pref_speed(),
+            hc.rushing_fraction, hc.rushing_speed, hc.max_spawn_tries,
+        )
+
+    def _spawn_group(self, b: int, group: int, members: np.ndarray) -> None:
+        hc, rc = self.config.humans, self.config.robot
+        self.relaxed_spawns += spawn.spawn_group(
+            self.rngs[b], b, members.astype(np.int64), group, self.human_pos, self.human_vel,
+            self.human_goal, self.human_radius, self.human_v_max, self.human_pref_speed,
+            self.human_rushing, self.human_id, self.human_group, self.human_offset, self._active,
+            self._next_id, self.group_goal, self.robot_pos, self.robot_goal, rc.radius,
+            hc.circle_radius, hc.spawn_noise, hc.spawn_margin, hc.groups.spawn_spread,
+            *hc.radius_range, *hc.v_pref_range, self._orca_pref_speed(), hc.rushing_fraction,
+            hc.rushing_speed, hc.max_spawn_tries,
+        )
+
+    def _orca_pref_speed(self) -> float:
+        speed = self.config.humans.orca_pref_speed
+        return -1.0 if speed is None else float(speed)
+
+    # ------------------------------------------------------------------ step
+    def step(self, actions: np.ndarray) -> StepResult:
+        """Advance every environment by one time step with robot velocities ``actions`` (B, 2).
+
+        Actions longer than ``v_max`` are scaled down to ``v_max`` keeping their direction.
+        """
+        if not self._seeded.all():
+            raise RuntimeError("reset every environment before stepping (CrowdWorld.reset)")
+        actions = np.asarray(actions, dtype=np.float64)
+        if actions.shape != (self.num_envs, 2):
+            raise ValueError(f"actions must have shape ({self.num_envs}, 2), got {actions.shape}")
+        if not np.isfinite(actions).all():
+            bad = np.argwhere(~np.isfinite(actions).all(axis=1)).ravel()
+            raise ValueError(f"actions must be finite; environment(s) {bad.tolist()} got {actions[bad].tolist()}")
+        cfg = self.config
+        v_max = cfg.robot.v_max
+        speed = np.linalg.norm(actions, axis=1, keepdims=True)
+        actions = actions * np.where(speed > v_max, v_max / np.maximum(speed, 1e-12), 1.0)
+
+        new_human_vel = self.human_policy.velocities(self)
+        running = self.outcome == RUNNING
+        robot_prev, humans_prev = self.robot_pos.copy(), self.human_pos.copy()
+        dist_before = np.linalg.norm(self.robot_goal - self.robot_pos, axis=1)
+        self.robot_vel = actions
+        self.robot_pos = self.robot_pos + actions * cfg.dt
+        self.human_vel = new_human_vel
+        self.human_pos = self.human_pos + new_human_vel * cfg.dt
+        self.step_count += 1
+        dist_after = np.linalg.norm(self.robot_goal - self.robot_pos, axis=1)
+
+        collided = self._collided(robot_prev, humans_prev)
+        reached = dist_after < cfg.robot.radius
+        timed_out = self.step_count >= cfg.max_steps
+        outcome = np.select([collided, reached, timed_out], [COLLISION, SUCCESS, TIMEOUT], RUNNING)
+        done = running & (outcome != RUNNING)
+        self.outcome = np.where(running, outcome, self.outcome)
+        self._crowd_events(running & ~done)
+        self._update_observed()
+        return StepResult(outcome=self.outcome.copy(), done=done,
+                          progress=np.where(running, dist_before - dist_after, 0.0))
+
+    def _collided(self, robot_prev: np.ndarray, humans_prev: np.ndarray) -> np.ndarray:
+        reach = self.config.robot.radius + self.human_radius
+        rel_end = self.human_pos - self.robot_pos[:, None]
+        dist = np.linalg.norm(rel_end, axis=-1)
+        if self.config.collision_check == "swept":
+            rel_start = humans_prev - robot_prev[:, None]
+            motion = rel_end - rel_start
+            s = np.clip(-np.sum(rel_start * motion, axis=-1) / np.maximum(np.sum(motion**2, axis=-1), 1e-12), 0, 1)
+            dist = np.linalg.norm(rel_start + s[..., None] * motion, axis=-1)
+        return (dist < reach).any(axis=1)
+
+    def _crowd_events(self, live: np.ndarray) -> None:
+        """Goal changes and replacements, in environments whose episode goes on."""
+        hc, rc = self.config.humans, self.config.robot
+        changing = live & (self.step_count % self.config.goal_change_every == 0)
+        for b in np.flatnonzero(changing):
+            spawn.change_goals(
+                self.rngs[b], b, self.human_pos, self.human_goal, self.human_radius, self.human_v_max,
+                self.human_group, self.human_offset, self._active, self.group_goal, self.robot_pos,
+                self.robot_goal, rc.radius, hc.circle_radius, hc.goal_noise_scale, hc.spawn_margin,
+                hc.goal_change_prob, hc.max_spawn_tries,
+            )
+        if not hc.replace_at_goal:
+            return
+        at_goal = np.linalg.norm(self.human_goal - self.human_pos, axis=-1) < self.human_radius
+        if hc.groups is None:
+            arrived = at_goal & live[:, None]
+            for b in np.flatnonzero(arrived.any(axis=1)):
+                self._spawn_individuals(b, np.flatnonzero(arrived[b]))
+            return
+        centroids, counts = self.group_centroids()
+        arrived_groups = (np.linalg.norm(centroids - self.group_goal, axis=-1) < hc.groups.spawn_spread)
+        arrived_groups &= (counts > 0) & live[:, None]
+        for b, g in zip(*np.nonzero(arrived_groups)):
+            self._spawn_group(b, g, self.group_members[b][g])
+
+    # ------------------------------------------------------------------ views
+    def group_centroids(self) -> tuple[np.ndarray, np.ndarray]:
+        """Centre of every group (B, G, 2) and its member count (B, G); G = H slots."""
+        onehot = (self.human_group[:, :, None] == np.arange(self.num_humans)[None, None, :]).astype(float)
+        counts = onehot.sum(axis=1)
+        sums = np.einsum("bhg,bhd->bgd", onehot, self.human_pos)
+        return sums / np.maximum(counts, 1)[..., None], counts
+
+    def preferred_velocities(self, social_force: bool = False) -> np.ndarray:
+        """Velocity every human would take with nobody around (B, H, 2).
+
+        ORCA humans aim at their goal with ``human_pref_speed`` (CrowdNav's rule); social-force humans
+        with their full ``v_max``. Group members also steer towards their slot in the formation.
+        """
+        if social_force:
+            pref = desired_velocity(self.human_pos, self.human_goal, self.human_v_max)
+        else:
+            pref = goal_directed_velocity(self.human_pos, self.human_goal, self.human_pref_speed)
+        groups = self.config.humans.groups
+        if groups is None:
+            return pref
+        centroids, _ = self.group_centroids()
+        in_group = self.human_group >= 0
+        g = np.where(in_group, self.human_group, 0)
+        slot = np.take_along_axis(centroids, g[..., None], axis=1) + self.human_offset
+        pref = pref + groups.cohesion_gain * (slot - self.human_pos) * in_group[..., None]
+        speed = np.linalg.norm(pref, axis=-1, keepdims=True)
+        cap = self.human_v_max[..., None]
+        return pref * np.where(speed > cap, cap / np.maximum(speed, 1e-12), 1.0)
+
+    def agents_seen_by_humans(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Positions (B, N, 2), velocities, radii (B, N) and presence (B, N) of every agent a human
+        reacts to: the H humans, then the robot as agent H when it is visible."""
+        if not self.config.robot.visible:
+            return self.human_pos, self.human_vel, self.human_radius, self._active
+        B = self.num_envs
+        pos = np.concatenate([self.human_pos, self.robot_pos[:, None]], axis=1)
+        vel = np.concatenate([self.human_vel, self.robot_vel[:, None]], axis=1)
+        radius = np.concatenate([self.human_radius, np.full((B, 1), self.config.robot.radius)], axis=1)
+        present = np.concatenate([self._active, np.ones((B, 1), dtype=bool)], axis=1)
+        return pos, vel, radius, present
+
+    def _update_observed(self) -> None:
+        rc = self.config.robot
+        gap = np.linalg.norm(self.human_pos - self.robot_pos[:, None], axis=-1) - self.human_radius - rc.radius
+        self.observed = (gap <= rc.sensor_range) & self._active
+
+    @property
+    def done(self) -> np.ndarray:
+        """(B,) True where the current episode has ended."""
+        return self.outcome != RUNNING
+
+    @property
+    def time(self) -> np.ndarray:
+        return self.step_count * self.config.dt
+
+    def observe(self) -> Observation:
+        """The robot's observation of every environment (unobserved humans zeroed, id -1)."""
+        mask = self.observed
+        B = self.num_envs
+        return Observation(
+            robot_pos=self.robot_pos.copy(),
+            robot_vel=self.robot_vel.copy(),
+            robot_goal=self.robot_goal.copy(),
+            robot_radius=np.full(B, self.config.robot.radius),
+            robot_v_max=np.full(B, self.config.robot.v_max),
+            human_pos=np.where(mask[..., None], self.human_pos, 0.0),
+            human_vel=np.where(mask[..., None], self.human_vel, 0.0),
+            human_radius=np.where(mask, self.human_radius, 0.0),
+            human_id=np.where(mask, self.human_id, -1),
+            human_mask=mask.copy(),
+            time=self.time.astype(np.float64),
+        )
