@@ -1,0 +1,248 @@
+"""``evaluate``: run methods x scenarios x seeds, print the paper's tables, write JSON/CSV/episode logs.
+
+Example::
+
+    evaluate --method orca sf --scenario default rushing sf groups --episodes 250 --seeds 0 1 2 3 4 \\
+        --workers 2 --out runs/baselines
+
+Files in ``--out``: ``run.json`` (what was asked, scenario configs, version), ``episodes.jsonl`` (one line
+per finished episode, appended as they finish), ``summary.json`` and ``summary.csv`` (written at the end),
+``trajectories/*.npz`` (``--save-trajectories``) and ``renders/*.{png,gif,mp4}`` (``--render K``).
+Bad input prints one line on stderr and exits with status 2 before anything is written. An interrupted
+run keeps every finished episode; rerun the same command with ``--resume`` to continue.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from dataclasses import asdict
+from datetime import datetime, timezone
+from pathlib import Path
+
+from sim.config import ConfigError
+from sim.scenario import Scenario, builtin_scenarios, get_scenario
+
+from .methods import METHODS, UnknownMethodError, check_method
+from .records import EPISODES_FILE, RUN_FILE, SUMMARY_CSV, SUMMARY_JSON, EpisodeLog, episode_key, write_atomic
+from .results import summarize, summary_csv, summary_json, tables
+from .runner import Job, Outputs, WorkerError, run_jobs
+
+EXIT_USAGE = 2
+
+
+class UsageError(Exception):
+    """Bad input: reported as one line on stderr, exit status 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # one line, not argparse's usage dump
+        raise UsageError(message)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="evaluate", description=__doc__.split("\n\n")[0],
+                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--method", nargs="+", metavar="NAME", help=f"methods: {', '.join(sorted(METHODS))}")
+    p.add_argument("--scenario", nargs="+", default=["default"], metavar="NAME|PATH",
+                   help=f"built-in ({', '.join(builtin_scenarios())}, any with +visible) or a YAML/TOML file")
+    p.add_argument("--episodes", type=int, default=100, help="episodes per seed (default 100)")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0], help="base seeds (default 0)")
+    p.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
+    p.add_argument("--batch-size", type=int, default=32, help="environments stepped together per worker")
+    p.add_argument("--out", type=Path, default=None, help="output directory (default runs/<timestamp>)")
+    p.add_argument("--visible", action="store_true", help="make the robot visible to humans in every scenario")
+    p.add_argument("--save-trajectories", action="store_true", help="write one .npz per episode")
+    p.add_argument("--render", type=int, default=0, metavar="K",
+                   help="render the first K episodes of each seed (PNG, GIF, MP4)")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--list", action="store_true", help="list methods and scenarios, then exit")
+    return p
+
+
+def _git_commit() -> str | None:
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent, capture_output=True,
+                             text=True, timeout=5)
+        return out.stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def _check_writable(out: Path) -> None:
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(dir=out, prefix=".write-test-")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as err:
+        raise UsageError(f"cannot write to output directory {str(out)!r}: {err.strerror or err}") from None
+
+
+def _validate(args) -> tuple[list[str], list[Scenario]]:
+    if not args.method:
+        raise UsageError("--method is required (one or more of: " + ", ".join(sorted(METHODS)) + ")")
+    for name in args.method:
+        try:
+            check_method(name)
+        except UnknownMethodError as err:
+            raise UsageError(str(err)) from None
+    if len(set(args.method)) != len(args.method):
+        raise UsageError(f"--method lists a method twice: {' '.join(args.method)}")
+    if args.episodes <= 0:
+        raise UsageError(f"--episodes must be positive, got {args.episodes}")
+    if args.workers <= 0:
+        raise UsageError(f"--workers must be positive, got {args.workers}")
+    if args.batch_size <= 0:
+        raise UsageError(f"--batch-size must be positive, got {args.batch_size}")
+    if args.render < 0:
+        raise UsageError(f"--render must be >= 0, got {args.render}")
+    if len(set(args.seeds)) != len(args.seeds):
+        raise UsageError(f"--seeds lists a seed twice: {' '.join(map(str, args.seeds))}")
+    scenarios = []
+    for spec in args.scenario:
+        try:
+            scenarios.append(get_scenario(spec, visible=args.visible))
+        except ConfigError as err:
+            raise UsageError(str(err)) from None
+    names = [s.name for s in scenarios]
+    if len(set(names)) != len(names):
+        raise UsageError(f"two scenarios share a name: {' '.join(names)}")
+    return args.method, scenarios
+
+
+def _run_description(methods: list[str], scenarios: list[Scenario], args) -> dict:
+    """The part of run.json that fixes the results; a resumed run must match it."""
+    return {
+        "methods": methods,
+        "scenarios": [s.to_dict() for s in scenarios],
+        "seeds": list(args.seeds),
+        "episodes": args.episodes,
+    }
+
+
+def _prepare_out(out: Path, description: dict, resume: bool) -> list[dict]:
+    """Check the output directory and return the records already there (resume)."""
+    run_file, episodes_file = out / RUN_FILE, out / EPISODES_FILE
+    if not resume:
+        if episodes_file.exists() or run_file.exists():
+            raise UsageError(f"{str(out)!r} already holds a run; pass --resume to continue it or choose another --out")
+        _check_writable(out)
+        return []
+    if not run_file.exists():
+        raise UsageError(f"nothing to resume: {str(run_file)!r} does not exist")
+    try:
+        previous = json.loads(run_file.read_text())
+    except json.JSONDecodeError:
+        raise UsageError(f"{str(run_file)!r} is not valid JSON; cannot resume") from None
+    previous_description = {k: previous.get(k) for k in description}
+    if json.loads(json.dumps(description)) != previous_description:
+        changed = [k for k in description if json.loads(json.dumps(description[k])) != previous_description[k]]
+        raise UsageError(f"--resume must repeat the original run; these differ from {str(run_file)!r}: "
+                         + ", ".join(changed))
+    _check_writable(out)
+    try:
+        return EpisodeLog.read(episodes_file)
+    except ValueError as err:
+        raise UsageError(str(err)) from None
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        return _main(argv)
+    except UsageError as err:
+        print(f"evaluate: error: {err}", file=sys.stderr)
+        return EXIT_USAGE
+
+
+def _main(argv: list[str] | None) -> int:
+    from rich.console import Console
+
+    args = build_parser().parse_args(argv)
+    console = Console(stderr=False)
+    if args.list:
+        for name in sorted(METHODS):
+            console.print(f"method   {name:<14} {METHODS[name].description}")
+        for name in builtin_scenarios():
+            console.print(f"scenario {name:<14} {get_scenario(name).description}")
+        return 0
+    methods, scenarios = _validate(args)
+    out = args.out or Path("runs") / datetime.now().strftime("%Y%m%d-%H%M%S")
+    description = _run_description(methods, scenarios, args)
+    existing = _prepare_out(out, description, args.resume)
+    if not args.resume:
+        meta = {**description, "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+                "git_commit": _git_commit(), "argv": sys.argv[1:] if argv is None else list(argv)}
+        write_atomic(out / RUN_FILE, json.dumps(meta, indent=2) + "\n")
+
+    wanted = {(m, s.name, seed, e) for m in methods for s in scenarios for seed in args.seeds
+              for e in range(args.episodes)}
+    done = {episode_key(r) for r in existing} & wanted
+    jobs = []
+    for m in methods:
+        for s in scenarios:
+            tasks = tuple((seed, e) for seed in args.seeds for e in range(args.episodes)
+                          if (m, s.name, seed, e) not in done)
+            if tasks:
+                jobs.append(Job(m, s, tasks))
+    outputs = Outputs(
+        trajectory_dir=_subdir(out, "trajectories") if args.save_trajectories else None,
+        render_dir=_subdir(out, "renders") if args.render else None,
+        render_episodes=args.render,
+    )
+    records = [r for r in existing if episode_key(r) in wanted]
+    log = EpisodeLog(out / EPISODES_FILE)
+    status = _execute(jobs, outputs, args, log, records, total=len(wanted), console=console)
+    if status != 0:
+        return status
+    summary = summarize(records)
+    write_atomic(out / SUMMARY_JSON, summary_json(summary))
+    write_atomic(out / SUMMARY_CSV, summary_csv(summary))
+    for table in tables(summary, [s.name for s in scenarios], methods):
+        console.print(table)
+    console.print(f"results: {out / SUMMARY_JSON}, {out / SUMMARY_CSV}, {out / EPISODES_FILE}")
+    return 0
+
+
+def _subdir(out: Path, name: str) -> Path:
+    path = out / name
+    path.mkdir(exist_ok=True)
+    return path
+
+
+def _execute(jobs, outputs, args, log: EpisodeLog, records: list[dict], total: int, console) -> int:
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    columns = (TextColumn("evaluating"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+               TextColumn("eta"), TimeRemainingColumn())
+    with Progress(*columns, console=console, disable=args.quiet, transient=False) as progress:
+        bar = progress.add_task("episodes", total=total, completed=len(records))
+
+        def on_record(record: dict) -> None:
+            log.append([record])
+            records.append(record)
+            progress.advance(bar)
+
+        try:
+            run_jobs(jobs, outputs, workers=args.workers, batch_size=args.batch_size, on_record=on_record)
+        except KeyboardInterrupt:
+            log.close()
+            console.print(f"interrupted: {len(records)} of {total} episodes kept in {log.path}; "
+                          "rerun the same command with --resume to continue")
+            return 130
+        except WorkerError as err:
+            log.close()
+            print(f"evaluate: a worker failed ({len(records)} episodes kept in {log.path}):\n{err}", file=sys.stderr)
+            return 1
+        finally:
+            log.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

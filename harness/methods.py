@@ -1,0 +1,41 @@
+"""The methods ``evaluate --method`` knows, each a factory of :class:`planners.Planner`."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+from planners import ORCAPlanner, Planner, SocialForcePlanner
+
+
+@dataclass(frozen=True)
+class MethodSpec:
+    name: str
+    description: str
+    factory: Callable[[dict], Planner]
+
+
+METHODS: dict[str, MethodSpec] = {
+    spec.name: spec
+    for spec in (
+        MethodSpec("orca", "ORCA robot planner on the observed humans (CrowdNav baseline)",
+                   lambda options: ORCAPlanner()),
+        MethodSpec("sf", "social-force robot planner on the observed humans (CrowdNav baseline)",
+                   lambda options: SocialForcePlanner()),
+    )
+}
+
+
+class UnknownMethodError(ValueError):
+    pass
+
+
+def check_method(name: str) -> None:
+    if name not in METHODS:
+        raise UnknownMethodError(f"unknown method {name!r}; available: {', '.join(sorted(METHODS))}")
+
+
+def make_planner(name: str, options: dict | None = None) -> Planner:
+    """A fresh planner for method ``name``."""
+    check_method(name)
+    return METHODS[name].factory(options or {})

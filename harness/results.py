@@ -1,0 +1,119 @@
+"""From episode records to the paper's tables: per-seed metrics, mean +- std across seeds, files."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from collections import defaultdict
+
+import numpy as np
+
+from sim.metrics import METRIC_KEYS, EpisodeMetrics, aggregate
+
+from .records import episode_key, json_safe
+
+RATE_KEYS = ("sr", "cr", "tr")
+HEADERS = {"sr": "SR", "cr": "CR", "tr": "TR", "nt": "NT (s)", "pl": "PL (m)", "itr": "ITR", "sd": "SD (m)"}
+
+
+def _metrics(record: dict) -> EpisodeMetrics:
+    return EpisodeMetrics(outcome=record["outcome"], steps=int(record["steps"]), time=float(record["time"]),
+                          path_length=float(record["path_length"]), danger_steps=int(record["danger_steps"]),
+                          danger_distances=tuple(float(d) for d in record["danger_distances"]))
+
+
+def _mean_std(values: list[float]) -> tuple[float, float]:
+    finite = [v for v in values if not math.isnan(v)]
+    if not finite:
+        return math.nan, math.nan
+    return float(np.mean(finite)), float(np.std(finite))
+
+
+def summarize(records: list[dict]) -> dict:
+    """``method -> scenario -> {sr, cr, tr, nt, pl, itr, sd, std, per_seed, episodes, seeds}``.
+
+    Means and (population) standard deviations are across seeds, as the paper reports; metrics that
+    are undefined for a seed (NT without successes, SD without danger steps) are left out of its
+    mean. Records are sorted first, so the result does not depend on the order episodes finished in.
+    """
+    groups: dict[tuple[str, str], dict[int, list[dict]]] = defaultdict(lambda: defaultdict(list))
+    for record in sorted(records, key=episode_key):
+        groups[(record["method"], record["scenario"])][int(record["seed"])].append(record)
+    summary: dict = {}
+    for (method, scenario), by_seed in groups.items():
+        per_seed = {str(seed): aggregate([_metrics(r) for r in recs]) for seed, recs in sorted(by_seed.items())}
+        entry: dict = {}
+        std: dict = {}
+        for key in METRIC_KEYS:
+            entry[key], std[key] = _mean_std([m[key] for m in per_seed.values()])
+        entry["std"] = std
+        entry["per_seed"] = per_seed
+        entry["episodes"] = sum(len(r) for r in by_seed.values())
+        entry["seeds"] = sorted(by_seed)
+        extra = _extra_means(by_seed)
+        if extra:
+            entry["diagnostics"] = extra
+        summary.setdefault(method, {})[scenario] = entry
+    return summary
+
+
+def _extra_means(by_seed: dict[int, list[dict]]) -> dict[str, float]:
+    """Means of numeric planner diagnostics carried in the records (e.g. an intervention rate)."""
+    known = {"method", "scenario", "seed", "episode", "outcome", "steps", "time", "path_length",
+             "danger_steps", "itr", "danger_distances"}
+    values: dict[str, list[float]] = defaultdict(list)
+    for recs in by_seed.values():
+        for r in recs:
+            for k, v in r.items():
+                if k not in known and isinstance(v, (int, float)) and not isinstance(v, bool) and v is not None:
+                    values[k].append(float(v))
+    return {k: float(np.mean(v)) for k, v in sorted(values.items())}
+
+
+def summary_json(summary: dict) -> str:
+    return json.dumps(json_safe(summary), indent=2, sort_keys=True) + "\n"
+
+
+def summary_csv(summary: dict) -> str:
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(["method", "scenario", "episodes", *METRIC_KEYS, *(f"{k}_std" for k in METRIC_KEYS)])
+    for method in sorted(summary):
+        for scenario in sorted(summary[method]):
+            e = summary[method][scenario]
+            fmt = lambda v: "" if v is None or (isinstance(v, float) and math.isnan(v)) else repr(v)  # noqa: E731
+            writer.writerow([method, scenario, e["episodes"], *(fmt(e[k]) for k in METRIC_KEYS),
+                             *(fmt(e["std"][k]) for k in METRIC_KEYS)])
+    return buf.getvalue()
+
+
+def format_cell(key: str, mean: float | None, std: float | None) -> str:
+    if mean is None or math.isnan(mean):
+        return "-"
+    scale, digits = (100.0, 2) if key in RATE_KEYS + ("itr",) else (1.0, 2)
+    unit = "%" if key in RATE_KEYS + ("itr",) else ""
+    if std is None or math.isnan(std):
+        return f"{mean * scale:.{digits}f}{unit}"
+    return f"{mean * scale:.{digits}f} ± {std * scale:.{digits}f}{unit}"
+
+
+def tables(summary: dict, scenarios: list[str], methods: list[str]):
+    """One rich Table per scenario: methods as rows, SR CR TR NT PL ITR SD as columns."""
+    from rich.table import Table
+
+    out = []
+    for scenario in scenarios:
+        table = Table(title=f"scenario: {scenario}", title_justify="left")
+        table.add_column("method", style="bold")
+        for key in METRIC_KEYS:
+            table.add_column(HEADERS[key], justify="right")
+        table.add_column("episodes", justify="right")
+        for method in methods:
+            e = summary.get(method, {}).get(scenario)
+            if e is None:
+                continue
+            table.add_row(method, *(format_cell(k, e[k], e["std"][k]) for k in METRIC_KEYS), str(e["episodes"]))
+        out.append(table)
+    return out

@@ -1,0 +1,202 @@
+"""Running episodes: one batched world per (method, scenario), in this process or in worker processes.
+
+Every episode is fixed by ``(seed, episode index)`` alone (:func:`sim.world.episode_seed`), so which
+worker runs it and which other episodes share its batch change nothing: the same seeds give the same
+records for any ``--workers``.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import queue as queue_module
+import traceback
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Iterator
+
+import numpy as np
+
+from planners import BatchedPlanner, EpisodeInfo, Planner
+from sim.metrics import episode_metrics
+from sim.scenario import Scenario
+from sim.trajectory import Trajectory, TrajectoryRecorder
+from sim.world import CrowdWorld, episode_seed
+
+from .methods import make_planner
+
+
+@dataclass(frozen=True)
+class Job:
+    """Episodes of one method in one scenario."""
+
+    method: str
+    scenario: Scenario
+    tasks: tuple[tuple[int, int], ...]
+    """(seed, episode index) pairs."""
+    method_options: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Outputs:
+    """What to write besides the records."""
+
+    trajectory_dir: Path | None = None
+    render_dir: Path | None = None
+    render_episodes: int = 0
+    """Render episodes with index below this, for every seed."""
+
+
+def file_stem(method: str, scenario: str, seed: int, episode: int) -> str:
+    safe = lambda s: "".join(c if c.isalnum() or c in "-_." else "_" for c in s)  # noqa: E731
+    return f"{safe(method)}__{safe(scenario)}__seed{seed}__ep{episode:05d}"
+
+
+def episode_int_seed(seed: int, episode: int) -> int:
+    """An integer seed for the planner of this episode (derived, independent of the world's)."""
+    return int(episode_seed(seed, episode).spawn(1)[0].generate_state(1, np.uint32)[0])
+
+
+def _record(job: Job, seed: int, episode: int, traj: Trajectory, diagnostics: dict) -> dict:
+    m = episode_metrics(traj)
+    return {
+        "method": job.method, "scenario": job.scenario.name, "seed": seed, "episode": episode,
+        "outcome": m.outcome, "steps": m.steps, "time": m.time, "path_length": m.path_length,
+        "danger_steps": m.danger_steps, "itr": m.itr, "danger_distances": list(m.danger_distances),
+        **diagnostics,
+    }
+
+
+def _write_outputs(job: Job, seed: int, episode: int, traj: Trajectory, outputs: Outputs) -> None:
+    stem = file_stem(job.method, job.scenario.name, seed, episode)
+    if outputs.trajectory_dir is not None:
+        traj.save(outputs.trajectory_dir / f"{stem}.npz")
+    if outputs.render_dir is not None and episode < outputs.render_episodes:
+        from sim.render import animate_trajectory, plot_trajectory
+
+        label = f"{job.method} | {job.scenario.name} | seed {seed} ep {episode}"
+        plot_trajectory(traj, outputs.render_dir / f"{stem}.png", label=label)
+        animate_trajectory(traj, outputs.render_dir / f"{stem}.gif", outputs.render_dir / f"{stem}.mp4",
+                           label=label)
+
+
+def run_job(job: Job, outputs: Outputs, batch_size: int = 32) -> Iterator[dict]:
+    """Run a job's episodes in one batched world; yield each record as its episode finishes."""
+    if not job.tasks:
+        return
+    config = job.scenario.config
+    B = min(batch_size, len(job.tasks))
+    world = CrowdWorld(config, B)
+    recorder = TrajectoryRecorder(world)
+    info = EpisodeInfo(scenario=job.scenario.name, dt=config.dt, time_limit=config.time_limit,
+                       robot_radius=config.robot.radius, v_max=config.robot.v_max)
+    first = make_planner(job.method, job.method_options)
+    batched = isinstance(first, BatchedPlanner)
+    planners: list[Planner] = [first] if batched else [first] + [
+        make_planner(job.method, job.method_options) for _ in range(B - 1)]
+    pending = deque(job.tasks)
+    slot_task: list[tuple[int, int] | None] = [None] * B
+
+    def start(envs: list[int]) -> None:
+        assigned = [b for b in envs if pending]
+        tasks = [pending.popleft() for _ in assigned]
+        idle = [b for b in envs if b not in assigned]
+        if idle:  # keep idle slots in a valid state; they are never recorded
+            world.reset([np.random.SeedSequence(0)] * len(idle), idle)
+        for b in idle:
+            slot_task[b] = None
+        if not assigned:
+            return
+        world.reset([episode_seed(s, e) for s, e in tasks], assigned)
+        recorder.start(np.array(assigned))
+        for b, (s, e) in zip(assigned, tasks):
+            slot_task[b] = (s, e)
+            planners[0 if batched else b].reset(episode_int_seed(s, e), info)
+
+    start(list(range(B)))
+    while any(t is not None for t in slot_task):
+        active = np.array([t is not None for t in slot_task])
+        obs = world.observe()
+        if batched:
+            actions = np.asarray(first.act_batch(obs), dtype=np.float64)
+        else:
+            actions = np.zeros((B, 2))
+            for b in np.flatnonzero(active):
+                actions[b] = planners[b].act(obs[b])
+        actions[~active] = 0.0
+        result = world.step(actions)
+        recorder.record(np.flatnonzero(active))
+        finished = np.flatnonzero(result.done & active)
+        for b in finished:
+            seed, episode = slot_task[b]
+            traj = recorder.trajectory(b)
+            diagnostics = {}
+            planner_diag = getattr(planners[0 if batched else b], "episode_diagnostics", None)
+            if callable(planner_diag):
+                diagnostics = dict(planner_diag())
+            _write_outputs(job, seed, episode, traj, outputs)
+            yield _record(job, seed, episode, traj, diagnostics)
+        if len(finished):
+            start(list(finished))
+
+
+def _worker(jobs: list[Job], outputs: Outputs, batch_size: int, queue) -> None:
+    try:
+        for job in jobs:
+            for record in run_job(job, outputs, batch_size):
+                queue.put(("record", record))
+        queue.put(("done", None))
+    except BaseException:  # report, never hang the parent
+        queue.put(("error", traceback.format_exc()))
+
+
+def split_jobs(jobs: list[Job], workers: int) -> list[list[Job]]:
+    """Deal every job's tasks round-robin to ``workers`` workers (balanced, order-independent)."""
+    parts: list[list[Job]] = [[] for _ in range(workers)]
+    for job in jobs:
+        for w in range(workers):
+            tasks = job.tasks[w::workers]
+            if tasks:
+                parts[w].append(Job(job.method, job.scenario, tasks, job.method_options))
+    return [p for p in parts if p]
+
+
+class WorkerError(RuntimeError):
+    """A worker process failed; the message holds its traceback."""
+
+
+def run_jobs(jobs: list[Job], outputs: Outputs, workers: int = 1, batch_size: int = 32,
+             on_record: Callable[[dict], None] = lambda r: None) -> None:
+    """Run every job, calling ``on_record`` in this process for each finished episode."""
+    if workers <= 1:
+        for job in jobs:
+            for record in run_job(job, outputs, batch_size):
+                on_record(record)
+        return
+    ctx = mp.get_context("spawn")
+    queue = ctx.Queue()
+    parts = split_jobs(jobs, workers)
+    procs = [ctx.Process(target=_worker, args=(part, outputs, batch_size, queue), daemon=True) for part in parts]
+    for p in procs:
+        p.start()
+    try:
+        running = len(procs)
+        while running:
+            try:
+                kind, payload = queue.get(timeout=2.0)
+            except queue_module.Empty:
+                if not any(p.is_alive() for p in procs):
+                    raise WorkerError("worker processes exited without finishing (killed?)") from None
+                continue
+            if kind == "record":
+                on_record(payload)
+            elif kind == "done":
+                running -= 1
+            else:
+                raise WorkerError(payload)
+    finally:
+        for p in procs:
+            if p.is_alive():
+                p.terminate()
+        for p in procs:
+            p.join()

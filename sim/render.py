@@ -1,0 +1,165 @@
+"""Pictures and animations of recorded episodes (matplotlib, headless).
+
+- :func:`plot_trajectory`: one PNG with the robot's path, every human's trail and the final scene.
+- :func:`animate_trajectory`: GIF and/or MP4 (imageio-ffmpeg), one frame per step: humans as circles
+  labelled with their identity (blue when observed, grey otherwise), the robot, its goal, trails and
+  the sensor range. ``overlays`` draw extra per-step layers, e.g. a planner's plan or uncertainty disks.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from typing import Callable
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.patches import Circle  # noqa: E402
+
+from .trajectory import Trajectory  # noqa: E402
+
+ROBOT_COLOR = "#f5a623"
+GOAL_COLOR = "#d0021b"
+SEEN_COLOR = "#4a90e2"
+UNSEEN_COLOR = "#b0b0b0"
+TRAIL_STEPS = 8
+
+Overlay = Callable[[plt.Axes, Trajectory, int], list]
+"""Draws step t's extra artists on the axes and returns them (removed before the next frame)."""
+
+
+def _axes(traj: Trajectory, size: float = 6.4):
+    fig, ax = plt.subplots(figsize=(size, size), dpi=100)
+    everything = np.concatenate([traj.robot_pos, traj.human_pos.reshape(-1, 2), traj.goal[None]])
+    lo, hi = np.percentile(everything, 1, axis=0) - 1.5, np.percentile(everything, 99, axis=0) + 1.5
+    half = max(hi - lo) / 2
+    centre = (hi + lo) / 2
+    ax.set_xlim(centre[0] - half, centre[0] + half)
+    ax.set_ylim(centre[1] - half, centre[1] + half)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    fig.tight_layout()
+    return fig, ax
+
+
+def _title(traj: Trajectory, t: int, label: str) -> str:
+    head = f"{label}  " if label else ""
+    return f"{head}t = {t * traj.dt:5.2f} s   step {t}/{traj.steps}   {traj.outcome}"
+
+
+def plot_trajectory(traj: Trajectory, path: str | Path, label: str = "") -> None:
+    """Save a PNG of the whole episode."""
+    fig, ax = _axes(traj)
+    H = traj.human_pos.shape[1]
+    for h in range(H):
+        # split the slot's trail wherever a new person took it over
+        ids = traj.human_id[:, h]
+        cuts = np.flatnonzero(np.diff(ids)) + 1
+        for segment in np.split(np.arange(len(ids)), cuts):
+            ax.plot(*traj.human_pos[segment, h].T, color=SEEN_COLOR, alpha=0.35, lw=1)
+    T = traj.steps
+    for h in range(H):
+        color = SEEN_COLOR if traj.human_visible[T, h] else UNSEEN_COLOR
+        ax.add_patch(Circle(traj.human_pos[T, h], traj.human_radius[T, h], color=color, alpha=0.8))
+        ax.text(*traj.human_pos[T, h], str(traj.human_id[T, h]), ha="center", va="center", fontsize=6)
+    ax.plot(*traj.robot_pos.T, color=ROBOT_COLOR, lw=2, label="robot path")
+    ax.add_patch(Circle(traj.robot_pos[0], traj.robot_radius, fill=False, color=ROBOT_COLOR, ls="--"))
+    ax.add_patch(Circle(traj.robot_pos[T], traj.robot_radius, color=ROBOT_COLOR))
+    ax.plot(*traj.goal, marker="*", color=GOAL_COLOR, ms=16, ls="none", label="goal")
+    ax.legend(loc="upper right", fontsize=8)
+    ax.set_title(_title(traj, T, label), fontsize=9)
+    _save_figure(fig, Path(path))
+
+
+def _save_figure(fig, path: Path) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix)
+    os.close(fd)
+    try:
+        fig.savefig(tmp)
+        os.replace(tmp, path)
+    finally:
+        plt.close(fig)
+        Path(tmp).unlink(missing_ok=True)
+
+
+def render_frames(traj: Trajectory, label: str = "", overlays: tuple[Overlay, ...] = (),
+                  sensor_range: float | None = 5.0):
+    """Yield one RGB frame (uint8 array) per recorded state."""
+    fig, ax = _axes(traj)
+    H = traj.human_pos.shape[1]
+    humans = [ax.add_patch(Circle((0, 0), 0.3, alpha=0.85)) for _ in range(H)]
+    labels = [ax.text(0, 0, "", ha="center", va="center", fontsize=6) for _ in range(H)]
+    trails = [ax.plot([], [], color=SEEN_COLOR, alpha=0.4, lw=1)[0] for _ in range(H)]
+    robot_path, = ax.plot([], [], color=ROBOT_COLOR, lw=2)
+    robot = ax.add_patch(Circle((0, 0), traj.robot_radius, color=ROBOT_COLOR, zorder=5))
+    sensor = None
+    if sensor_range is not None:
+        sensor = ax.add_patch(Circle((0, 0), sensor_range + traj.robot_radius, fill=False,
+                                     color=UNSEEN_COLOR, ls=":"))
+    ax.plot(*traj.goal, marker="*", color=GOAL_COLOR, ms=16, ls="none")
+    title = ax.set_title("", fontsize=9)
+    extra: list = []
+    try:
+        for t in range(traj.steps + 1):
+            for artist in extra:
+                artist.remove()
+            extra = [a for overlay in overlays for a in overlay(ax, traj, t)]
+            for h in range(H):
+                humans[h].center = traj.human_pos[t, h]
+                humans[h].set_radius(traj.human_radius[t, h])
+                humans[h].set_color(SEEN_COLOR if traj.human_visible[t, h] else UNSEEN_COLOR)
+                labels[h].set_position(traj.human_pos[t, h])
+                labels[h].set_text(str(traj.human_id[t, h]))
+                lo = max(0, t - TRAIL_STEPS)
+                same = traj.human_id[lo:t + 1, h] == traj.human_id[t, h]
+                trails[h].set_data(*traj.human_pos[lo:t + 1, h][same].T)
+            robot.center = traj.robot_pos[t]
+            if sensor is not None:
+                sensor.center = traj.robot_pos[t]
+            robot_path.set_data(*traj.robot_pos[:t + 1].T)
+            title.set_text(_title(traj, t, label))
+            fig.canvas.draw()
+            yield np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+    finally:
+        plt.close(fig)
+
+
+def animate_trajectory(traj: Trajectory, gif_path: str | Path | None = None, mp4_path: str | Path | None = None,
+                       fps: float | None = None, label: str = "", overlays: tuple[Overlay, ...] = ()) -> None:
+    """Write the episode as a GIF and/or an MP4 (real time by default), each atomically."""
+    import imageio.v2 as imageio
+
+    fps = fps or 1.0 / traj.dt
+    targets = [Path(p) for p in (gif_path, mp4_path) if p is not None]
+    if not targets:
+        raise ValueError("animate_trajectory needs gif_path or mp4_path")
+    tmps = []
+    writers = []
+    try:
+        for target in targets:
+            fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=target.suffix)
+            os.close(fd)
+            tmps.append(tmp)
+            if target.suffix.lower() == ".gif":
+                writers.append(imageio.get_writer(tmp, mode="I", duration=1.0 / fps, loop=0))
+            else:
+                writers.append(imageio.get_writer(tmp, fps=fps, codec="libx264", macro_block_size=16,
+                                                  quality=7, ffmpeg_log_level="error"))
+        for frame in render_frames(traj, label, overlays):
+            for writer in writers:
+                writer.append_data(frame)
+        for writer in writers:
+            writer.close()
+        writers = []
+        for tmp, target in zip(tmps, targets):
+            os.replace(tmp, target)
+    finally:
+        for writer in writers:
+            writer.close()
+        for tmp in tmps:
+            Path(tmp).unlink(missing_ok=True)
