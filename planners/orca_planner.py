@@ -8,7 +8,7 @@ import numpy as np
 
 from sim.config import ORCAConfig
 from sim.observation import Observation
-from sim.orca import goal_directed_velocity, orca_velocities
+from sim.orca import goal_directed_velocity, run_orca
 
 from .base import EpisodeInfo
 
@@ -48,8 +48,7 @@ class ORCAPlanner:
                                                 observation.robot_v_max)
         max_speed = np.zeros((B, H + 1))
         max_speed[:, robot] = observation.robot_v_max
-        out = np.empty_like(pos)
-        orca_velocities(pos, vel, radius + self.orca.padding, pref, max_speed, present, compute,
-                        self.orca.neighbor_dist, self.orca.max_neighbors, self.orca.time_horizon, self.dt,
-                        out, np.full((B, H + 1), -1, dtype=np.int64), 0.0)
+        out = run_orca(pos, vel, radius + self.orca.padding, pref, max_speed, present, compute,
+                       self.orca.neighbor_dist, self.orca.max_neighbors, self.orca.time_horizon, self.dt,
+                       self.orca.precision)
         return out[:, robot]

@@ -46,8 +46,13 @@ class ORCAConfig:
     """Added to every radius ORCA sees (CrowdNav's ``radius + 0.01``)."""
     safety_space: float = 0.15
     """Extra clearance (m) added to every radius ORCA sees."""
+    precision: str = "float32"
+    """Arithmetic of the ORCA kernel: ``"float32"`` performs RVO2's single-precision operations in
+    RVO2's order (bit-identical velocities); ``"float64"`` is more accurate near degenerate contacts."""
 
     def __post_init__(self) -> None:
+        _check(self.precision in ("float32", "float64"),
+               f"orca.precision must be 'float32' or 'float64', got {self.precision!r}")
         _check(self.neighbor_dist > 0, f"orca.neighbor_dist must be > 0, got {self.neighbor_dist!r}")
         _check(self.max_neighbors == -1 or self.max_neighbors >= 0,
                f"orca.max_neighbors must be -1 (all) or >= 0, got {self.max_neighbors!r}")

@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
-from .orca import orca_velocities
+from .orca import run_orca
 from .social_force import social_force_velocities
 
 if TYPE_CHECKING:
@@ -34,9 +34,6 @@ class ORCAHumans:
     velocities, radii padded by ``radius_padding + safety_space``, and solves for its own velocity.
     """
 
-    def __init__(self) -> None:
-        self._out: np.ndarray | None = None
-
     def velocities(self, world: CrowdWorld) -> np.ndarray:
         cfg = world.config
         pad = cfg.orca.padding
@@ -55,12 +52,10 @@ class ORCAHumans:
         max_speed[:, :n_humans] = world.human_v_max
         compute = np.zeros((n_envs, n_agents), dtype=bool)
         compute[:, :n_humans] = True
-        if self._out is None or self._out.shape != pos.shape:
-            self._out = np.empty_like(pos)
-        orca_velocities(pos, vel, orca_radius, pref, max_speed, present, compute,
-                        cfg.orca.neighbor_dist, cfg.orca.max_neighbors, cfg.orca.time_horizon,
-                        cfg.dt, self._out, group, max(shrink, 0.0))
-        return self._out[:, :n_humans].copy()
+        out = run_orca(pos, vel, orca_radius, pref, max_speed, present, compute, cfg.orca.neighbor_dist,
+                       cfg.orca.max_neighbors, cfg.orca.time_horizon, cfg.dt, cfg.orca.precision, group,
+                       max(shrink, 0.0))
+        return out[:, :n_humans]
 
 
 class SocialForceHumans:

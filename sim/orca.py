@@ -6,9 +6,10 @@ neighbour, nearest neighbour first, then solves the 2-D linear program of the pa
 ``linear_program_2`` with the ``linear_program_3`` fallback that minimises the largest violation when
 the half-planes are infeasible). There are no static obstacles in this simulator.
 
-RVO2 computes in single precision; this kernel computes in double precision, so velocities agree to
-about 1e-6 m/s except where the linear program is degenerate (overlapping agents), where a rounding
-difference can flip a branch. ``tests/test_orca_rvo2.py`` measures that agreement.
+The kernels are generic over the float type. In float32 they perform RVO2's single-precision
+operations in RVO2's order and give its velocities bit for bit; in float64 they are more accurate, and
+differ from RVO2 where float32 rounding decides a branch (agents in exact contact, infeasible linear
+programs). ``tests/test_orca_rvo2.py`` measures both. :func:`run_orca` is the convenient entry point.
 
 All public kernels take batched arrays: ``(B, N, 2)`` positions and velocities, ``(B, N)`` radii,
 preferred velocities and maximum speeds, and boolean ``present`` (the agent exists and is seen by the
@@ -25,6 +26,19 @@ import numpy as np
 #: RVO2's tolerance for parallel lines (``RVO_EPSILON``).
 EPSILON = 1e-5
 
+# Every kernel is generic over float32 / float64: constants are derived from the inputs' dtype (an
+# untyped literal would promote float32 arithmetic to float64), and a vector is divided by a scalar as
+# RVO2's ``Vector2::operator/`` does it, by multiplying with the reciprocal. In float32 the kernel then
+# performs RVO2's operations in RVO2's order.
+
+
+@numba.njit(cache=True)
+def typed_constants(dtype):
+    """(0, 1, 0.5, EPSILON) in ``dtype``."""
+    c = np.empty(4, dtype=dtype)
+    c[0], c[1], c[2], c[3] = 0.0, 1.0, 0.5, EPSILON
+    return c
+
 
 @numba.njit(cache=True, inline="always")
 def _det(ax, ay, bx, by):
@@ -33,7 +47,7 @@ def _det(ax, ay, bx, by):
 
 
 @numba.njit(cache=True)
-def linear_program_1(pt, dr, line_no, radius, opt_x, opt_y, direction_opt):
+def linear_program_1(pt, dr, line_no, radius, opt_x, opt_y, direction_opt, c):
     """Optimise on line ``line_no`` subject to lines ``0..line_no-1`` and the speed circle.
 
     Returns ``(feasible, x, y)``. With ``direction_opt`` the objective is the extreme point in the
@@ -41,11 +55,12 @@ def linear_program_1(pt, dr, line_no, radius, opt_x, opt_y, direction_opt):
     """
     px, py = pt[line_no, 0], pt[line_no, 1]
     dx, dy = dr[line_no, 0], dr[line_no, 1]
+    zero, eps = c[0], c[3]
     dot = px * dx + py * dy
     discriminant = dot * dot + radius * radius - (px * px + py * py)
-    if discriminant < 0.0:
+    if discriminant < zero:
         # The speed circle lies entirely on the wrong side of this line.
-        return False, 0.0, 0.0
+        return False, zero, zero
     sqrt_disc = math.sqrt(discriminant)
     t_left = -dot - sqrt_disc
     t_right = -dot + sqrt_disc
@@ -53,21 +68,21 @@ def linear_program_1(pt, dr, line_no, radius, opt_x, opt_y, direction_opt):
     for i in range(line_no):
         denominator = _det(dx, dy, dr[i, 0], dr[i, 1])
         numerator = _det(dr[i, 0], dr[i, 1], px - pt[i, 0], py - pt[i, 1])
-        if abs(denominator) <= EPSILON:
+        if abs(denominator) <= eps:
             # Lines are (almost) parallel: either line i excludes line_no entirely or not at all.
-            if numerator < 0.0:
-                return False, 0.0, 0.0
+            if numerator < zero:
+                return False, zero, zero
             continue
         t = numerator / denominator
-        if denominator >= 0.0:
+        if denominator >= zero:
             t_right = min(t_right, t)  # line i bounds line_no on the right
         else:
             t_left = max(t_left, t)  # line i bounds line_no on the left
         if t_left > t_right:
-            return False, 0.0, 0.0
+            return False, zero, zero
 
     if direction_opt:
-        t = t_right if opt_x * dx + opt_y * dy > 0.0 else t_left
+        t = t_right if opt_x * dx + opt_y * dy > zero else t_left
     else:
         t = dx * (opt_x - px) + dy * (opt_y - py)
         if t < t_left:
@@ -78,25 +93,26 @@ def linear_program_1(pt, dr, line_no, radius, opt_x, opt_y, direction_opt):
 
 
 @numba.njit(cache=True)
-def linear_program_2(pt, dr, n_lines, radius, opt_x, opt_y, direction_opt):
+def linear_program_2(pt, dr, n_lines, radius, opt_x, opt_y, direction_opt, c):
     """Incremental 2-D LP over ``n_lines`` half-planes inside the speed circle.
 
     Returns ``(fail_line, x, y)``: ``fail_line == n_lines`` on success, otherwise the index of the first
     line that made the program infeasible, with the result found before it.
     """
+    zero, one = c[0], c[1]
     if direction_opt:
         # opt is a unit vector here.
         rx, ry = opt_x * radius, opt_y * radius
     elif opt_x * opt_x + opt_y * opt_y > radius * radius:
-        norm = math.sqrt(opt_x * opt_x + opt_y * opt_y)
-        rx, ry = opt_x / norm * radius, opt_y / norm * radius
+        inv_norm = one / math.sqrt(opt_x * opt_x + opt_y * opt_y)
+        rx, ry = (opt_x * inv_norm) * radius, (opt_y * inv_norm) * radius
     else:
         rx, ry = opt_x, opt_y
 
     for i in range(n_lines):
-        if _det(dr[i, 0], dr[i, 1], pt[i, 0] - rx, pt[i, 1] - ry) > 0.0:
+        if _det(dr[i, 0], dr[i, 1], pt[i, 0] - rx, pt[i, 1] - ry) > zero:
             # The current optimum violates half-plane i: the new optimum lies on line i.
-            ok, nx, ny = linear_program_1(pt, dr, i, radius, opt_x, opt_y, direction_opt)
+            ok, nx, ny = linear_program_1(pt, dr, i, radius, opt_x, opt_y, direction_opt, c)
             if not ok:
                 return i, rx, ry
             rx, ry = nx, ny
@@ -104,39 +120,40 @@ def linear_program_2(pt, dr, n_lines, radius, opt_x, opt_y, direction_opt):
 
 
 @numba.njit(cache=True)
-def linear_program_3(pt, dr, n_lines, begin_line, radius, rx, ry, proj_pt, proj_dr):
+def linear_program_3(pt, dr, n_lines, begin_line, radius, rx, ry, proj_pt, proj_dr, c):
     """Minimise the largest violation of lines ``begin_line..n_lines-1`` (infeasible case).
 
     Every agent line is treated as soft: a 1-D LP in the space of the projected lines finds the
     velocity that is least inside the worst violated half-plane.
     """
-    distance = 0.0
+    zero, one, half, eps = c[0], c[1], c[2], c[3]
+    distance = zero
     for i in range(begin_line, n_lines):
         if _det(dr[i, 0], dr[i, 1], pt[i, 0] - rx, pt[i, 1] - ry) > distance:
             n_proj = 0
             for j in range(i):
                 determinant = _det(dr[i, 0], dr[i, 1], dr[j, 0], dr[j, 1])
-                if abs(determinant) <= EPSILON:
-                    if dr[i, 0] * dr[j, 0] + dr[i, 1] * dr[j, 1] > 0.0:
+                if abs(determinant) <= eps:
+                    if dr[i, 0] * dr[j, 0] + dr[i, 1] * dr[j, 1] > zero:
                         continue  # parallel, same direction: line j is implied by line i
                     # parallel, opposite directions: the bisector is the midline
-                    qx = 0.5 * (pt[i, 0] + pt[j, 0])
-                    qy = 0.5 * (pt[i, 1] + pt[j, 1])
+                    qx = half * (pt[i, 0] + pt[j, 0])
+                    qy = half * (pt[i, 1] + pt[j, 1])
                 else:
                     s = _det(dr[j, 0], dr[j, 1], pt[i, 0] - pt[j, 0], pt[i, 1] - pt[j, 1]) / determinant
                     qx = pt[i, 0] + s * dr[i, 0]
                     qy = pt[i, 1] + s * dr[i, 1]
                 ux = dr[j, 0] - dr[i, 0]
                 uy = dr[j, 1] - dr[i, 1]
-                norm = math.sqrt(ux * ux + uy * uy)
+                inv_norm = one / math.sqrt(ux * ux + uy * uy)
                 proj_pt[n_proj, 0] = qx
                 proj_pt[n_proj, 1] = qy
-                proj_dr[n_proj, 0] = ux / norm
-                proj_dr[n_proj, 1] = uy / norm
+                proj_dr[n_proj, 0] = ux * inv_norm
+                proj_dr[n_proj, 1] = uy * inv_norm
                 n_proj += 1
 
             fail, nx, ny = linear_program_2(
-                proj_pt, proj_dr, n_proj, radius, -dr[i, 1], dr[i, 0], True
+                proj_pt, proj_dr, n_proj, radius, -dr[i, 1], dr[i, 0], True, c
             )
             # Failure here can only come from rounding: the current result is kept then.
             if fail >= n_proj:
@@ -147,13 +164,15 @@ def linear_program_3(pt, dr, n_lines, begin_line, radius, rx, ry, proj_pt, proj_
 
 @numba.njit(cache=True)
 def orca_half_plane(rel_pos_x, rel_pos_y, rel_vel_x, rel_vel_y, vel_x, vel_y, combined_radius,
-                    inv_time_horizon, inv_time_step, responsibility):
+                    inv_time_horizon, inv_time_step, responsibility, c):
     """The ORCA half-plane of one agent against one neighbour.
 
     ``rel_pos`` is neighbour minus agent, ``rel_vel`` agent minus neighbour. Returns the line as
     ``(point_x, point_y, dir_x, dir_y)``; permitted velocities lie to the left of the direction.
-    ``responsibility`` is the share of the avoidance this agent takes (0.5 is reciprocal).
+    ``responsibility`` is the share of the avoidance this agent takes (0.5 is reciprocal); ``c`` holds
+    the typed constants (0, 1, 0.5, epsilon).
     """
+    zero, one = c[0], c[1]
     dist_sq = rel_pos_x * rel_pos_x + rel_pos_y * rel_pos_y
     combined_radius_sq = combined_radius * combined_radius
     if dist_sq > combined_radius_sq:
@@ -162,22 +181,24 @@ def orca_half_plane(rel_pos_x, rel_pos_y, rel_vel_x, rel_vel_y, vel_x, vel_y, co
         wy = rel_vel_y - inv_time_horizon * rel_pos_y
         w_len_sq = wx * wx + wy * wy
         dot = wx * rel_pos_x + wy * rel_pos_y
-        if dot < 0.0 and dot * dot > combined_radius_sq * w_len_sq:
+        if dot < zero and dot * dot > combined_radius_sq * w_len_sq:
             # Closest boundary point lies on the truncation (cut-off) circle.
             w_len = math.sqrt(w_len_sq)
-            ux_w, uy_w = wx / w_len, wy / w_len
+            inv_len = one / w_len
+            ux_w, uy_w = wx * inv_len, wy * inv_len
             dir_x, dir_y = uy_w, -ux_w
             scale = combined_radius * inv_time_horizon - w_len
             u_x, u_y = scale * ux_w, scale * uy_w
         else:
             # Closest boundary point lies on one of the two legs of the velocity-obstacle cone.
             leg = math.sqrt(dist_sq - combined_radius_sq)
-            if _det(rel_pos_x, rel_pos_y, wx, wy) > 0.0:
-                dir_x = (rel_pos_x * leg - rel_pos_y * combined_radius) / dist_sq
-                dir_y = (rel_pos_x * combined_radius + rel_pos_y * leg) / dist_sq
+            inv_dist_sq = one / dist_sq
+            if _det(rel_pos_x, rel_pos_y, wx, wy) > zero:
+                dir_x = (rel_pos_x * leg - rel_pos_y * combined_radius) * inv_dist_sq
+                dir_y = (rel_pos_x * combined_radius + rel_pos_y * leg) * inv_dist_sq
             else:
-                dir_x = -(rel_pos_x * leg + rel_pos_y * combined_radius) / dist_sq
-                dir_y = -(-rel_pos_x * combined_radius + rel_pos_y * leg) / dist_sq
+                dir_x = -(rel_pos_x * leg + rel_pos_y * combined_radius) * inv_dist_sq
+                dir_y = -(-rel_pos_x * combined_radius + rel_pos_y * leg) * inv_dist_sq
             proj = rel_vel_x * dir_x + rel_vel_y * dir_y
             u_x = proj * dir_x - rel_vel_x
             u_y = proj * dir_y - rel_vel_y
@@ -186,11 +207,12 @@ def orca_half_plane(rel_pos_x, rel_pos_y, rel_vel_x, rel_vel_y, vel_x, vel_y, co
         wx = rel_vel_x - inv_time_step * rel_pos_x
         wy = rel_vel_y - inv_time_step * rel_pos_y
         w_len = math.sqrt(wx * wx + wy * wy)
-        if w_len > 0.0:
-            ux_w, uy_w = wx / w_len, wy / w_len
+        if w_len > zero:
+            inv_len = one / w_len
+            ux_w, uy_w = wx * inv_len, wy * inv_len
         else:
             # Exactly coincident relative state (RVO2 divides by zero here); push straight apart.
-            ux_w, uy_w = 1.0, 0.0
+            ux_w, uy_w = one, zero
         dir_x, dir_y = uy_w, -ux_w
         scale = combined_radius * inv_time_step - w_len
         u_x, u_y = scale * ux_w, scale * uy_w
@@ -204,8 +226,8 @@ def _sorted_neighbours(b, i, pos, present, n_agents, range_sq, max_neighbours, n
     for j in range(n_agents):
         if j == i or not present[b, j]:
             continue
-        dx = pos[b, j, 0] - pos[b, i, 0]
-        dy = pos[b, j, 1] - pos[b, i, 1]
+        dx = pos[b, i, 0] - pos[b, j, 0]
+        dy = pos[b, i, 1] - pos[b, j, 1]
         d = dx * dx + dy * dy
         if d >= range_sq:
             continue
@@ -230,7 +252,8 @@ def orca_velocities(pos, vel, radius, pref_vel, max_speed, present, compute, nei
     """New ORCA velocities for every agent with ``compute`` set; others get their current velocity.
 
     Shapes: pos, vel, pref_vel, out (B, N, 2); radius, max_speed (B, N); present, compute (B, N) bool;
-    group (B, N) int. ``radius`` is the radius ORCA uses (padding included). ``max_neighbours < 0``
+    group (B, N) int. The float arrays share one dtype (float32 reproduces RVO2's arithmetic, float64
+    is more accurate). ``radius`` is the radius ORCA uses (padding included). ``max_neighbours < 0``
     means all. Two agents of the same group (``group >= 0``) use a combined radius smaller by
     ``same_group_shrink``, so members walk closer together than strangers; with all groups -1 this is
     plain RVO2.
@@ -238,15 +261,20 @@ def orca_velocities(pos, vel, radius, pref_vel, max_speed, present, compute, nei
     n_envs, n_agents = pos.shape[0], pos.shape[1]
     if max_neighbours < 0 or max_neighbours > n_agents:
         max_neighbours = n_agents
-    range_sq = neighbour_dist * neighbour_dist
-    inv_tau = 1.0 / time_horizon
-    inv_dt = 1.0 / time_step
-    pt = np.empty((n_agents, 2))
-    dr = np.empty((n_agents, 2))
-    proj_pt = np.empty((n_agents, 2))
-    proj_dr = np.empty((n_agents, 2))
+    c = typed_constants(pos.dtype)
+    one, half = c[1], c[2]
+    params = np.empty(4, dtype=pos.dtype)
+    params[0], params[1], params[2], params[3] = neighbour_dist, time_horizon, time_step, same_group_shrink
+    nb_range, tau, dt, shrink = params[0], params[1], params[2], params[3]
+    range_sq = nb_range * nb_range
+    inv_tau = one / tau
+    inv_dt = one / dt
+    pt = np.empty((n_agents, 2), dtype=pos.dtype)
+    dr = np.empty((n_agents, 2), dtype=pos.dtype)
+    proj_pt = np.empty((n_agents, 2), dtype=pos.dtype)
+    proj_dr = np.empty((n_agents, 2), dtype=pos.dtype)
     nb_idx = np.empty(n_agents, dtype=np.int64)
-    nb_dist = np.empty(n_agents)
+    nb_dist = np.empty(n_agents, dtype=pos.dtype)
     for b in range(n_envs):
         for i in range(n_agents):
             if not compute[b, i]:
@@ -259,22 +287,36 @@ def orca_velocities(pos, vel, radius, pref_vel, max_speed, present, compute, nei
                 j = nb_idx[k]
                 combined = radius[b, i] + radius[b, j]
                 if group[b, i] >= 0 and group[b, i] == group[b, j]:
-                    combined -= same_group_shrink
+                    combined -= shrink
                 px, py, dx, dy = orca_half_plane(
                     pos[b, j, 0] - pos[b, i, 0], pos[b, j, 1] - pos[b, i, 1],
                     vel[b, i, 0] - vel[b, j, 0], vel[b, i, 1] - vel[b, j, 1],
-                    vel[b, i, 0], vel[b, i, 1], combined,
-                    inv_tau, inv_dt, 0.5,
+                    vel[b, i, 0], vel[b, i, 1], combined, inv_tau, inv_dt, half, c,
                 )
                 pt[k, 0], pt[k, 1], dr[k, 0], dr[k, 1] = px, py, dx, dy
             fail, rx, ry = linear_program_2(pt, dr, n_nb, max_speed[b, i],
-                                            pref_vel[b, i, 0], pref_vel[b, i, 1], False)
+                                            pref_vel[b, i, 0], pref_vel[b, i, 1], False, c)
             if fail < n_nb:
                 rx, ry = linear_program_3(pt, dr, n_nb, fail, max_speed[b, i], rx, ry,
-                                          proj_pt, proj_dr)
+                                          proj_pt, proj_dr, c)
             out[b, i, 0] = rx
             out[b, i, 1] = ry
     return out
+
+
+def run_orca(pos, vel, radius, pref_vel, max_speed, present, compute, neighbour_dist, max_neighbours,
+             time_horizon, time_step, precision="float32", group=None, same_group_shrink=0.0):
+    """:func:`orca_velocities` on float64 arrays, computed in ``precision``; returns float64 (B, N, 2)."""
+    dtype = np.dtype(precision)
+    cast = lambda a: np.ascontiguousarray(a, dtype=dtype)  # noqa: E731
+    if group is None:
+        group = np.full(radius.shape, -1, dtype=np.int64)
+    out = np.empty(pos.shape, dtype=dtype)
+    orca_velocities(cast(pos), cast(vel), cast(radius), cast(pref_vel), cast(max_speed),
+                    np.ascontiguousarray(present, dtype=bool), np.ascontiguousarray(compute, dtype=bool),
+                    float(neighbour_dist), int(max_neighbours), float(time_horizon), float(time_step), out,
+                    np.ascontiguousarray(group, dtype=np.int64), float(same_group_shrink))
+    return out.astype(np.float64)
 
 
 def goal_directed_velocity(pos: np.ndarray, goal: np.ndarray, speed: np.ndarray) -> np.ndarray:
