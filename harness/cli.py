@@ -164,7 +164,9 @@ def _main(argv: list[str] | None) -> int:
     from rich.console import Console
 
     args = build_parser().parse_args(argv)
-    console = Console(stderr=False)
+    console = Console()
+    if not console.is_terminal:
+        console = Console(width=150)  # logs and pipes: keep each table row on one line
     if args.list:
         for name in sorted(METHODS):
             console.print(f"method   {name:<14} {METHODS[name].description}")

@@ -22,6 +22,12 @@ METHODS: dict[str, MethodSpec] = {
                    lambda options: ORCAPlanner()),
         MethodSpec("sf", "social-force robot planner on the observed humans (CrowdNav baseline)",
                    lambda options: SocialForcePlanner()),
+        MethodSpec("orca-paper", "ORCA as the authors' baseline runs it: observed humans plus their "
+                   "constant-velocity positions 1-5 steps ahead as extra agents",
+                   lambda options: ORCAPlanner(future_steps=5, name="orca-paper")),
+        MethodSpec("sf-paper", "social force as the authors' baseline runs it: observed humans plus their "
+                   "constant-velocity positions 1-5 steps ahead as extra agents",
+                   lambda options: SocialForcePlanner(future_steps=5, name="sf-paper")),
     )
 }
 

@@ -15,7 +15,7 @@ from sim.metrics import METRIC_KEYS, EpisodeMetrics, aggregate
 from .records import episode_key, json_safe
 
 RATE_KEYS = ("sr", "cr", "tr")
-HEADERS = {"sr": "SR", "cr": "CR", "tr": "TR", "nt": "NT (s)", "pl": "PL (m)", "itr": "ITR", "sd": "SD (m)"}
+HEADERS = {"sr": "SR %", "cr": "CR %", "tr": "TR %", "nt": "NT s", "pl": "PL m", "itr": "ITR %", "sd": "SD m"}
 
 
 def _metrics(record: dict) -> EpisodeMetrics:
@@ -92,11 +92,10 @@ def summary_csv(summary: dict) -> str:
 def format_cell(key: str, mean: float | None, std: float | None) -> str:
     if mean is None or math.isnan(mean):
         return "-"
-    scale, digits = (100.0, 2) if key in RATE_KEYS + ("itr",) else (1.0, 2)
-    unit = "%" if key in RATE_KEYS + ("itr",) else ""
+    scale = 100.0 if key in RATE_KEYS + ("itr",) else 1.0
     if std is None or math.isnan(std):
-        return f"{mean * scale:.{digits}f}{unit}"
-    return f"{mean * scale:.{digits}f} ± {std * scale:.{digits}f}{unit}"
+        return f"{mean * scale:.2f}"
+    return f"{mean * scale:.2f} ± {std * scale:.2f}"
 
 
 def tables(summary: dict, scenarios: list[str], methods: list[str]):
@@ -105,15 +104,14 @@ def tables(summary: dict, scenarios: list[str], methods: list[str]):
 
     out = []
     for scenario in scenarios:
-        table = Table(title=f"scenario: {scenario}", title_justify="left")
-        table.add_column("method", style="bold")
+        entries = [(m, summary[m][scenario]) for m in methods if scenario in summary.get(m, {})]
+        counts = sorted({f"{e['episodes']} episodes, {len(e['seeds'])} seeds" for _, e in entries})
+        table = Table(title=f"scenario: {scenario} ({'; '.join(counts)}; mean ± std across seeds)",
+                      title_justify="left")
+        table.add_column("method", style="bold", no_wrap=True)
         for key in METRIC_KEYS:
-            table.add_column(HEADERS[key], justify="right")
-        table.add_column("episodes", justify="right")
-        for method in methods:
-            e = summary.get(method, {}).get(scenario)
-            if e is None:
-                continue
-            table.add_row(method, *(format_cell(k, e[k], e["std"][k]) for k in METRIC_KEYS), str(e["episodes"]))
+            table.add_column(HEADERS[key], justify="right", no_wrap=True)
+        for method, e in entries:
+            table.add_row(method, *(format_cell(k, e[k], e["std"][k]) for k in METRIC_KEYS))
         out.append(table)
     return out

@@ -98,9 +98,8 @@ def run_job(job: Job, outputs: Outputs, batch_size: int = 32) -> Iterator[dict]:
     slot_task: list[tuple[int, int] | None] = [None] * B
 
     def start(envs: list[int]) -> None:
-        assigned = [b for b in envs if pending]
+        assigned, idle = envs[:len(pending)], envs[len(pending):]
         tasks = [pending.popleft() for _ in assigned]
-        idle = [b for b in envs if b not in assigned]
         if idle:  # keep idle slots in a valid state; they are never recorded
             world.reset([np.random.SeedSequence(0)] * len(idle), idle)
         for b in idle:

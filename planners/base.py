@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
@@ -51,3 +52,26 @@ class BatchedPlanner(Protocol):
     def act_batch(self, observation: Observation) -> np.ndarray:
         """(B, 2) velocity commands for a batched observation."""
         ...
+
+
+def with_extrapolated_humans(observation: Observation, steps: int, dt: float) -> Observation:
+    """A batched observation where every observed human also appears at its constant-velocity
+    positions 1..``steps`` steps ahead, as extra humans with the same velocity and radius.
+
+    This is how the authors' ORCA and social-force baselines see the crowd (they use ground-truth
+    futures; a planner only has its observation, hence constant velocity).
+    """
+    if steps <= 0:
+        return observation
+    B, H = observation.human_mask.shape
+    ahead = (np.arange(steps + 1) * dt)[None, :, None, None]
+    pos = observation.human_pos[:, None] + ahead * observation.human_vel[:, None]
+
+    def repeat(a: np.ndarray) -> np.ndarray:
+        return np.repeat(a[:, None], steps + 1, axis=1).reshape(B, (steps + 1) * H, *a.shape[2:])
+
+    return dataclasses.replace(
+        observation, human_pos=pos.reshape(B, (steps + 1) * H, 2), human_vel=repeat(observation.human_vel),
+        human_radius=repeat(observation.human_radius), human_id=repeat(observation.human_id),
+        human_mask=repeat(observation.human_mask),
+    )

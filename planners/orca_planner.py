@@ -10,7 +10,7 @@ from sim.config import ORCAConfig
 from sim.observation import Observation
 from sim.orca import goal_directed_velocity, run_orca
 
-from .base import EpisodeInfo
+from .base import EpisodeInfo, with_extrapolated_humans
 
 
 @dataclass
@@ -26,6 +26,9 @@ class ORCAPlanner:
     orca: ORCAConfig = field(default_factory=ORCAConfig)
     dt: float = 0.25
     """Time step ORCA resolves overlaps within (s); set from the episode at ``reset``."""
+    future_steps: int = 0
+    """Also avoid each human's constant-velocity positions 1..future_steps steps ahead, as extra agents
+    (the authors' baseline input; 0 uses the current observation only)."""
     name: str = "orca"
 
     def reset(self, seed: int, info: EpisodeInfo) -> None:
@@ -35,6 +38,7 @@ class ORCAPlanner:
         return self.act_batch(Observation.stack([observation]))[0]
 
     def act_batch(self, observation: Observation) -> np.ndarray:
+        observation = with_extrapolated_humans(observation, self.future_steps, self.dt)
         B, H = observation.human_mask.shape
         robot = H  # the robot is appended after the human slots
         pos = np.concatenate([observation.human_pos, observation.robot_pos[:, None]], axis=1)

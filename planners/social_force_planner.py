@@ -10,7 +10,7 @@ from sim.config import SocialForceConfig
 from sim.observation import Observation
 from sim.social_force import desired_velocity, social_force_velocities
 
-from .base import EpisodeInfo
+from .base import EpisodeInfo, with_extrapolated_humans
 
 
 @dataclass
@@ -24,6 +24,9 @@ class SocialForcePlanner:
     social_force: SocialForceConfig = field(default_factory=SocialForceConfig)
     dt: float = 0.25
     """Integration step (s); set from the episode at ``reset``."""
+    future_steps: int = 0
+    """Also be pushed by each human's constant-velocity positions 1..future_steps steps ahead, as extra
+    agents (the authors' baseline input; 0 uses the current observation only)."""
     name: str = "sf"
 
     def reset(self, seed: int, info: EpisodeInfo) -> None:
@@ -33,6 +36,7 @@ class SocialForcePlanner:
         return self.act_batch(Observation.stack([observation]))[0]
 
     def act_batch(self, observation: Observation) -> np.ndarray:
+        observation = with_extrapolated_humans(observation, self.future_steps, self.dt)
         sf = self.social_force
         pos = observation.robot_pos[:, None]
         desired = desired_velocity(pos, observation.robot_goal[:, None], observation.robot_v_max[:, None])
