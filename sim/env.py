@@ -211,19 +211,18 @@ class CrowdNavVectorEnv(VectorEnv):
     def step(self, actions):
         actions = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, 2)
         resetting = self._needs_reset.copy()
-        actions = np.where(resetting[:, None], 0.0, actions)
-        result = self.world.step(actions)
+        result = self.world.step(np.where(resetting[:, None], 0.0, actions))
         reward = rewards(result)
         terminated = result.done & np.isin(result.outcome, (SUCCESS, COLLISION))
         truncated = result.done & (result.outcome == TIMEOUT)
-        infos = self._infos()
-        infos["progress"] = result.progress
+        progress = result.progress.copy()
         if resetting.any():
             # NEXT_STEP: copies that ended last step restart now; this step's data for them is the reset.
             envs = np.flatnonzero(resetting)
             self.world.reset(self._next_seeds(envs), envs)
-            reward[envs], terminated[envs], truncated[envs] = 0.0, False, False
+            reward[envs], terminated[envs], truncated[envs], progress[envs] = 0.0, False, False, 0.0
         obs = to_gym_observation(self.world.observe())
+        infos = {**self._infos(), "progress": progress}
         ended = terminated | truncated
         if self.autoreset_mode == AutoresetMode.SAME_STEP and ended.any():
             envs = np.flatnonzero(ended)
@@ -232,10 +231,10 @@ class CrowdNavVectorEnv(VectorEnv):
             infos["final_outcome"] = infos["outcome"].copy()
             self.world.reset(self._next_seeds(envs), envs)
             obs = to_gym_observation(self.world.observe())
-            infos.update(_ground_truth(self.world))
+            infos.update(self._infos())
             self._needs_reset[:] = False
         else:
-            self._needs_reset = ended
+            self._needs_reset = ended if self.autoreset_mode == AutoresetMode.NEXT_STEP else np.zeros_like(ended)
         return obs, reward, terminated, truncated, infos
 
 

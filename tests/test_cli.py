@@ -1,0 +1,165 @@
+"""The ``evaluate`` CLI: files, determinism across workers, bad input, interruption and resume."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from harness.cli import main
+from harness.records import EpisodeLog
+
+BASE = ["--method", "orca", "sf", "--scenario", "default", "rushing", "--episodes", "6", "--seeds", "0", "1",
+        "--quiet", "--batch-size", "4"]
+
+
+def run_cli(args, capsys=None):
+    code = main([str(a) for a in args])
+    captured = capsys.readouterr() if capsys else None
+    return code, captured
+
+
+def test_run_writes_every_file(tmp_path, capsys):
+    out = tmp_path / "run"
+    code, captured = run_cli(BASE + ["--out", out, "--save-trajectories"], capsys)
+    assert code == 0, captured.err
+    assert "scenario: default" in captured.out and "SR %" in captured.out
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary) == {"orca", "sf"} and set(summary["orca"]) == {"default", "rushing"}
+    entry = summary["orca"]["default"]
+    for key in ("sr", "cr", "tr", "nt", "pl", "itr", "sd"):
+        assert key in entry and key in entry["std"]
+    assert entry["episodes"] == 12 and set(entry["per_seed"]) == {"0", "1"}
+    assert entry["sr"] + entry["cr"] + entry["tr"] == pytest.approx(1.0)
+    lines = (out / "episodes.jsonl").read_text().splitlines()
+    assert len(lines) == 2 * 2 * 2 * 6
+    record = json.loads(lines[0])
+    for key in ("method", "scenario", "seed", "episode", "outcome", "steps", "time", "path_length", "danger_steps"):
+        assert key in record
+    csv_rows = (out / "summary.csv").read_text().splitlines()
+    assert csv_rows[0].startswith("method,scenario,episodes,sr,cr") and len(csv_rows) == 5
+    files = sorted((out / "trajectories").iterdir())
+    assert len(files) == 48
+    with np.load(files[0]) as data:
+        assert data["human_pos"].shape[1:] == (20, 2) and data["robot_pos"].shape[1] == 2
+        assert str(data["outcome"]) in ("success", "collision", "timeout")
+    run_json = json.loads((out / "run.json").read_text())
+    assert run_json["methods"] == ["orca", "sf"] and run_json["episodes"] == 6
+
+
+def test_summary_is_identical_for_any_worker_count(tmp_path):
+    one, two = tmp_path / "one", tmp_path / "two"
+    assert main([str(a) for a in BASE + ["--out", one, "--workers", "1"]]) == 0
+    assert main([str(a) for a in BASE + ["--out", two, "--workers", "2", "--batch-size", "3"]]) == 0
+    assert (one / "summary.json").read_text() == (two / "summary.json").read_text()
+    assert (one / "summary.csv").read_text() == (two / "summary.csv").read_text()
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--method", "teleport"], "unknown method 'teleport'"),
+    (["--method", "orca", "--scenario", "moon"], "unknown scenario 'moon'"),
+    (["--method", "orca", "--episodes", "0"], "--episodes must be positive"),
+    (["--method", "orca", "--episodes", "-3"], "--episodes must be positive"),
+    (["--method", "orca", "--episodes", "many"], "invalid int value"),
+    (["--method", "orca", "--workers", "0"], "--workers must be positive"),
+    (["--method"], "expected at least one argument"),
+    ([], "--method is required"),
+    (["--method", "orca", "--frobnicate"], "unrecognized arguments"),
+])
+def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, args, message):
+    out = tmp_path / "never"
+    code, captured = run_cli(args + ["--out", out], capsys)
+    assert code == 2
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], captured.err
+    assert not out.exists()
+
+
+def test_malformed_scenario_file(tmp_path, capsys):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("humans: {num: lots}\n")
+    code, captured = run_cli(["--method", "orca", "--scenario", bad, "--out", tmp_path / "o"], capsys)
+    assert code == 2 and "humans.num must be an integer" in captured.err
+    assert len(captured.err.strip().splitlines()) == 1
+    assert not (tmp_path / "o").exists()
+
+
+def test_unwritable_out_dir(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    code, captured = run_cli(["--method", "orca", "--episodes", "1", "--out", blocker / "sub"], capsys)
+    assert code == 2 and "cannot write to output directory" in captured.err
+    assert len(captured.err.strip().splitlines()) == 1
+
+
+def test_existing_run_needs_resume_and_resume_must_match(tmp_path, capsys):
+    out = tmp_path / "run"
+    args = ["--method", "orca", "--episodes", "2", "--quiet", "--out", out]
+    assert run_cli(args, capsys)[0] == 0
+    code, captured = run_cli(args, capsys)
+    assert code == 2 and "--resume" in captured.err
+    code, captured = run_cli(["--method", "sf", "--episodes", "2", "--quiet", "--out", out, "--resume"], capsys)
+    assert code == 2 and "methods" in captured.err
+    code, captured = run_cli(["--method", "orca", "--episodes", "2", "--quiet", "--out", tmp_path / "x", "--resume"],
+                             capsys)
+    assert code == 2 and "nothing to resume" in captured.err
+
+
+def test_resume_after_a_torn_write_gives_the_uninterrupted_result(tmp_path):
+    full, cut = tmp_path / "full", tmp_path / "cut"
+    args = ["--method", "orca", "sf", "--episodes", "5", "--seeds", "0", "1", "--quiet"]
+    assert main(args + ["--out", str(full)]) == 0
+    shutil.copytree(full, cut)
+    (cut / "summary.json").unlink()
+    lines = (cut / "episodes.jsonl").read_bytes().splitlines(keepends=True)
+    (cut / "episodes.jsonl").write_bytes(b"".join(lines[:7]) + lines[7][:25])  # killed mid-line
+    assert main(args + ["--out", str(cut), "--resume"]) == 0
+    assert (cut / "summary.json").read_text() == (full / "summary.json").read_text()
+    assert len(EpisodeLog.read(cut / "episodes.jsonl")) == 20
+
+
+def test_killed_run_keeps_complete_lines_and_resumes(tmp_path):
+    out = tmp_path / "killed"
+    args = [sys.executable, "-m", "harness.cli", "--method", "orca", "--scenario", "default", "--episodes", "400",
+            "--quiet", "--batch-size", "8", "--out", str(out)]
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(args, cwd=Path(__file__).parents[1], env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE)
+    log = out / "episodes.jsonl"
+    deadline = time.time() + 120
+    while time.time() < deadline and (not log.exists() or log.read_text().count("\n") < 20):
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err.decode()
+    kept = EpisodeLog.read(log)
+    assert 20 <= len(kept) < 400
+    assert all(r["outcome"] in ("success", "collision", "timeout") for r in kept)
+    resumed = subprocess.run(args + ["--resume"], cwd=Path(__file__).parents[1], capture_output=True, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr.decode()
+    final = EpisodeLog.read(log)
+    assert len(final) == 400 and len({(r["seed"], r["episode"]) for r in final}) == 400
+
+
+def test_render_writes_png_gif_mp4(tmp_path):
+    out = tmp_path / "render"
+    assert main(["--method", "orca", "--episodes", "2", "--render", "1", "--quiet", "--out", str(out)]) == 0
+    names = sorted(p.name for p in (out / "renders").iterdir())
+    assert names == ["orca__default__seed0__ep00000.gif", "orca__default__seed0__ep00000.mp4",
+                     "orca__default__seed0__ep00000.png"]
+    assert all((out / "renders" / n).stat().st_size > 1000 for n in names)
+
+
+def test_list_and_console_script(capsys):
+    assert main(["--list"]) == 0
+    listed = capsys.readouterr().out
+    assert "orca" in listed and "groups" in listed
+    assert shutil.which("evaluate") is not None
