@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -230,8 +231,15 @@ def _execute(jobs, outputs, args, log: EpisodeLog, records: list[dict], total: i
             records.append(record)
             progress.advance(bar)
 
+        stop_requested = []
+
+        def request_stop(signum, frame):  # finish the current step, then stop cleanly
+            stop_requested.append(signum)
+
+        previous = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
         try:
-            run_jobs(jobs, outputs, workers=args.workers, batch_size=args.batch_size, on_record=on_record)
+            run_jobs(jobs, outputs, workers=args.workers, batch_size=args.batch_size, on_record=on_record,
+                     stop=lambda: bool(stop_requested))
         except KeyboardInterrupt:
             log.close()
             console.print(f"interrupted: {len(records)} of {total} episodes kept in {log.path}; "
@@ -243,6 +251,8 @@ def _execute(jobs, outputs, args, log: EpisodeLog, records: list[dict], total: i
             return 1
         finally:
             log.close()
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
     return 0
 
 

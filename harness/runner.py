@@ -9,12 +9,14 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import queue as queue_module
+import signal
 import traceback
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterator
 
+import numba
 import numpy as np
 
 from planners import BatchedPlanner, EpisodeInfo, Planner
@@ -80,8 +82,16 @@ def _write_outputs(job: Job, seed: int, episode: int, traj: Trajectory, outputs:
                            label=label)
 
 
-def run_job(job: Job, outputs: Outputs, batch_size: int = 32) -> Iterator[dict]:
-    """Run a job's episodes in one batched world; yield each record as its episode finishes."""
+def _never() -> bool:
+    return False
+
+
+def run_job(job: Job, outputs: Outputs, batch_size: int = 32, stop: Callable[[], bool] = _never) -> Iterator[dict]:
+    """Run a job's episodes in one batched world; yield each record as its episode finishes.
+
+    ``stop`` is polled between steps; when it returns True the job raises KeyboardInterrupt there (a
+    safe point: no file half-written, no kernel interrupted).
+    """
     if not job.tasks:
         return
     config = job.scenario.config
@@ -114,6 +124,8 @@ def run_job(job: Job, outputs: Outputs, batch_size: int = 32) -> Iterator[dict]:
 
     start(list(range(B)))
     while any(t is not None for t in slot_task):
+        if stop():
+            raise KeyboardInterrupt
         active = np.array([t is not None for t in slot_task])
         obs = world.observe()
         if batched:
@@ -140,6 +152,8 @@ def run_job(job: Job, outputs: Outputs, batch_size: int = 32) -> Iterator[dict]:
 
 
 def _worker(jobs: list[Job], outputs: Outputs, batch_size: int, queue) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when to stop its workers
+    numba.set_num_threads(1)  # the workers already use every core
     try:
         for job in jobs:
             for record in run_job(job, outputs, batch_size):
@@ -165,11 +179,14 @@ class WorkerError(RuntimeError):
 
 
 def run_jobs(jobs: list[Job], outputs: Outputs, workers: int = 1, batch_size: int = 32,
-             on_record: Callable[[dict], None] = lambda r: None) -> None:
-    """Run every job, calling ``on_record`` in this process for each finished episode."""
+             on_record: Callable[[dict], None] = lambda r: None, stop: Callable[[], bool] = _never) -> None:
+    """Run every job, calling ``on_record`` in this process for each finished episode.
+
+    Raises KeyboardInterrupt at a safe point once ``stop()`` is true.
+    """
     if workers <= 1:
         for job in jobs:
-            for record in run_job(job, outputs, batch_size):
+            for record in run_job(job, outputs, batch_size, stop):
                 on_record(record)
         return
     ctx = mp.get_context("spawn")
@@ -181,8 +198,10 @@ def run_jobs(jobs: list[Job], outputs: Outputs, workers: int = 1, batch_size: in
     try:
         running = len(procs)
         while running:
+            if stop():
+                raise KeyboardInterrupt
             try:
-                kind, payload = queue.get(timeout=2.0)
+                kind, payload = queue.get(timeout=0.5)
             except queue_module.Empty:
                 if not any(p.is_alive() for p in procs):
                     raise WorkerError("worker processes exited without finishing (killed?)") from None

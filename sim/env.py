@@ -47,7 +47,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from .observation import Observation
+from .step_kernels import gym_observation
 from .scenario import Scenario, get_scenario
 from .world import OUTCOMES, SUCCESS, COLLISION, TIMEOUT, CrowdWorld, StepResult
 
@@ -78,18 +78,15 @@ def observation_space(scenario: Scenario) -> spaces.Dict:
     })
 
 
-def to_gym_observation(obs: Observation) -> dict[str, np.ndarray]:
-    """Batched :class:`Observation` to the (batched) gym dictionary."""
-    return {
-        "robot_pos": obs.robot_pos.astype(np.float32),
-        "robot_vel": obs.robot_vel.astype(np.float32),
-        "robot_goal": obs.robot_goal.astype(np.float32),
-        "human_pos": obs.human_pos.astype(np.float32),
-        "human_vel": obs.human_vel.astype(np.float32),
-        "human_radius": obs.human_radius.astype(np.float32),
-        "human_id": obs.human_id.astype(np.int32),
-        "human_mask": obs.human_mask.astype(np.int8),
-    }
+OBSERVATION_KEYS = ("robot_pos", "robot_vel", "robot_goal", "human_pos", "human_vel", "human_radius", "human_id",
+                    "human_mask")
+
+
+def gym_observations(world: CrowdWorld) -> dict[str, np.ndarray]:
+    """The batched gym observation dictionary of every environment of ``world``."""
+    arrays = gym_observation(world.robot_pos, world.robot_vel, world.robot_goal, world.human_pos, world.human_vel,
+                             world.human_radius, world.human_id, world.observed)
+    return dict(zip(OBSERVATION_KEYS, arrays))
 
 
 def rewards(result: StepResult) -> np.ndarray:
@@ -131,16 +128,20 @@ class CrowdNavEnv(gym.Env):
         super().reset(seed=seed)
         episode = np.random.SeedSequence(int(self.np_random.integers(0, 2**63 - 1)))
         self.world.reset([episode])
-        return {k: v[0] for k, v in to_gym_observation(self.world.observe()).items()}, self._info()
+        return {k: v[0] for k, v in gym_observations(self.world).items()}, self._info()
 
     def step(self, action):
         result = self.world.step(np.asarray(action, dtype=np.float64).reshape(1, 2))
-        obs = {k: v[0] for k, v in to_gym_observation(self.world.observe()).items()}
-        outcome = result.outcome[0]
+        obs = {k: v[0] for k, v in gym_observations(self.world).items()}
+        outcome, done, progress = int(result.outcome[0]), bool(result.done[0]), float(result.progress[0])
         info = self._info()
-        info["progress"] = float(result.progress[0])
-        return (obs, float(rewards(result)[0]), bool(outcome in (SUCCESS, COLLISION)),
-                bool(outcome == TIMEOUT), info)
+        info["progress"] = progress
+        reward = PROGRESS_FACTOR * progress
+        if done and outcome == SUCCESS:
+            reward = SUCCESS_REWARD
+        elif done and outcome == COLLISION:
+            reward = COLLISION_PENALTY
+        return obs, reward, done and outcome in (SUCCESS, COLLISION), done and outcome == TIMEOUT, info
 
     def render(self):
         if self.render_mode != "rgb_array":
@@ -203,7 +204,7 @@ class CrowdNavVectorEnv(VectorEnv):
         envs = np.arange(self.num_envs)
         self.world.reset(self._next_seeds(envs))
         self._needs_reset[:] = False
-        return to_gym_observation(self.world.observe()), self._infos()
+        return gym_observations(self.world), self._infos()
 
     def _infos(self) -> dict[str, Any]:
         return {"outcome": np.array([OUTCOMES[o] for o in self.world.outcome]), **_ground_truth(self.world)}
@@ -221,7 +222,7 @@ class CrowdNavVectorEnv(VectorEnv):
             envs = np.flatnonzero(resetting)
             self.world.reset(self._next_seeds(envs), envs)
             reward[envs], terminated[envs], truncated[envs], progress[envs] = 0.0, False, False, 0.0
-        obs = to_gym_observation(self.world.observe())
+        obs = gym_observations(self.world)
         infos = {**self._infos(), "progress": progress}
         ended = terminated | truncated
         if self.autoreset_mode == AutoresetMode.SAME_STEP and ended.any():
@@ -230,7 +231,7 @@ class CrowdNavVectorEnv(VectorEnv):
             infos["_final_obs"] = ended.copy()
             infos["final_outcome"] = infos["outcome"].copy()
             self.world.reset(self._next_seeds(envs), envs)
-            obs = to_gym_observation(self.world.observe())
+            obs = gym_observations(self.world)
             infos.update(self._infos())
             self._needs_reset[:] = False
         else:

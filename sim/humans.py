@@ -12,7 +12,8 @@ from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
-from .orca import run_orca
+from .orca import orca_velocities
+from .step_kernels import gather_agents
 from .social_force import social_force_velocities
 
 if TYPE_CHECKING:
@@ -31,31 +32,42 @@ class ORCAHumans:
     """Every human runs ORCA against all other humans (and the robot when visible).
 
     Equivalent to CrowdNav's per-human RVO2 query: each human sees the others' current positions and
-    velocities, radii padded by ``radius_padding + safety_space``, and solves for its own velocity.
+    velocities, radii padded by ``radius_padding + safety_space``, and solves for its own velocity. The
+    agent arrays are kept between steps in the kernel's precision (float32 reproduces RVO2).
     """
+
+    def __init__(self) -> None:
+        self._buffers: dict | None = None
+
+    def _arrays(self, n_envs: int, n_agents: int, dtype: np.dtype) -> dict:
+        key = (n_envs, n_agents, dtype)
+        if self._buffers is None or self._buffers["key"] != key:
+            self._buffers = {
+                "key": key,
+                "pos": np.zeros((n_envs, n_agents, 2), dtype), "vel": np.zeros((n_envs, n_agents, 2), dtype),
+                "radius": np.zeros((n_envs, n_agents), dtype), "pref": np.zeros((n_envs, n_agents, 2), dtype),
+                "vmax": np.zeros((n_envs, n_agents), dtype), "out": np.zeros((n_envs, n_agents, 2), dtype),
+                "present": np.zeros((n_envs, n_agents), bool), "compute": np.zeros((n_envs, n_agents), bool),
+                "group": np.full((n_envs, n_agents), -1, np.int64),
+            }
+        return self._buffers
 
     def velocities(self, world: CrowdWorld) -> np.ndarray:
         cfg = world.config
-        pad = cfg.orca.padding
-        pos, vel, radius, present = world.agents_seen_by_humans()
-        n_envs, n_agents = radius.shape
+        visible = cfg.robot.visible
         n_humans = world.num_humans
-        orca_radius = radius + pad
-        group = np.full((n_envs, n_agents), -1, dtype=np.int64)
-        group[:, :n_humans] = world.human_group
+        a = self._arrays(world.num_envs, n_humans + int(visible), np.dtype(cfg.orca.precision))
         shrink = 0.0
         if cfg.humans.groups is not None:
-            shrink = 2.0 * (pad - cfg.orca.radius_padding - cfg.humans.groups.member_safety_space)
-        pref = np.zeros((n_envs, n_agents, 2))
-        pref[:, :n_humans] = world.preferred_velocities()
-        max_speed = np.zeros((n_envs, n_agents))
-        max_speed[:, :n_humans] = world.human_v_max
-        compute = np.zeros((n_envs, n_agents), dtype=bool)
-        compute[:, :n_humans] = True
-        out = run_orca(pos, vel, orca_radius, pref, max_speed, present, compute, cfg.orca.neighbor_dist,
-                       cfg.orca.max_neighbors, cfg.orca.time_horizon, cfg.dt, cfg.orca.precision, group,
-                       max(shrink, 0.0))
-        return out[:, :n_humans]
+            shrink = max(0.0, 2.0 * (cfg.orca.safety_space - cfg.humans.groups.member_safety_space))
+        gather_agents(world.human_pos, world.human_vel, world.human_radius, world.preferred_velocities(),
+                      world.human_v_max, world.human_active, world.human_group, world.robot_pos, world.robot_vel,
+                      cfg.robot.radius, visible, cfg.orca.padding, a["pos"], a["vel"], a["radius"], a["pref"],
+                      a["vmax"], a["present"], a["compute"], a["group"])
+        orca_velocities(a["pos"], a["vel"], a["radius"], a["pref"], a["vmax"], a["present"], a["compute"],
+                        cfg.orca.neighbor_dist, cfg.orca.max_neighbors, cfg.orca.time_horizon, cfg.dt, a["out"],
+                        a["group"], shrink)
+        return a["out"][:, :n_humans].astype(np.float64)
 
 
 class SocialForceHumans:

@@ -247,8 +247,42 @@ def _sorted_neighbours(b, i, pos, present, n_agents, range_sq, max_neighbours, n
 
 
 @numba.njit(cache=True)
-def orca_velocities(pos, vel, radius, pref_vel, max_speed, present, compute, neighbour_dist,
-                    max_neighbours, time_horizon, time_step, out, group, same_group_shrink):
+def _orca_env(b, pos, vel, radius, pref_vel, max_speed, present, compute, range_sq, max_neighbours,
+              inv_tau, inv_dt, shrink, c, out, group, lines, nb_idx, nb_dist):
+    """ORCA velocities of every computed agent of environment b. Scratch space (``lines``: half-planes
+    and projected lines; neighbour indices and distances) is per environment, so environments can
+    run on different threads."""
+    n_agents = pos.shape[1]
+    half = c[2]
+    pt, dr, proj_pt, proj_dr = lines[b, 0], lines[b, 1], lines[b, 2], lines[b, 3]
+    nb_idx, nb_dist = nb_idx[b], nb_dist[b]
+    for i in range(n_agents):
+        if not compute[b, i]:
+            out[b, i, 0] = vel[b, i, 0]
+            out[b, i, 1] = vel[b, i, 1]
+            continue
+        n_nb = _sorted_neighbours(b, i, pos, present, n_agents, range_sq, max_neighbours, nb_idx, nb_dist)
+        for k in range(n_nb):
+            j = nb_idx[k]
+            combined = radius[b, i] + radius[b, j]
+            if group[b, i] >= 0 and group[b, i] == group[b, j]:
+                combined -= shrink
+            px, py, dx, dy = orca_half_plane(
+                pos[b, j, 0] - pos[b, i, 0], pos[b, j, 1] - pos[b, i, 1],
+                vel[b, i, 0] - vel[b, j, 0], vel[b, i, 1] - vel[b, j, 1],
+                vel[b, i, 0], vel[b, i, 1], combined, inv_tau, inv_dt, half, c,
+            )
+            pt[k, 0], pt[k, 1], dr[k, 0], dr[k, 1] = px, py, dx, dy
+        fail, rx, ry = linear_program_2(pt, dr, n_nb, max_speed[b, i], pref_vel[b, i, 0], pref_vel[b, i, 1],
+                                        False, c)
+        if fail < n_nb:
+            rx, ry = linear_program_3(pt, dr, n_nb, fail, max_speed[b, i], rx, ry, proj_pt, proj_dr, c)
+        out[b, i, 0] = rx
+        out[b, i, 1] = ry
+
+
+def _orca_velocities(pos, vel, radius, pref_vel, max_speed, present, compute, neighbour_dist,
+                     max_neighbours, time_horizon, time_step, out, group, same_group_shrink):
     """New ORCA velocities for every agent with ``compute`` set; others get their current velocity.
 
     Shapes: pos, vel, pref_vel, out (B, N, 2); radius, max_speed (B, N); present, compute (B, N) bool;
@@ -256,52 +290,43 @@ def orca_velocities(pos, vel, radius, pref_vel, max_speed, present, compute, nei
     is more accurate). ``radius`` is the radius ORCA uses (padding included). ``max_neighbours < 0``
     means all. Two agents of the same group (``group >= 0``) use a combined radius smaller by
     ``same_group_shrink``, so members walk closer together than strangers; with all groups -1 this is
-    plain RVO2.
+    plain RVO2. :data:`orca_velocities` spreads environments over numba's threads; each is computed
+    independently, so the result does not depend on the thread count or on the batch.
     """
     n_envs, n_agents = pos.shape[0], pos.shape[1]
     if max_neighbours < 0 or max_neighbours > n_agents:
         max_neighbours = n_agents
     c = typed_constants(pos.dtype)
-    one, half = c[1], c[2]
+    one = c[1]
     params = np.empty(4, dtype=pos.dtype)
     params[0], params[1], params[2], params[3] = neighbour_dist, time_horizon, time_step, same_group_shrink
     nb_range, tau, dt, shrink = params[0], params[1], params[2], params[3]
     range_sq = nb_range * nb_range
     inv_tau = one / tau
     inv_dt = one / dt
-    pt = np.empty((n_agents, 2), dtype=pos.dtype)
-    dr = np.empty((n_agents, 2), dtype=pos.dtype)
-    proj_pt = np.empty((n_agents, 2), dtype=pos.dtype)
-    proj_dr = np.empty((n_agents, 2), dtype=pos.dtype)
-    nb_idx = np.empty(n_agents, dtype=np.int64)
-    nb_dist = np.empty(n_agents, dtype=pos.dtype)
-    for b in range(n_envs):
-        for i in range(n_agents):
-            if not compute[b, i]:
-                out[b, i, 0] = vel[b, i, 0]
-                out[b, i, 1] = vel[b, i, 1]
-                continue
-            n_nb = _sorted_neighbours(b, i, pos, present, n_agents, range_sq, max_neighbours,
-                                      nb_idx, nb_dist)
-            for k in range(n_nb):
-                j = nb_idx[k]
-                combined = radius[b, i] + radius[b, j]
-                if group[b, i] >= 0 and group[b, i] == group[b, j]:
-                    combined -= shrink
-                px, py, dx, dy = orca_half_plane(
-                    pos[b, j, 0] - pos[b, i, 0], pos[b, j, 1] - pos[b, i, 1],
-                    vel[b, i, 0] - vel[b, j, 0], vel[b, i, 1] - vel[b, j, 1],
-                    vel[b, i, 0], vel[b, i, 1], combined, inv_tau, inv_dt, half, c,
-                )
-                pt[k, 0], pt[k, 1], dr[k, 0], dr[k, 1] = px, py, dx, dy
-            fail, rx, ry = linear_program_2(pt, dr, n_nb, max_speed[b, i],
-                                            pref_vel[b, i, 0], pref_vel[b, i, 1], False, c)
-            if fail < n_nb:
-                rx, ry = linear_program_3(pt, dr, n_nb, fail, max_speed[b, i], rx, ry,
-                                          proj_pt, proj_dr, c)
-            out[b, i, 0] = rx
-            out[b, i, 1] = ry
+    lines = np.empty((n_envs, 4, n_agents, 2), dtype=pos.dtype)
+    nb_idx = np.empty((n_envs, n_agents), dtype=np.int64)
+    nb_dist = np.empty((n_envs, n_agents), dtype=pos.dtype)
+    for b in numba.prange(n_envs):
+        _orca_env(b, pos, vel, radius, pref_vel, max_speed, present, compute, range_sq, max_neighbours,
+                  inv_tau, inv_dt, shrink, c, out, group, lines, nb_idx, nb_dist)
     return out
+
+
+_orca_parallel = numba.njit(cache=True, parallel=True)(_orca_velocities)
+_orca_serial = numba.njit(cache=True)(_orca_velocities)
+PARALLEL_MIN_ENVS = 8
+"""Batches smaller than this run on one thread (thread start-up would cost more than it saves)."""
+
+
+def orca_velocities(pos, vel, radius, pref_vel, max_speed, present, compute, neighbour_dist, max_neighbours,
+                    time_horizon, time_step, out, group, same_group_shrink):
+    kernel = _orca_parallel if pos.shape[0] >= PARALLEL_MIN_ENVS else _orca_serial
+    return kernel(pos, vel, radius, pref_vel, max_speed, present, compute, neighbour_dist, max_neighbours,
+                  time_horizon, time_step, out, group, same_group_shrink)
+
+
+orca_velocities.__doc__ = _orca_velocities.__doc__
 
 
 def run_orca(pos, vel, radius, pref_vel, max_speed, present, compute, neighbour_dist, max_neighbours,

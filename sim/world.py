@@ -27,10 +27,10 @@ from . import spawn
 from .config import WorldConfig
 from .humans import HumanPolicy, make_human_policy
 from .observation import Observation
-from .orca import goal_directed_velocity
+from .step_kernels import (COLLISION, RUNNING, SUCCESS, TIMEOUT, advance, goal_directed_into, masked_humans,
+                           sense)
 from .social_force import desired_velocity
 
-RUNNING, SUCCESS, COLLISION, TIMEOUT = 0, 1, 2, 3
 OUTCOMES = ("running", "success", "collision", "timeout")
 
 SeedLike = int | np.random.SeedSequence
@@ -82,7 +82,8 @@ class CrowdWorld:
         """Group members' offset from the group centre (their slot in the formation)."""
         self.group_goal = np.zeros((B, H, 2))
         self.group_members: list[list[np.ndarray]] = [[] for _ in range(B)]
-        self._active = np.ones((B, H), dtype=bool)
+        self.human_active = np.ones((B, H), dtype=bool)
+        """False only while a slot is being respawned."""
         self._next_id = np.zeros(B, dtype=np.int64)
         self.step_count = np.zeros(B, dtype=np.int64)
         self.outcome = np.zeros(B, dtype=np.int64)
@@ -121,7 +122,7 @@ class CrowdWorld:
         self.step_count[b] = 0
         self.outcome[b] = RUNNING
         self._next_id[b] = 0
-        self._active[b] = False
+        self.human_active[b] = False
         groups = self.config.humans.groups
         if groups is None:
             self.group_members[b] = []
@@ -136,7 +137,7 @@ class CrowdWorld:
         self.relaxed_spawns += spawn.spawn_individuals(
             self.rngs[b], b, slots.astype(np.int64), self.human_pos, self.human_vel, self.human_goal,
             self.human_radius, self.human_v_max, self.human_pref_speed, self.human_rushing,
-            self.human_id, self.human_group, self.human_offset, self._active, self._next_id,
+            self.human_id, self.human_group, self.human_offset, self.human_active, self._next_id,
             self.robot_pos, self.robot_goal, rc.radius, hc.circle_radius, hc.spawn_noise,
             hc.spawn_margin, *hc.radius_range, *hc.v_pref_range, self._orca_pref_speed(),
             hc.rushing_fraction, hc.rushing_speed, hc.max_spawn_tries,
@@ -147,7 +148,7 @@ class CrowdWorld:
         self.relaxed_spawns += spawn.spawn_group(
             self.rngs[b], b, members.astype(np.int64), group, self.human_pos, self.human_vel,
             self.human_goal, self.human_radius, self.human_v_max, self.human_pref_speed,
-            self.human_rushing, self.human_id, self.human_group, self.human_offset, self._active,
+            self.human_rushing, self.human_id, self.human_group, self.human_offset, self.human_active,
             self._next_id, self.group_goal, self.robot_pos, self.robot_goal, rc.radius,
             hc.circle_radius, hc.spawn_noise, hc.spawn_margin, hc.groups.spawn_spread,
             *hc.radius_range, *hc.v_pref_range, self._orca_pref_speed(), hc.rushing_fraction,
@@ -173,61 +174,39 @@ class CrowdWorld:
             bad = np.argwhere(~np.isfinite(actions).all(axis=1)).ravel()
             raise ValueError(f"actions must be finite; environment(s) {bad.tolist()} got {actions[bad].tolist()}")
         cfg = self.config
-        v_max = cfg.robot.v_max
-        speed = np.linalg.norm(actions, axis=1, keepdims=True)
-        actions = actions * np.where(speed > v_max, v_max / np.maximum(speed, 1e-12), 1.0)
-
         new_human_vel = self.human_policy.velocities(self)
-        running = self.outcome == RUNNING
-        robot_prev, humans_prev = self.robot_pos.copy(), self.human_pos.copy()
-        dist_before = np.linalg.norm(self.robot_goal - self.robot_pos, axis=1)
-        self.robot_vel = actions
-        self.robot_pos = self.robot_pos + actions * cfg.dt
-        self.human_vel = new_human_vel
-        self.human_pos = self.human_pos + new_human_vel * cfg.dt
-        self.step_count += 1
-        dist_after = np.linalg.norm(self.robot_goal - self.robot_pos, axis=1)
-
-        collided = self._collided(robot_prev, humans_prev)
-        reached = dist_after < cfg.robot.radius
-        timed_out = self.step_count >= cfg.max_steps
-        outcome = np.select([collided, reached, timed_out], [COLLISION, SUCCESS, TIMEOUT], RUNNING)
-        done = running & (outcome != RUNNING)
-        self.outcome = np.where(running, outcome, self.outcome)
-        self._crowd_events(running & ~done)
+        B, H = self.num_envs, self.num_humans
+        progress, done = np.zeros(B), np.zeros(B, dtype=bool)
+        goal_change_due, at_goal = np.zeros(B, dtype=bool), np.zeros((B, H), dtype=bool)
+        advance(actions, cfg.robot.v_max, cfg.dt, self.robot_pos, self.robot_vel, self.robot_goal, cfg.robot.radius,
+                self.human_pos, self.human_vel, new_human_vel, self.human_radius, self.human_goal, self.human_active,
+                self.step_count, self.outcome, cfg.max_steps, cfg.collision_check == "swept",
+                cfg.goal_change_every, progress, done, goal_change_due, at_goal)
+        self._crowd_events(goal_change_due, at_goal, live=(self.outcome == RUNNING))
         self._update_observed()
-        return StepResult(outcome=self.outcome.copy(), done=done,
-                          progress=np.where(running, dist_before - dist_after, 0.0))
+        return StepResult(outcome=self.outcome.copy(), done=done, progress=progress)
 
-    def _collided(self, robot_prev: np.ndarray, humans_prev: np.ndarray) -> np.ndarray:
-        reach = self.config.robot.radius + self.human_radius
-        rel_end = self.human_pos - self.robot_pos[:, None]
-        dist = np.linalg.norm(rel_end, axis=-1)
-        if self.config.collision_check == "swept":
-            rel_start = humans_prev - robot_prev[:, None]
-            motion = rel_end - rel_start
-            s = np.clip(-np.sum(rel_start * motion, axis=-1) / np.maximum(np.sum(motion**2, axis=-1), 1e-12), 0, 1)
-            dist = np.linalg.norm(rel_start + s[..., None] * motion, axis=-1)
-        return (dist < reach).any(axis=1)
-
-    def _crowd_events(self, live: np.ndarray) -> None:
+    def _crowd_events(self, goal_change_due: np.ndarray, at_goal: np.ndarray, live: np.ndarray) -> None:
         """Goal changes and replacements, in environments whose episode goes on."""
         hc, rc = self.config.humans, self.config.robot
-        changing = live & (self.step_count % self.config.goal_change_every == 0)
-        for b in np.flatnonzero(changing):
+        changing = goal_change_due.any()
+        for b in np.flatnonzero(goal_change_due) if changing else ():
             spawn.change_goals(
                 self.rngs[b], b, self.human_pos, self.human_goal, self.human_radius, self.human_v_max,
-                self.human_group, self.human_offset, self._active, self.group_goal, self.robot_pos,
+                self.human_group, self.human_offset, self.human_active, self.group_goal, self.robot_pos,
                 self.robot_goal, rc.radius, hc.circle_radius, hc.goal_noise_scale, hc.spawn_margin,
                 hc.goal_change_prob, hc.max_spawn_tries,
             )
         if not hc.replace_at_goal:
             return
-        at_goal = np.linalg.norm(self.human_goal - self.human_pos, axis=-1) < self.human_radius
         if hc.groups is None:
-            arrived = at_goal & live[:, None]
-            for b in np.flatnonzero(arrived.any(axis=1)):
-                self._spawn_individuals(b, np.flatnonzero(arrived[b]))
+            # arrival is judged on the goals in force after this step's goal changes
+            if not at_goal.any():
+                return
+            if changing:
+                at_goal = at_goal & (np.linalg.norm(self.human_goal - self.human_pos, axis=-1) < self.human_radius)
+            for b in np.flatnonzero(at_goal.any(axis=1)):
+                self._spawn_individuals(b, np.flatnonzero(at_goal[b]))
             return
         centroids, counts = self.group_centroids()
         arrived_groups = (np.linalg.norm(centroids - self.group_goal, axis=-1) < hc.groups.spawn_spread)
@@ -252,7 +231,8 @@ class CrowdWorld:
         if social_force:
             pref = desired_velocity(self.human_pos, self.human_goal, self.human_v_max)
         else:
-            pref = goal_directed_velocity(self.human_pos, self.human_goal, self.human_pref_speed)
+            pref = goal_directed_into(self.human_pos, self.human_goal, self.human_pref_speed,
+                                      np.empty_like(self.human_pos))
         groups = self.config.humans.groups
         if groups is None:
             return pref
@@ -269,18 +249,18 @@ class CrowdWorld:
         """Positions (B, N, 2), velocities, radii (B, N) and presence (B, N) of every agent a human
         reacts to: the H humans, then the robot as agent H when it is visible."""
         if not self.config.robot.visible:
-            return self.human_pos, self.human_vel, self.human_radius, self._active
+            return self.human_pos, self.human_vel, self.human_radius, self.human_active
         B = self.num_envs
         pos = np.concatenate([self.human_pos, self.robot_pos[:, None]], axis=1)
         vel = np.concatenate([self.human_vel, self.robot_vel[:, None]], axis=1)
         radius = np.concatenate([self.human_radius, np.full((B, 1), self.config.robot.radius)], axis=1)
-        present = np.concatenate([self._active, np.ones((B, 1), dtype=bool)], axis=1)
+        present = np.concatenate([self.human_active, np.ones((B, 1), dtype=bool)], axis=1)
         return pos, vel, radius, present
 
     def _update_observed(self) -> None:
         rc = self.config.robot
-        gap = np.linalg.norm(self.human_pos - self.robot_pos[:, None], axis=-1) - self.human_radius - rc.radius
-        self.observed = (gap <= rc.sensor_range) & self._active
+        sense(self.robot_pos, self.human_pos, self.human_radius, self.human_active, rc.radius, rc.sensor_range,
+              self.observed)
 
     @property
     def done(self) -> np.ndarray:
@@ -293,18 +273,19 @@ class CrowdWorld:
 
     def observe(self) -> Observation:
         """The robot's observation of every environment (unobserved humans zeroed, id -1)."""
-        mask = self.observed
         B = self.num_envs
+        pos, vel, radius, ids = masked_humans(self.human_pos, self.human_vel, self.human_radius, self.human_id,
+                                              self.observed)
         return Observation(
             robot_pos=self.robot_pos.copy(),
             robot_vel=self.robot_vel.copy(),
             robot_goal=self.robot_goal.copy(),
             robot_radius=np.full(B, self.config.robot.radius),
             robot_v_max=np.full(B, self.config.robot.v_max),
-            human_pos=np.where(mask[..., None], self.human_pos, 0.0),
-            human_vel=np.where(mask[..., None], self.human_vel, 0.0),
-            human_radius=np.where(mask, self.human_radius, 0.0),
-            human_id=np.where(mask, self.human_id, -1),
-            human_mask=mask.copy(),
-            time=self.time.astype(np.float64),
+            human_pos=pos,
+            human_vel=vel,
+            human_radius=radius,
+            human_id=ids,
+            human_mask=self.observed.copy(),
+            time=self.step_count * self.config.dt,
         )
