@@ -157,21 +157,7 @@ def masked_humans(human_pos, human_vel, human_radius, human_id, observed):
 @numba.njit(cache=True)
 def gym_observation(robot_pos, robot_vel, robot_goal, human_pos, human_vel, human_radius, human_id, observed):
     """The gym observation arrays (float32, int32 ids, int8 mask) with unobserved humans zeroed."""
-    B, H = human_pos.shape[0], human_pos.shape[1]
-    rpos = robot_pos.astype(np.float32)
-    rvel = robot_vel.astype(np.float32)
-    rgoal = robot_goal.astype(np.float32)
-    pos = np.zeros((B, H, 2), dtype=np.float32)
-    vel = np.zeros((B, H, 2), dtype=np.float32)
-    radius = np.zeros((B, H), dtype=np.float32)
-    ids = np.full((B, H), -1, dtype=np.int32)
-    mask = np.zeros((B, H), dtype=np.int8)
-    for b in range(B):
-        for h in range(H):
-            if observed[b, h]:
-                pos[b, h, 0], pos[b, h, 1] = human_pos[b, h, 0], human_pos[b, h, 1]
-                vel[b, h, 0], vel[b, h, 1] = human_vel[b, h, 0], human_vel[b, h, 1]
-                radius[b, h] = human_radius[b, h]
-                ids[b, h] = human_id[b, h]
-                mask[b, h] = 1
-    return rpos, rvel, rgoal, pos, vel, radius, ids, mask
+    pos, vel, radius, ids = masked_humans(human_pos, human_vel, human_radius, human_id, observed)
+    return (robot_pos.astype(np.float32), robot_vel.astype(np.float32), robot_goal.astype(np.float32),
+            pos.astype(np.float32), vel.astype(np.float32), radius.astype(np.float32), ids.astype(np.int32),
+            observed.astype(np.int8))
