@@ -1,0 +1,149 @@
+"""The uncertainty pipeline the MPC, the RL env and the robot loop share.
+
+Fed the humans the robot observes at every step, it keeps each person's track, asks a predictor for
+K future positions, scores every horizon against the prediction made k steps earlier for the same
+track, updates DtACI, and returns predictions (B, H, K, 2) with radii (B, H, K).
+
+A track is one person seen continuously: it ends when the person leaves the sensor range or the slot's
+identity changes, and a person who comes back starts a new track (fresh history, DtACI streams reset to
+the initial radii). Streams are (environment, slot) x horizon.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .dtaci import DtACI
+from .predictors import History, Predictor
+
+
+@dataclass(frozen=True)
+class DtACIConfig:
+    """DtACI constants (DESIGN section 4)."""
+
+    alpha: float = 0.1
+    gammas: tuple[float, ...] = (0.05, 0.1, 0.2)
+    init: tuple[float, ...] = (0.1, 0.2, 0.3, 0.4, 0.5)
+    """Initial radius (m) of horizons 1..K."""
+    sigma: float = 1e-3
+    eta: float = 2.72
+    loss: str = "quantile"
+    """``"quantile"`` ((1 - alpha)-quantile pinball) or ``"paper"`` (eq. 4 as printed)."""
+    summary: str = "mean"
+    """Radius handed out: ``"mean"``, ``"sample"`` or ``"max"`` of the experts."""
+
+
+@dataclass(frozen=True)
+class UncertaintyEstimate:
+    """The pipeline's output for one step.
+
+    | field          | shape        | meaning                                                        |
+    |----------------|--------------|----------------------------------------------------------------|
+    | predictions    | (B, H, K, 2) | predicted positions at t + k dt (m); zero where not tracked    |
+    | radii          | (B, H, K)    | DtACI radii (m, >= 0) around each prediction                   |
+    | mask           | (B, H)       | True where the human is tracked (observed now)                 |
+    | scores         | (B, H, K)    | this step's errors of the predictions made k steps ago (m)     |
+    | score_valid    | (B, H, K)    | True where that prediction exists for the same track           |
+    | radii_before   | (B, H, K)    | the radii in force before this step's update                   |
+    | radii_at_pred  | (B, H, K)    | the radius handed out with each scored prediction, k steps ago |
+    | covered_prob   | (B, H, K)    | P(score <= radius) under the experts' distribution before the  |
+    |                |              | update: DtACI's own (randomised) coverage of this step's score |
+    """
+
+    predictions: np.ndarray
+    radii: np.ndarray
+    mask: np.ndarray
+    scores: np.ndarray
+    score_valid: np.ndarray
+    radii_before: np.ndarray
+    radii_at_pred: np.ndarray
+    covered_prob: np.ndarray
+
+
+class UncertaintyPipeline:
+    """Tracks, predicts and quantifies uncertainty for B environments x H human slots."""
+
+    def __init__(self, num_envs: int, num_humans: int, predictor: Predictor, dt: float,
+                 history_len: int = 5, dtaci: DtACIConfig = DtACIConfig(), seed: int = 0):
+        if history_len < 2:
+            raise ValueError(f"history_len must be >= 2, got {history_len!r}")
+        K = predictor.horizon
+        if len(dtaci.init) != K:
+            raise ValueError(f"dtaci.init holds {len(dtaci.init)} radii but the predictor has horizon {K}")
+        self.B, self.H, self.K, self.T = int(num_envs), int(num_humans), K, int(history_len)
+        self.predictor, self.dt, self.config = predictor, float(dt), dtaci
+        self.dtaci = DtACI(self.B * self.H, K, alpha=dtaci.alpha, gammas=dtaci.gammas, init=dtaci.init,
+                           sigma=dtaci.sigma, eta=dtaci.eta, loss=dtaci.loss)
+        self.rng = np.random.default_rng(seed)
+        B, H, T = self.B, self.H, self.T
+        self.hist_pos = np.zeros((B, H, T, 2))
+        self.hist_valid = np.zeros((B, H, T), dtype=bool)
+        self.track_id = np.full((B, H), -1, dtype=np.int64)
+        self.age = np.zeros((B, H), dtype=np.int64)
+        """Consecutive steps the current track has been observed (0: not tracked)."""
+        self.past_pred = np.zeros((B, H, K, K, 2))
+        """past_pred[:, :, j] is the prediction made j + 1 steps ago (all K horizons)."""
+        self.past_radii = np.zeros((B, H, K, K))
+        self.radii = np.broadcast_to(np.asarray(dtaci.init), (B, H, K)).copy()
+
+    def reset(self, env_indices=None) -> None:
+        """Forget every track of the given environments (new episodes)."""
+        envs = slice(None) if env_indices is None else np.asarray(env_indices, dtype=np.int64)
+        self.hist_valid[envs] = False
+        self.track_id[envs] = -1
+        self.age[envs] = 0
+        stream_mask = np.zeros((self.B, self.H), dtype=bool)
+        stream_mask[envs] = True
+        self.dtaci.reset(stream_mask.ravel())
+        self.radii[envs] = np.asarray(self.config.init)
+
+    def update(self, human_pos: np.ndarray, human_id: np.ndarray, human_mask: np.ndarray) -> UncertaintyEstimate:
+        """One step: the currently observed humans (B, H, 2), their ids (B, H) and mask (B, H)."""
+        B, H, K = self.B, self.H, self.K
+        if human_pos.shape != (B, H, 2) or human_id.shape != (B, H) or human_mask.shape != (B, H):
+            raise ValueError(f"update expects human_pos ({B}, {H}, 2), human_id and human_mask ({B}, {H}); got "
+                             f"{human_pos.shape}, {human_id.shape}, {human_mask.shape}")
+        mask = np.asarray(human_mask, dtype=bool)
+        continuing = mask & (self.age > 0) & (human_id == self.track_id)
+        starting = mask & ~continuing
+        self.age = np.where(continuing, self.age + 1, np.where(starting, 1, 0))
+        self.track_id = np.where(mask, human_id, -1)
+
+        # score every horizon against the prediction made k steps ago for this track
+        horizons = np.arange(1, K + 1)
+        made_ago = self.past_pred[:, :, horizons - 1, horizons - 1]  # (B, H, K, 2): horizon k from k steps ago
+        scores = np.linalg.norm(human_pos[:, :, None, :] - made_ago, axis=-1)
+        score_valid = mask[..., None] & (self.age[..., None] > horizons)
+        radii_at_pred = self.past_radii[:, :, horizons - 1, horizons - 1]
+        if starting.any():
+            self.dtaci.reset(starting.ravel())
+        radii_before = self._current_radii()
+        experts = self.dtaci.experts.reshape(B, H, K, -1)
+        weights = self.dtaci.weights.reshape(B, H, K, -1)
+        covered_prob = np.minimum(np.sum(weights * (scores[..., None] <= experts), axis=-1), 1.0)
+        self.dtaci.update(scores.reshape(B * H, K), score_valid.reshape(B * H, K))
+
+        # history window, newest last; a new track forgets the slot's past
+        self.hist_pos = np.roll(self.hist_pos, -1, axis=2)
+        self.hist_valid = np.roll(self.hist_valid, -1, axis=2)
+        self.hist_valid[starting, :-1] = False
+        self.hist_pos[..., -1, :] = np.where(mask[..., None], human_pos, 0.0)
+        self.hist_valid[..., -1] = mask
+
+        predictions = self.predictor.predict(History(self.hist_pos, self.hist_valid, self.dt))
+        predictions = np.where(mask[..., None, None], predictions, 0.0)
+        self.radii = self._current_radii()
+        self.past_pred = np.roll(self.past_pred, 1, axis=2)
+        self.past_pred[:, :, 0] = predictions
+        self.past_radii = np.roll(self.past_radii, 1, axis=2)
+        self.past_radii[:, :, 0] = self.radii
+        return UncertaintyEstimate(predictions=predictions, radii=np.where(mask[..., None], self.radii, 0.0),
+                                   mask=mask, scores=np.where(score_valid, scores, 0.0), score_valid=score_valid,
+                                   radii_before=radii_before, radii_at_pred=radii_at_pred,
+                                   covered_prob=np.where(score_valid, covered_prob, 0.0))
+
+    def _current_radii(self) -> np.ndarray:
+        r = self.dtaci.radius(self.config.summary, rng=self.rng).reshape(self.B, self.H, self.K)
+        return np.maximum(r, 0.0)
