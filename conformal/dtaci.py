@@ -22,21 +22,37 @@ weighted mean, default), ``"sample"`` (one expert drawn by weight, as the author
 
 from __future__ import annotations
 
+import math
 from typing import Sequence
 
+import numba
 import numpy as np
 
 LOSSES = ("quantile", "paper")
 SUMMARIES = ("mean", "sample", "max")
 
 
-def pinball_loss(radius: np.ndarray, score: np.ndarray, alpha: float, loss: str) -> np.ndarray:
-    """The per-expert loss of ``radius`` once ``score`` is known (broadcasting)."""
-    under = np.maximum(score - radius, 0.0)  # the radius missed the score by this much
-    over = np.maximum(radius - score, 0.0)
-    if loss == "quantile":
-        return (1.0 - alpha) * under + alpha * over
-    return alpha * under + (1.0 - alpha) * over
+@numba.njit(cache=True, parallel=True)
+def _update_kernel(experts, weights, scores, valid, gammas, alpha, sigma, eta, quantile):
+    """In-place DtACI step for every (stream, horizon) with a valid score (see the module docstring)."""
+    S, K, M = experts.shape
+    under_cost = (1.0 - alpha) if quantile else alpha
+    over_cost = alpha if quantile else (1.0 - alpha)
+    for s in numba.prange(S):
+        tilted = np.empty(M)
+        for k in range(K):
+            score = scores[s, k]
+            if not valid[s, k] or not math.isfinite(score):
+                continue
+            total = 0.0
+            for m in range(M):
+                d = experts[s, k, m]
+                loss = under_cost * (score - d) if score > d else over_cost * (d - score)
+                tilted[m] = weights[s, k, m] * math.exp(-eta * loss)
+                total += tilted[m]
+                experts[s, k, m] = d - gammas[m] * (alpha - (1.0 if d < score else 0.0))
+            for m in range(M):
+                weights[s, k, m] = (1.0 - sigma) * tilted[m] / total + sigma / M
 
 
 class DtACI:
@@ -119,17 +135,8 @@ class DtACI:
             valid = np.asarray(valid, dtype=bool)
             if valid.shape != shape:
                 raise ValueError(f"valid must have shape {shape}, got {valid.shape}")
-        valid = valid & np.isfinite(scores)
-        score = np.where(valid, scores, 0.0)[..., None]
-        d = self._experts
-        losses = pinball_loss(d, score, self.alpha, self.loss)
-        missed = (d < score).astype(np.float64)
-        new_d = d - self.gammas * (self.alpha - missed)
-        tilted = self._weights * np.exp(-self.eta * losses)
-        new_w = (1.0 - self.sigma) * tilted / tilted.sum(axis=-1, keepdims=True) + self.sigma / self.num_experts
-        keep = valid[..., None]
-        self._experts = np.where(keep, new_d, d)
-        self._weights = np.where(keep, new_w, self._weights)
+        _update_kernel(self._experts, self._weights, np.ascontiguousarray(scores), np.ascontiguousarray(valid),
+                       self.gammas, self.alpha, self.sigma, self.eta, self.loss == "quantile")
 
     def radius(self, mode: str = "mean", rng: np.random.Generator | None = None) -> np.ndarray:
         """The radius of every stream (num_streams, horizon), m: a summary of the experts' distribution."""

@@ -1,0 +1,66 @@
+"""GST as a :class:`~conformal.predictors.Predictor`, with the weights that ship in the package."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..predictors import History
+from .model import GSTConfig, GumbelSocialTransformer
+
+WEIGHTS_DIR = Path(__file__).with_name("weights")
+DEFAULT_WEIGHTS = WEIGHTS_DIR / "gst_default.pt"
+"""Trained on the ``default`` scenario (see ``weights/README.md`` for the command and its log)."""
+
+
+@dataclass
+class GSTPredictor:
+    """Predicts with the mean of a trained Gumbel Social Transformer; runs on the CPU, no gradients.
+
+    Every environment is one scene: each tracked human attends to the others tracked in its
+    environment. Uses the last ``obs_len`` steps of the history.
+    """
+
+    model: GumbelSocialTransformer
+    dt: float = 0.25
+    """Time step the weights were trained at (s)."""
+    name: str = "gst"
+    horizon: int = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.model.eval()
+        self.horizon = self.model.cfg.pred_len
+
+    @classmethod
+    def load(cls, path: str | Path, dt: float | None = None) -> GSTPredictor:
+        """Weights written by ``gst-train``; ``dt`` (if given) must match the training time step."""
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"GST weights {str(path)!r} not found")
+        checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+        model = GumbelSocialTransformer(GSTConfig(**checkpoint["config"]))
+        model.load_state_dict(checkpoint["state_dict"])
+        trained_dt = float(checkpoint["dt"])
+        if dt is not None and abs(dt - trained_dt) > 1e-9:
+            raise ValueError(f"these GST weights were trained at dt = {trained_dt} s; the scenario uses dt = {dt} s")
+        return cls(model=model, dt=trained_dt)
+
+    @classmethod
+    def pretrained(cls, dt: float | None = None) -> GSTPredictor:
+        """The weights shipped with the package (no download)."""
+        return cls.load(DEFAULT_WEIGHTS, dt)
+
+    def predict(self, history: History) -> np.ndarray:
+        T = self.model.cfg.obs_len
+        pos = history.pos[:, :, -T:]
+        valid = history.valid[:, :, -T:]
+        if pos.shape[2] < T:  # a shorter window: pad with unobserved steps
+            pad = T - pos.shape[2]
+            pos = np.concatenate([np.repeat(pos[:, :, :1], pad, axis=2), pos], axis=2)
+            valid = np.concatenate([np.zeros(valid.shape[:2] + (pad,), bool), valid], axis=2)
+        with torch.no_grad():
+            *_, positions = self.model(torch.as_tensor(pos, dtype=torch.float32), torch.as_tensor(valid))
+        return positions.numpy().astype(np.float64)

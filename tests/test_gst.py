@@ -1,0 +1,119 @@
+"""GST: model shapes and masking, the loss, a short training run, and the shipped weights."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from conformal import ConstantVelocityPredictor, History, UncertaintyPipeline  # noqa: E402
+from conformal.gst import DEFAULT_WEIGHTS, GSTConfig, GSTPredictor, GumbelSocialTransformer, gaussian_nll  # noqa: E402
+from conformal.gst.train import TrainConfig, train  # noqa: E402
+from harness.gst_data import collect, save_npz, track_numbers, windows  # noqa: E402
+from harness.gst_eval import displacement_errors  # noqa: E402
+from sim.scenario import get_scenario  # noqa: E402
+
+
+def scene(S=3, N=6, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    pos = torch.cumsum(torch.randn(S, N, 5, 2, generator=g) * 0.2, dim=2)
+    valid = torch.rand(S, N, 5, generator=g) > 0.2
+    return pos, valid
+
+
+@pytest.mark.parametrize("edge_heads", [0, 4])
+def test_model_shapes_and_invisible_humans_do_not_matter(edge_heads):
+    model = GumbelSocialTransformer(GSTConfig(edge_heads=edge_heads)).eval()
+    pos, valid = scene()
+    valid[:, -1, :] = False  # the last slot is never observed
+    mean, log_std, corr, positions = model(pos, valid)
+    assert mean.shape == (3, 6, 5, 2) and log_std.shape == (3, 6, 5, 2) and corr.shape == (3, 6, 5)
+    assert positions.shape == (3, 6, 5, 2) and torch.isfinite(positions[:, :-1]).all()
+    moved = pos.clone()
+    moved[:, -1] += 100.0
+    other = model(moved, valid)[3]
+    torch.testing.assert_close(other[:, :-1], positions[:, :-1])
+
+
+def test_constant_velocity_is_the_untrained_starting_point():
+    model = GumbelSocialTransformer(GSTConfig())
+    torch.nn.init.zeros_(model.head.weight)
+    torch.nn.init.zeros_(model.head.bias)
+    pos = torch.zeros(1, 1, 5, 2)
+    pos[0, 0, :, 0] = torch.arange(5) * 0.25
+    positions = model(pos, torch.ones(1, 1, 5, dtype=torch.bool))[3]
+    torch.testing.assert_close(positions[0, 0, :, 0], 1.0 + 0.25 * torch.arange(1, 6, dtype=torch.float32))
+
+
+def test_gaussian_nll_matches_scipy():
+    from scipy.stats import multivariate_normal
+
+    mean, log_std, corr = torch.tensor([0.1, -0.2]), torch.tensor([np.log(0.5), np.log(0.3)]), torch.tensor(0.4)
+    x = torch.tensor([0.3, 0.1])
+    sx, sy = 0.5, 0.3
+    cov = [[sx * sx, 0.4 * sx * sy], [0.4 * sx * sy, sy * sy]]
+    expected = -multivariate_normal(mean.numpy(), cov).logpdf(x.numpy()) - np.log(2 * np.pi)
+    assert float(gaussian_nll(mean, log_std, corr, x)) == pytest.approx(expected, rel=1e-5)
+
+
+def test_track_numbers_split_on_reentry_and_identity_change():
+    visible = np.array([[1, 1], [1, 1], [0, 1], [1, 1], [1, 1]], dtype=bool)
+    ids = np.array([[0, 5], [0, 5], [0, 5], [0, 6], [0, 6]])
+    tracks = track_numbers(visible, ids)
+    assert tracks[0, 0] == tracks[1, 0] != tracks[3, 0] == tracks[4, 0] and tracks[2, 0] == -1
+    assert tracks[2, 1] == tracks[0, 1] != tracks[3, 1]
+
+
+def test_windows_respect_tracks():
+    T, H = 14, 1
+    pos = np.stack([np.arange(T + 1) * 0.25, np.zeros(T + 1)], axis=1)[:, None]
+    visible = np.ones((T + 1, H), bool)
+    visible[6] = False  # leaves view at step 6
+    data = windows(pos, visible, np.zeros((T + 1, H), int))
+    # the scene at t = 8: steps 4..5 belong to the earlier track, 6 unseen, 7..8 the current one
+    t8 = [i for i in range(len(data["obs_pos"])) if np.isclose(data["obs_pos"][i, 0, -1, 0], 2.0)][0]
+    np.testing.assert_array_equal(data["obs_valid"][t8, 0], [False, False, False, True, True])
+    assert data["fut_valid"][t8, 0].all() and np.isclose(data["fut_pos"][t8, 0, -1, 0], 3.25)
+
+
+def test_short_training_run_learns_and_resumes(tmp_path):
+    scenario = get_scenario("default")
+    for name, seed in (("train", 1), ("val", 2)):
+        save_npz(tmp_path / f"{name}.npz", collect(scenario, 4, seed, stride=4), {"scenario": scenario.to_dict()})
+    cfg = TrainConfig(train=str(tmp_path / "train.npz"), val=str(tmp_path / "val.npz"), run=str(tmp_path / "run"),
+                      epochs=2, batch_size=32)
+    first = train(cfg)
+    assert (tmp_path / "run" / "checkpoint.pt").exists() and (tmp_path / "run" / "gst.pt").exists()
+    assert first["history"][1]["train_nll"] < first["history"][0]["train_nll"]
+    more = train(TrainConfig(**{**cfg.__dict__, "epochs": 3}))  # resumes after epoch 2
+    assert [h["epoch"] for h in more["history"]] == [1, 2, 3]
+    loaded = GSTPredictor.load(tmp_path / "run" / "gst.pt", dt=0.25)
+    assert loaded.horizon == 5
+    with pytest.raises(ValueError, match="dt"):
+        GSTPredictor.load(tmp_path / "run" / "gst.pt", dt=0.1)
+
+
+@pytest.mark.skipif(not DEFAULT_WEIGHTS.exists(), reason="no shipped weights")
+def test_shipped_weights_beat_constant_velocity_in_distribution():
+    gst = GSTPredictor.pretrained(dt=0.25)
+    data = collect(get_scenario("default"), 16, seed=777)
+    g_ade, _ = displacement_errors(gst, data, 0.25)
+    c_ade, _ = displacement_errors(ConstantVelocityPredictor(), data, 0.25)
+    assert len(g_ade) > 1000
+    assert g_ade.mean() < 0.9 * c_ade.mean()
+
+
+@pytest.mark.skipif(not DEFAULT_WEIGHTS.exists(), reason="no shipped weights")
+def test_gst_runs_in_the_pipeline():
+    gst = GSTPredictor.pretrained()
+    pipe = UncertaintyPipeline(2, 4, gst, 0.25)
+    pos = np.zeros((2, 4, 2))
+    for t in range(7):
+        pos[:, :, 0] = 0.25 * t
+        pos[:, :, 1] = np.arange(4)
+        est = pipe.update(pos.copy(), np.tile(np.arange(4), (2, 1)), np.ones((2, 4), bool))
+    assert est.predictions.shape == (2, 4, 5, 2) and np.isfinite(est.predictions).all()
+    np.testing.assert_allclose(est.predictions[:, :, -1, 0], 0.25 * 11, atol=0.2)  # walking straight on
+    history = History(np.zeros((1, 2, 5, 2)), np.zeros((1, 2, 5), bool), 0.25)
+    assert gst.predict(history).shape == (1, 2, 5, 2)
