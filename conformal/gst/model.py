@@ -119,6 +119,8 @@ class GumbelSocialTransformer(nn.Module):
         self.spatial = SpatialLayer(cfg)
         self.lstm = nn.LSTMCell(cfg.embedding, cfg.lstm_hidden)
         self.head = nn.Linear(cfg.lstm_hidden, 5)  # mean (2), log std (2), correlation (1)
+        nn.init.zeros_(self.head.weight)  # start from constant velocity with unit spread
+        nn.init.zeros_(self.head.bias)
 
     def forward(self, obs_pos: torch.Tensor, obs_valid: torch.Tensor, tau: float = 0.5):
         """obs_pos (S, N, T, 2) m, obs_valid (S, N, T) bool.

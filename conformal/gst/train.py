@@ -4,9 +4,12 @@
     gst-data --scenario default --episodes 100 --seed 2000 --out data/gst/val.npz
     gst-train --train data/gst/train.npz --val data/gst/val.npz --run runs/gst --export conformal/gst/weights/gst_default.pt
 
-The loss is the Gaussian negative log-likelihood of every observed future displacement. Validation
-reports ADE and FDE (m) of the predicted means against constant velocity on tracks observed for at
-least two steps with a full future. The exported file holds the architecture and the weights of the
+The mean is trained on the displacement error of the predicted positions (the ADE the predictor is
+judged by); the spread and correlation are trained on the Gaussian negative log-likelihood of every
+observed future displacement, with the mean held fixed in that term, so the heteroscedastic weighting of
+the likelihood does not pull the mean towards the easy, straight-walking cases. Validation reports ADE
+and FDE (m) of the predicted means against constant velocity on tracks observed for at least two steps
+with a full future. The exported file holds the architecture and the weights of the
 epoch with the best validation ADE. TensorBoard logs go to ``RUN/tb`` when tensorboard is installed.
 """
 
@@ -66,16 +69,20 @@ def data_meta(path: str) -> dict:
 
 
 def loss_terms(model: GumbelSocialTransformer, batch: dict[str, torch.Tensor], tau: float):
-    """Mean NLL over observed future displacements, and the predicted positions."""
+    """(position error in units of the displacement scale, NLL of the spread with the mean held fixed,
+    predicted positions), averaged over the observed future steps."""
     obs_pos, obs_valid, fut_pos, fut_valid = batch["obs_pos"], batch["obs_valid"], batch["fut_pos"], batch["fut_valid"]
     mean, log_std, corr, positions = model(obs_pos, obs_valid, tau)
+    scale = model.cfg.displacement_scale
+    seen = fut_valid & obs_valid[:, :, -1:]
+    position_error = (torch.linalg.norm(positions - fut_pos, dim=-1) * seen).sum() / seen.sum().clamp(min=1) / scale
     previous = torch.cat([obs_pos[:, :, -1:], fut_pos[:, :, :-1]], dim=2)
-    target = (fut_pos - previous) / model.cfg.displacement_scale
-    # a future step counts when the track is seen then and one step before (its displacement is known)
+    target = (fut_pos - previous) / scale
+    # a displacement counts when the track is seen at both ends of it
     prev_valid = torch.cat([obs_valid[:, :, -1:], fut_valid[:, :, :-1]], dim=2)
     valid = fut_valid & prev_valid
-    nll = gaussian_nll(mean, log_std, corr, target)
-    return (nll * valid).sum() / valid.sum().clamp(min=1), positions
+    nll = gaussian_nll(mean.detach(), log_std, corr, target)
+    return position_error, (nll * valid).sum() / valid.sum().clamp(min=1), positions
 
 
 def displacement_errors(pred: torch.Tensor, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
@@ -97,7 +104,7 @@ def evaluate(model: GumbelSocialTransformer, data: dict[str, torch.Tensor], batc
     with torch.no_grad():
         for start in range(0, len(data["obs_pos"]), batch_size):
             batch = {k: v[start:start + batch_size] for k, v in data.items()}
-            loss, pred = loss_terms(model, batch, tau=0.1)
+            _, loss, pred = loss_terms(model, batch, tau=0.1)
             nll += float(loss)
             batches += 1
             a, f = displacement_errors(pred, batch)
@@ -158,19 +165,22 @@ def train(cfg: TrainConfig) -> dict:
             tau = cfg.tau_start * (cfg.tau_end / cfg.tau_start) ** (epoch / max(cfg.epochs - 1, 1))
             model.train()
             order = torch.randperm(n)
-            total, batches, started = 0.0, 0, time.time()
+            total, total_error, batches, started = 0.0, 0.0, 0, time.time()
             for start in range(0, n, cfg.batch_size):
                 idx = order[start:start + cfg.batch_size]
                 batch = {k: v[idx] for k, v in train_data.items()}
-                loss, _ = loss_terms(model, batch, tau)
+                position_error, nll, _ = loss_terms(model, batch, tau)
+                loss = position_error + nll
                 optimizer.zero_grad()
                 loss.backward()
                 torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
                 optimizer.step()
-                total += float(loss.detach())
+                total += float(nll.detach())
+                total_error += float(position_error.detach()) * model.cfg.displacement_scale
                 batches += 1
             schedule.step()
-            metrics = {"epoch": epoch + 1, "train_nll": total / batches, "seconds": time.time() - started,
+            metrics = {"epoch": epoch + 1, "train_nll": total / batches, "train_ade": total_error / batches,
+                       "seconds": time.time() - started,
                        **{f"val_{k}": v for k, v in evaluate(model, val_data).items()}}
             history.append(metrics)
             if writer is not None:
@@ -187,7 +197,8 @@ def train(cfg: TrainConfig) -> dict:
                          "schedule": schedule.state_dict(), "epoch": epoch + 1, "best": best, "history": history,
                          "rng": torch.get_rng_state()}, checkpoint)
             progress.console.print(
-                f"epoch {epoch + 1:3d}  train nll {metrics['train_nll']:.3f}  val nll {metrics['val_nll']:.3f}  "
+                f"epoch {epoch + 1:3d}  train ADE {metrics['train_ade']:.4f} nll {metrics['train_nll']:.3f}  "
+                f"val nll {metrics['val_nll']:.3f}  "
                 f"ADE {metrics['val_ade']:.4f} (CV {metrics['val_cv_ade']:.4f})  FDE {metrics['val_fde']:.4f} "
                 f"(CV {metrics['val_cv_fde']:.4f})  {metrics['seconds']:.0f}s")
             progress.advance(task)

@@ -1,0 +1,165 @@
+"""The conformal MPC as a :class:`~planners.Planner`."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from conformal import ConstantVelocityPredictor, DtACIConfig, Predictor, UncertaintyEstimate, UncertaintyPipeline
+from sim.observation import Observation
+
+from ..base import EpisodeInfo
+from .problem import BACKENDS, MPCConfig, MPCResult, StepData, extend_predictions, reference_path
+
+
+def make_solver(backend: str, config: MPCConfig, num_humans: int, dt: float, v_max: float):
+    """The back end named ``backend``, set up (or built) once."""
+    if backend == "osqp":
+        from .osqp_backend import OSQPMPC
+
+        return OSQPMPC(config, num_humans, dt, v_max)
+    if backend == "casadi":
+        from .casadi_backend import CasadiMPC
+
+        return CasadiMPC(config, num_humans, dt, v_max)
+    raise ValueError(f"unknown backend {backend!r}; expected one of {BACKENDS}")
+
+
+@dataclass
+class ConformalMPC:
+    """Model predictive control around the predicted humans, each inside its DtACI disk.
+
+    Every step it feeds the observation to its :class:`~conformal.UncertaintyPipeline` (predictions and
+    radii for the observed humans), builds the problem of :mod:`planners.mpc.problem` and solves it with
+    the chosen back end, warm-started from the shifted previous plan. A failed, non-converged or late
+    solve never raises: the rest of the previous plan is followed if there is one, otherwise the robot
+    brakes, and :attr:`diagnostics` says so. It sees only the robot's observation.
+    """
+
+    backend: str = "osqp"
+    predictor: Predictor = field(default_factory=ConstantVelocityPredictor)
+    config: MPCConfig = field(default_factory=MPCConfig)
+    dtaci: DtACIConfig = field(default_factory=DtACIConfig)
+    name: str = "mpc"
+
+    def __post_init__(self) -> None:
+        if self.backend not in BACKENDS:
+            raise ValueError(f"unknown backend {self.backend!r}; expected one of {BACKENDS}")
+        self._solver = None
+        self._key = None
+        self.pipeline: UncertaintyPipeline | None = None
+        self.estimate: UncertaintyEstimate | None = None
+        self.last: MPCResult | None = None
+        self._plan: np.ndarray | None = None  # positions of the last good plan
+        self._plan_controls: np.ndarray | None = None
+        self._plan_age = 0
+        self._stats = {"steps": 0, "failures": 0, "solve_time": 0.0, "max_solve_time": 0.0, "slack_steps": 0}
+        self.info: EpisodeInfo | None = None
+
+    # ------------------------------------------------------------------ Planner
+    def reset(self, seed: int, info: EpisodeInfo) -> None:
+        self.info = info
+        self._plan = self._plan_controls = None
+        self._plan_age = 0
+        self.last = None
+        self.estimate = None
+        self._stats = {"steps": 0, "failures": 0, "solve_time": 0.0, "max_solve_time": 0.0, "slack_steps": 0}
+        self._seed = seed
+        if self.pipeline is not None:
+            self.pipeline.reset()
+
+    def _ensure(self, num_humans: int) -> None:
+        info = self.info
+        if info is None:
+            raise RuntimeError("call reset(seed, info) before act")
+        key = (num_humans, info.dt, info.v_max)
+        if self._key != key:
+            self._solver = make_solver(self.backend, self.config, num_humans, info.dt, info.v_max)
+            self.pipeline = UncertaintyPipeline(1, num_humans, self.predictor, info.dt, dtaci=self.dtaci,
+                                                seed=getattr(self, "_seed", 0))
+            self._key = key
+
+    def observe(self, observation: Observation) -> UncertaintyEstimate:
+        """Update the uncertainty pipeline with this step's observation (done by :meth:`act`)."""
+        self._ensure(observation.human_mask.shape[0])
+        self.estimate = self.pipeline.update(observation.human_pos[None], observation.human_id[None],
+                                             observation.human_mask[None])
+        return self.estimate
+
+    def step_data(self, observation: Observation, estimate: UncertaintyEstimate) -> StepData:
+        info = self.info
+        N = self.config.horizon
+        centers, radii = extend_predictions(estimate.predictions[0], estimate.radii[0], N)
+        clearance = info.robot_radius + observation.human_radius[:, None] + radii + self.config.margin
+        return StepData(position=observation.robot_pos, velocity=observation.robot_vel,
+                        reference=reference_path(observation.robot_pos, observation.robot_goal, info.v_max, info.dt, N),
+                        centers=centers, clearance=clearance, active=estimate.mask[0].copy(), dt=info.dt,
+                        v_max=info.v_max)
+
+    def act(self, observation: Observation) -> np.ndarray:
+        estimate = self.observe(observation)
+        return self.plan(observation, estimate).action
+
+    def plan(self, observation: Observation, estimate: UncertaintyEstimate) -> MPCResult:
+        """Solve for this step (the pipeline must already have seen ``observation``)."""
+        data = self.step_data(observation, estimate)
+        guess = None
+        if self._plan is not None:
+            guess = np.vstack([self._plan[1:], self._plan[-1:] + (self._plan[-1] - self._plan[-2])])
+        try:
+            result = self._solver.solve(data, guess)
+        except Exception as err:  # a solver bug must not end the episode; report it
+            from .problem import failed_result
+
+            result = failed_result(f"exception: {type(err).__name__}: {err}", 0, 0.0, self.config.horizon,
+                                   data.clearance.shape[0])
+        if result.ok:
+            self._plan, self._plan_controls, self._plan_age = result.positions, result.controls, 0
+        else:
+            result = self._safe(result)
+        self._record(result)
+        self.last = result
+        return result
+
+    def _safe(self, result: MPCResult) -> MPCResult:
+        """Follow the rest of the last good plan, else brake."""
+        self._plan_age += 1
+        if self._plan_controls is not None and self._plan_age < self.config.horizon:
+            action = self._plan_controls[self._plan_age]
+            return MPCResult(action=action, controls=result.controls, positions=result.positions,
+                             slacks=result.slacks, status=result.status, ok=False, iterations=result.iterations,
+                             solve_time=result.solve_time, safe_action="previous plan")
+        return result
+
+    def _record(self, result: MPCResult) -> None:
+        s = self._stats
+        s["steps"] += 1
+        s["failures"] += int(not result.ok)
+        s["solve_time"] += result.solve_time
+        s["max_solve_time"] = max(s["max_solve_time"], result.solve_time)
+        s["slack_steps"] += int(result.ok and float(result.slacks.max(initial=0.0)) > 1e-3)
+
+    # ------------------------------------------------------------------ reporting
+    @property
+    def diagnostics(self) -> dict:
+        """The last decision: status, safe action used, iterations, solve time, largest slack."""
+        r = self.last
+        if r is None:
+            return {}
+        return {"status": r.status, "ok": r.ok, "safe_action": r.safe_action, "iterations": r.iterations,
+                "solve_time": r.solve_time, "max_slack": float(r.slacks.max(initial=0.0))}
+
+    def episode_diagnostics(self) -> dict:
+        """Per-episode summary for ``episodes.jsonl``."""
+        s = self._stats
+        steps = max(s["steps"], 1)
+        return {"mpc_failure_rate": s["failures"] / steps, "mpc_mean_solve_ms": 1e3 * s["solve_time"] / steps,
+                "mpc_max_solve_ms": 1e3 * s["max_solve_time"], "mpc_slack_rate": s["slack_steps"] / steps}
+
+    def step_record(self) -> dict[str, np.ndarray]:
+        """Arrays to keep with the trajectory for renders: the plan, and every disk of this step."""
+        if self.last is None or self.estimate is None:
+            return {}
+        return {"plan": self.last.positions, "disk_centers": self.estimate.predictions[0],
+                "disk_radii": self.estimate.radii[0], "disk_mask": self.estimate.mask[0]}

@@ -1,0 +1,176 @@
+"""The conformal MPC problem shared by both back ends: configuration, data of one step, result.
+
+Holonomic single integrator over N steps of dt: ``p_{k+1} = p_k + dt u_k``, ``|u_k| <= v_max``.
+
+    minimise   sum_k w_track(k) |p_k - r_k|^2 + w_effort |u_k|^2 + w_smooth |u_k - u_{k-1}|^2
+               + sum_{h,k} decay^(k-1) (w_slack_l1 s_{h,k} + w_slack_l2 s_{h,k}^2)
+    subject to |p_k - c_{h,k}| >= r_robot + r_h + delta_{h,k} + margin - s_{h,k},  s >= 0
+
+for every observed human h and step k = 1..N. ``r_k`` walks from the robot towards the goal at full
+speed (and stops there); ``c_{h,k}`` is the predicted position and ``delta_{h,k}`` the DtACI radius.
+Beyond the predictor's K steps the prediction is extrapolated at its last velocity and the radius
+keeps growing at its last rate. ``u_{-1}`` is the robot's current velocity. The slacks make every
+instance feasible; their heavy price keeps them at zero whenever the disks can be avoided.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+BACKENDS = ("osqp", "casadi")
+
+
+@dataclass(frozen=True)
+class MPCConfig:
+    """Conformal MPC settings (units: m, s, m/s)."""
+
+    horizon: int = 8
+    """Steps N of the plan (8 x 0.25 s = 2 s)."""
+    margin: float = 0.05
+    """Extra clearance added to every disk (m)."""
+    w_track: float = 1.0
+    """Weight of the distance to the reference at each step (grows linearly to 2x at the last step)."""
+    w_terminal: float = 4.0
+    """Extra weight of the last step's distance to the reference."""
+    w_effort: float = 0.05
+    w_smooth: float = 0.3
+    w_slack_l1: float = 200.0
+    w_slack_l2: float = 200.0
+    slack_decay: float = 0.5
+    """The price of violating a disk at step k is scaled by ``slack_decay ** (k - 1)``: the near future is
+    (almost) hard, the far future, where predictions and radii are least certain, advisory."""
+    polygon_sides: int = 16
+    """The OSQP back end bounds the speed by this regular polygon inscribed in the speed circle."""
+    sqp_iterations: int = 2
+    """OSQP back end: linearise the disks and solve this many times per step."""
+    time_limit: float = 0.1
+    """A solve slower than this (s) counts as late: the safe action is used instead."""
+    max_iter: int = 4000
+    """Solver iteration limit."""
+    solver: str = "osqp"
+    """QP solver for the linearised problem: ``"osqp"`` (set up once, warm started) or any solver name
+    qpsolvers knows (``"clarabel"``, ``"proxqp"``, ...), solved from scratch."""
+    nlp_solver: str = "ipopt"
+    """CasADi back end: ``"ipopt"`` or ``"fatrop"``."""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.horizon, (int, np.integer)) or self.horizon < 1:
+            raise ValueError(f"horizon must be a positive integer, got {self.horizon!r}")
+        if self.margin < 0:
+            raise ValueError(f"margin must be >= 0, got {self.margin!r}")
+        for name in ("w_track", "w_terminal", "w_effort", "w_smooth", "w_slack_l1", "w_slack_l2"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+        if self.w_slack_l2 <= 0:
+            raise ValueError(f"w_slack_l2 must be > 0 (keeps the QP strictly convex), got {self.w_slack_l2!r}")
+        if not 0 < self.slack_decay <= 1:
+            raise ValueError(f"slack_decay must lie in (0, 1], got {self.slack_decay!r}")
+        if self.polygon_sides < 4:
+            raise ValueError(f"polygon_sides must be >= 4, got {self.polygon_sides!r}")
+        if self.sqp_iterations < 1:
+            raise ValueError(f"sqp_iterations must be >= 1, got {self.sqp_iterations!r}")
+        if self.time_limit <= 0:
+            raise ValueError(f"time_limit must be > 0, got {self.time_limit!r}")
+        if self.nlp_solver not in ("ipopt", "fatrop"):
+            raise ValueError(f"nlp_solver must be 'ipopt' or 'fatrop', got {self.nlp_solver!r}")
+
+
+@dataclass(frozen=True)
+class StepData:
+    """Everything one solve needs (H human slots, N steps)."""
+
+    position: np.ndarray
+    """(2,) robot position now."""
+    velocity: np.ndarray
+    """(2,) robot velocity now (u_{-1})."""
+    reference: np.ndarray
+    """(N, 2) reference positions r_1..r_N."""
+    centers: np.ndarray
+    """(H, N, 2) predicted human positions at steps 1..N."""
+    clearance: np.ndarray
+    """(H, N) required centre distance r_robot + r_h + delta + margin."""
+    active: np.ndarray
+    """(H,) humans observed now (their disks are enforced)."""
+    dt: float
+    v_max: float
+
+
+@dataclass(frozen=True)
+class MPCResult:
+    """One solve: the command and the plan behind it."""
+
+    action: np.ndarray
+    """(2,) velocity command (m/s)."""
+    controls: np.ndarray
+    """(N, 2) planned velocities."""
+    positions: np.ndarray
+    """(N, 2) planned positions p_1..p_N."""
+    slacks: np.ndarray
+    """(H, N) disk violations the plan accepts (m)."""
+    status: str
+    """Solver status, or why the safe action was used."""
+    ok: bool
+    """False when the safe action replaced the solver's."""
+    iterations: int
+    solve_time: float
+    """Seconds spent in the solver(s)."""
+    safe_action: str = ""
+    """"", "previous plan" or "brake" when the solve failed, was late or did not converge."""
+    extra: dict = field(default_factory=dict)
+
+
+def extend_predictions(predictions: np.ndarray, radii: np.ndarray, horizon: int) -> tuple[np.ndarray, np.ndarray]:
+    """Predictions (H, K, 2) and radii (H, K) over ``horizon`` steps: beyond K the last predicted
+    velocity is kept and the radius grows by its last increment (never shrinks)."""
+    H, K, _ = predictions.shape
+    if horizon <= K:
+        return predictions[:, :horizon], radii[:, :horizon]
+    extra = np.arange(1, horizon - K + 1)[None, :, None]
+    last_step = predictions[:, -1] - (predictions[:, -2] if K > 1 else predictions[:, -1])
+    centers = np.concatenate([predictions, predictions[:, -1:] + extra * last_step[:, None]], axis=1)
+    growth = np.maximum(radii[:, -1] - (radii[:, -2] if K > 1 else 0.0), 0.0)
+    grown = np.concatenate([radii, radii[:, -1:] + extra[..., 0] * growth[:, None]], axis=1)
+    return centers, grown
+
+
+def reference_path(position: np.ndarray, goal: np.ndarray, v_max: float, dt: float, horizon: int) -> np.ndarray:
+    """Points r_1..r_N from ``position`` towards ``goal`` at ``v_max``, stopping at the goal."""
+    offset = goal - position
+    dist = float(np.linalg.norm(offset))
+    direction = offset / dist if dist > 1e-9 else np.zeros(2)
+    travelled = np.minimum(np.arange(1, horizon + 1) * v_max * dt, dist)
+    return position + travelled[:, None] * direction
+
+
+def slack_weights(config: MPCConfig) -> np.ndarray:
+    """(N,) multiplier of the slack price at steps 1..N."""
+    return config.slack_decay ** np.arange(config.horizon)
+
+
+def step_weights(config: MPCConfig) -> np.ndarray:
+    """Tracking weight of steps 1..N."""
+    N = config.horizon
+    w = config.w_track * (1.0 + np.arange(N) / max(N - 1, 1))
+    w[-1] += config.w_terminal
+    return w
+
+
+def disk_violation(positions: np.ndarray, data: StepData) -> np.ndarray:
+    """(H, N) how far each planned position lies inside each active disk (m, >= 0)."""
+    dist = np.linalg.norm(positions[None] - data.centers, axis=-1)
+    return np.where(data.active[:, None], np.maximum(data.clearance - dist, 0.0), 0.0)
+
+
+def failed_result(status: str, iterations: int, elapsed: float, horizon: int, num_humans: int) -> MPCResult:
+    """A result that carries no plan: the planner substitutes its safe action."""
+    return MPCResult(action=np.zeros(2), controls=np.zeros((horizon, 2)), positions=np.zeros((horizon, 2)),
+                     slacks=np.zeros((num_humans, horizon)), status=status, ok=False, iterations=iterations,
+                     solve_time=elapsed, safe_action="brake")
+
+
+def clip_speed(u: np.ndarray, v_max: float) -> np.ndarray:
+    """``u`` scaled down to ``v_max`` if longer, direction kept."""
+    speed = float(np.linalg.norm(u))
+    return u * (v_max / speed) if speed > v_max else u
