@@ -32,8 +32,7 @@ LOSSES = ("quantile", "paper")
 SUMMARIES = ("mean", "sample", "max")
 
 
-@numba.njit(cache=True, parallel=True)
-def _update_kernel(experts, weights, scores, valid, gammas, alpha, sigma, eta, quantile):
+def _update(experts, weights, scores, valid, gammas, alpha, sigma, eta, quantile):
     """In-place DtACI step for every (stream, horizon) with a valid score (see the module docstring)."""
     S, K, M = experts.shape
     under_cost = (1.0 - alpha) if quantile else alpha
@@ -53,6 +52,12 @@ def _update_kernel(experts, weights, scores, valid, gammas, alpha, sigma, eta, q
                 experts[s, k, m] = d - gammas[m] * (alpha - (1.0 if d < score else 0.0))
             for m in range(M):
                 weights[s, k, m] = (1.0 - sigma) * tilted[m] / total + sigma / M
+
+
+_update_parallel = numba.njit(cache=True, parallel=True)(_update)
+_update_serial = numba.njit(cache=True)(_update)
+PARALLEL_MIN_STREAMS = 512
+"""Fewer streams than this are updated on one thread (threads would cost more than they save)."""
 
 
 class DtACI:
@@ -135,8 +140,9 @@ class DtACI:
             valid = np.asarray(valid, dtype=bool)
             if valid.shape != shape:
                 raise ValueError(f"valid must have shape {shape}, got {valid.shape}")
-        _update_kernel(self._experts, self._weights, np.ascontiguousarray(scores), np.ascontiguousarray(valid),
-                       self.gammas, self.alpha, self.sigma, self.eta, self.loss == "quantile")
+        kernel = _update_parallel if self.num_streams >= PARALLEL_MIN_STREAMS else _update_serial
+        kernel(self._experts, self._weights, np.ascontiguousarray(scores), np.ascontiguousarray(valid),
+               self.gammas, self.alpha, self.sigma, self.eta, self.loss == "quantile")
 
     def radius(self, mode: str = "mean", rng: np.random.Generator | None = None) -> np.ndarray:
         """The radius of every stream (num_streams, horizon), m: a summary of the experts' distribution."""

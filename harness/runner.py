@@ -69,6 +69,13 @@ def _record(job: Job, seed: int, episode: int, traj: Trajectory, diagnostics: di
     }
 
 
+def _stack_step_records(records: list[dict]) -> dict[str, np.ndarray]:
+    """Per-step planner arrays stacked over the episode (row t: the decision taken at step t)."""
+    if not records or not records[0]:
+        return {}
+    return {key: np.stack([r[key] for r in records]) for key in records[0]}
+
+
 def _write_outputs(job: Job, seed: int, episode: int, traj: Trajectory, outputs: Outputs) -> None:
     stem = file_stem(job.method, job.scenario.name, seed, episode)
     if outputs.trajectory_dir is not None:
@@ -77,9 +84,11 @@ def _write_outputs(job: Job, seed: int, episode: int, traj: Trajectory, outputs:
         from sim.render import animate_trajectory, plot_trajectory
 
         label = f"{job.method} | {job.scenario.name} | seed {seed} ep {episode}"
+        from sim.render import planner_overlays
+
         plot_trajectory(traj, outputs.render_dir / f"{stem}.png", label=label)
         animate_trajectory(traj, outputs.render_dir / f"{stem}.gif", outputs.render_dir / f"{stem}.mp4",
-                           label=label)
+                           label=label, overlays=planner_overlays(traj))
 
 
 def _never() -> bool:
@@ -106,6 +115,9 @@ def run_job(job: Job, outputs: Outputs, batch_size: int = 32, stop: Callable[[],
         make_planner(job.method, job.method_options) for _ in range(B - 1)]
     pending = deque(job.tasks)
     slot_task: list[tuple[int, int] | None] = [None] * B
+    # per-step arrays a planner exposes (plans, disks) are kept for renders and trajectory files
+    keep_steps = outputs.trajectory_dir is not None or outputs.render_dir is not None
+    step_records: list[list[dict]] = [[] for _ in range(B)]
 
     def start(envs: list[int]) -> None:
         assigned, idle = envs[:len(pending)], envs[len(pending):]
@@ -120,6 +132,7 @@ def run_job(job: Job, outputs: Outputs, batch_size: int = 32, stop: Callable[[],
         recorder.start(np.array(assigned))
         for b, (s, e) in zip(assigned, tasks):
             slot_task[b] = (s, e)
+            step_records[b] = []
             planners[0 if batched else b].reset(episode_int_seed(s, e), info)
 
     start(list(range(B)))
@@ -134,6 +147,8 @@ def run_job(job: Job, outputs: Outputs, batch_size: int = 32, stop: Callable[[],
             actions = np.zeros((B, 2))
             for b in np.flatnonzero(active):
                 actions[b] = planners[b].act(obs[b])
+                if keep_steps and hasattr(planners[b], "step_record"):
+                    step_records[b].append(planners[b].step_record())
         actions[~active] = 0.0
         result = world.step(actions)
         recorder.record(np.flatnonzero(active))
@@ -141,6 +156,7 @@ def run_job(job: Job, outputs: Outputs, batch_size: int = 32, stop: Callable[[],
         for b in finished:
             seed, episode = slot_task[b]
             traj = recorder.trajectory(b)
+            traj.extras.update(_stack_step_records(step_records[b]))
             diagnostics = {}
             planner_diag = getattr(planners[0 if batched else b], "episode_diagnostics", None)
             if callable(planner_diag):

@@ -163,3 +163,43 @@ def animate_trajectory(traj: Trajectory, gif_path: str | Path | None = None, mp4
             writer.close()
         for tmp in tmps:
             Path(tmp).unlink(missing_ok=True)
+
+
+PLAN_COLOR = "#7ed321"
+DISK_COLOR = "#9013fe"
+
+
+def plan_overlay(ax: plt.Axes, traj: Trajectory, t: int) -> list:
+    """The planner's planned positions at step t (``extras["plan"]``, (T, N, 2))."""
+    plans = traj.extras.get("plan")
+    if plans is None or t >= len(plans):
+        return []
+    path = np.vstack([traj.robot_pos[t], plans[t]])
+    return ax.plot(*path.T, color=PLAN_COLOR, lw=1.5, marker=".", ms=4, zorder=6)
+
+
+def disk_overlay(ax: plt.Axes, traj: Trajectory, t: int) -> list:
+    """Uncertainty disks at step t: predicted positions (``extras["disk_centers"]`` (T, H, K, 2)) with
+    radius human radius + DtACI radius (``disk_radii`` (T, H, K)) for the tracked humans (``disk_mask``)."""
+    centers, radii = traj.extras.get("disk_centers"), traj.extras.get("disk_radii")
+    mask = traj.extras.get("disk_mask")
+    if centers is None or radii is None or t >= len(centers):
+        return []
+    artists = []
+    K = centers.shape[2]
+    for h in np.flatnonzero(mask[t]) if mask is not None else range(centers.shape[1]):
+        for k in range(K):
+            r = traj.human_radius[min(t + k + 1, traj.steps), h] + radii[t, h, k]
+            artists.append(ax.add_patch(Circle(centers[t, h, k], r, color=DISK_COLOR, alpha=0.18 * (1 - k / (K + 1)),
+                                               lw=0)))
+    return artists
+
+
+def planner_overlays(traj: Trajectory) -> tuple[Overlay, ...]:
+    """The overlays the trajectory has data for."""
+    overlays = []
+    if "disk_centers" in traj.extras:
+        overlays.append(disk_overlay)
+    if "plan" in traj.extras:
+        overlays.append(plan_overlay)
+    return tuple(overlays)

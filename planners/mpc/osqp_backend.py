@@ -3,7 +3,7 @@
 The QP is set up once with a fixed sparsity pattern (every human slot has its rows, switched off by an
 infinite bound while unobserved); each step only updates values (``q``, ``A``'s disk rows, ``l``) and
 solves, warm-started. Positions are eliminated: ``p = p_0 + L u`` with L block lower-triangular, so the
-decision vector is ``z = [u_0 .. u_{N-1}, s_{1,1} .. s_{H,N}]``.
+decision vector is ``z = [u_0 .. u_{N-1}, s_{1,1} .. s_{H,D}]`` (one slack per disk).
 
 Disk h at step k, linearised at a point q with unit normal ``n = (q - c) / |q - c|``, becomes the
 half-plane ``n . (p_k - c) >= R - s``: the tangent to the disk nearest to q, which lies outside the disk,
@@ -19,7 +19,7 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
-from .problem import MPCConfig, MPCResult, StepData, clip_speed, disk_violation, failed_result, slack_weights, step_weights
+from .problem import MPCConfig, MPCResult, StepData, clip_speed, disk_violation, disk_steps, failed_result, plan_cost, slack_weights, step_weights
 
 ACCEPTED = ("solved", "solved inaccurate")
 
@@ -31,7 +31,9 @@ class OSQPMPC:
         self.config, self.H, self.dt, self.v_max = config, int(num_humans), float(dt), float(v_max)
         N, H = config.horizon, self.H
         self.N = N
-        self.nu, self.ns = 2 * N, H * N
+        self.steps = disk_steps(config)
+        self.D = len(self.steps)
+        self.nu, self.ns = 2 * N, H * self.D
         self.n = self.nu + self.ns
         self.L = np.kron(np.tril(np.ones((N, N))), np.eye(2)) * self.dt  # p = p0 + L u
         self._build_cost()
@@ -40,7 +42,7 @@ class OSQPMPC:
         if config.solver == "osqp":
             self._solver = osqp.OSQP()
             self._solver.setup(self.P, self._q0, self.A, self._l0, self._u0, verbose=False, warm_starting=True,
-                               polishing=False, eps_abs=1e-4, eps_rel=1e-4, max_iter=config.max_iter,
+                               polishing=False, eps_abs=1e-3, eps_rel=1e-3, max_iter=config.max_iter,
                                time_limit=config.time_limit, adaptive_rho=True, check_termination=10)
         self.last_qp: dict | None = None
 
@@ -48,30 +50,35 @@ class OSQPMPC:
     def _build_cost(self) -> None:
         c, N = self.config, self.N
         w = np.repeat(step_weights(c), 2)
-        D = np.eye(2 * N) - np.eye(2 * N, k=-2)  # u_k - u_{k-1}
-        self.D = D
-        Puu = 2 * (self.L.T @ (w[:, None] * self.L)) + 2 * c.w_effort * np.eye(2 * N) + 2 * c.w_smooth * D.T @ D
-        self.slack_scale = np.tile(slack_weights(c), self.H)  # slack s_{h,k} sits at h * N + k
+        diff = np.eye(2 * N) - np.eye(2 * N, k=-2)  # u_k - u_{k-1}
+        self.diff = diff
+        Puu = (2 * (self.L.T @ (w[:, None] * self.L)) + 2 * c.w_effort * np.eye(2 * N)
+               + 2 * c.w_smooth * diff.T @ diff)
+        self.slack_scale = np.tile(slack_weights(c), self.H)  # slack of disk j of human h sits at h * D + j
         Pss = sp.diags(2 * c.w_slack_l2 * self.slack_scale)
         self.P = sp.block_diag([sp.csc_matrix(np.triu(Puu)), Pss], format="csc")
         self.w = w
         self._q0 = np.zeros(self.n)
 
     def _build_constraints(self) -> None:
-        N, H, dt, sides = self.N, self.H, self.dt, self.config.polygon_sides
+        N, H, D, dt, sides = self.N, self.H, self.D, self.dt, self.config.polygon_sides
         rows, cols, vals = [], [], []
-        # disks: row h * N + k holds n_x dt, n_y dt on u_0..u_k and 1 on the slack s_{h,k}
-        self._disk_entries = []  # (row, col, coordinate) of every u entry, in construction order
+        # disks: row h * D + j (disk j constrains p_k, k = steps[j]) holds n_x dt, n_y dt on u_0..u_{k-1}
+        # and 1 on its slack
+        self._disk_entries = []  # (human, disk, coordinate) of every u entry, in construction order
+        row_lengths = []
         for h in range(H):
-            for k in range(N):
-                r = h * N + k
-                for j in range(k + 1):
+            for j in range(D):
+                r = h * D + j
+                k = int(self.steps[j])
+                for i in range(k):
                     for axis in (0, 1):
-                        rows.append(r), cols.append(2 * j + axis), vals.append(1.0)
-                        self._disk_entries.append((h, k, axis))
+                        rows.append(r), cols.append(2 * i + axis), vals.append(1.0)
+                        self._disk_entries.append((h, j, axis))
                 rows.append(r), cols.append(self.nu + r), vals.append(1.0)
+                row_lengths.append(2 * k + 1)
         n_disk_u = len(self._disk_entries)
-        first = H * N
+        first = H * D
         angles = 2 * np.pi * np.arange(sides) / sides
         normals = np.stack([np.cos(angles), np.sin(angles)], axis=1)
         for k in range(N):
@@ -90,22 +97,23 @@ class OSQPMPC:
         self._csc_from_entry = tagged.data.astype(np.int64) - 1  # CSC slot -> construction entry
         self._values = np.array(vals)
         entries = np.array(self._disk_entries)
-        row_start = np.cumsum([0] + [2 * (k + 1) + 1 for h in range(H) for k in range(N)])[:-1]
+        row_start = np.cumsum([0] + row_lengths)[:-1]
         # index of each disk u entry within _values, in construction order
-        self._disk_u_index = np.array([row_start[h * N + k] + 2 * j + axis
-                                       for h in range(H) for k in range(N) for j in range(k + 1) for axis in (0, 1)])
+        self._disk_u_index = np.array([row_start[h * D + j] + 2 * i + axis for h in range(H) for j in range(D)
+                                       for i in range(int(self.steps[j])) for axis in (0, 1)])
         self._disk_h, self._disk_k, self._disk_axis = entries[:, 0], entries[:, 1], entries[:, 2]
         assert len(self._disk_u_index) == n_disk_u
         self.A = sp.csc_matrix((self._values[self._csc_from_entry], tagged.indices, tagged.indptr),
                                shape=(self.m, self.n))
         speed_bound = self.v_max * np.cos(np.pi / sides)
-        self._l0 = np.concatenate([np.full(H * N, -np.inf), np.full(N * sides, -np.inf), np.zeros(self.ns)])
-        self._u0 = np.concatenate([np.full(H * N, np.inf), np.full(N * sides, speed_bound), np.full(self.ns, np.inf)])
+        self._l0 = np.concatenate([np.full(H * D, -np.inf), np.full(N * sides, -np.inf), np.zeros(self.ns)])
+        self._u0 = np.concatenate([np.full(H * D, np.inf), np.full(N * sides, speed_bound), np.full(self.ns, np.inf)])
 
     # ---------------------------------------------------------------- per step
     def _linearise(self, data: StepData, around: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Normals (H, N, 2) of the disks' tangents nearest to ``around`` (N, 2), and the lower bounds."""
-        offset = around[None] - data.centers
+        """Normals (H, D, 2) of the disks' tangents nearest to the plan ``around`` (N, 2), and the lower
+        bounds of the rows."""
+        offset = around[self.steps - 1][None] - data.centers
         dist = np.linalg.norm(offset, axis=-1, keepdims=True)
         fallback = data.position[None, None] - data.centers  # coincident point: push away from the robot side
         fallback_dist = np.linalg.norm(fallback, axis=-1, keepdims=True)
@@ -125,41 +133,67 @@ class OSQPMPC:
         q = np.zeros(self.n)
         d = np.zeros(2 * self.N)
         d[:2] = data.velocity
-        q[: self.nu] = 2 * self.L.T @ (self.w * (p0 - data.reference.ravel())) - 2 * c.w_smooth * self.D.T @ d
+        q[: self.nu] = 2 * self.L.T @ (self.w * (p0 - data.reference.ravel())) - 2 * c.w_smooth * self.diff.T @ d
         q[self.nu:] = c.w_slack_l1 * self.slack_scale
         l, u = self._l0.copy(), self._u0.copy()
-        l[: self.H * self.N] = lower.ravel()
+        l[: self.H * self.D] = lower.ravel()
         return {"P": self.P, "q": q, "A": sp.csc_matrix((values[self._csc_from_entry], self.A.indices, self.A.indptr),
                                                          shape=self.A.shape), "Ax": values[self._csc_from_entry],
                 "l": l, "u": u}
 
     def solve(self, data: StepData, guess: np.ndarray | None = None) -> MPCResult:
-        """One SQP solve; ``guess`` (N, 2) is the plan to linearise around first (default: reference)."""
+        """SQP from ``guess`` (N, 2), the plan to linearise around first (default: the reference), and,
+        with ``restarts``, also from the reference and from standing still when the first plan still
+        cuts into a disk; the plan of least exact cost wins."""
         start = time.perf_counter()
-        around = data.reference if guess is None else guess
-        z_guess = None
-        status, iterations = "unsolved", 0
-        z = None
-        for _ in range(self.config.sqp_iterations):
-            qp = self.qp(data, around)
-            self.last_qp = qp
-            status, z, its = self._solve_qp(qp, z_guess)
+        starts = [data.reference if guess is None else guess]
+        if self.config.restarts:
+            if guess is not None:
+                starts.append(data.reference)
+            starts.append(np.tile(data.position, (self.N, 1)))
+        best, best_cost, status, iterations = None, np.inf, "unsolved", 0
+        for i, around in enumerate(starts):
+            if i > 0 and best is not None and not self._near_violation(best, data):
+                break  # the first plan keeps clear of the near future: keep it
+            run_status, z, its = self._sqp(data, around)
             iterations += its
-            if status not in ACCEPTED:
-                break
-            z_guess = z
-            around = data.position + (self.L @ z[: self.nu]).reshape(self.N, 2)
+            status = run_status if best is None else status
+            if run_status not in ACCEPTED or z is None or not np.all(np.isfinite(z)):
+                continue
+            controls = z[: self.nu].reshape(self.N, 2)
+            cost = plan_cost(self.config, data, controls)
+            if cost < best_cost:
+                best, best_cost, status = controls, cost, run_status
         elapsed = time.perf_counter() - start
-        if status not in ACCEPTED or z is None or not np.all(np.isfinite(z)):
+        if best is None:
             return failed_result(status, iterations, elapsed, self.N, self.H)
-        controls = z[: self.nu].reshape(self.N, 2)
-        positions = data.position + (self.L @ z[: self.nu]).reshape(self.N, 2)
+        controls = best
+        positions = data.position + np.cumsum(controls, axis=0) * self.dt
         if elapsed > self.config.time_limit:
             return failed_result(f"late ({elapsed * 1e3:.1f} ms)", iterations, elapsed, self.N, self.H)
         action = clip_speed(controls[0], self.v_max)
         return MPCResult(action=action, controls=controls, positions=positions,
                          slacks=np.maximum(disk_violation(positions, data), 0.0), status=status, ok=True,
                          iterations=iterations, solve_time=elapsed)
+
+    def _near_violation(self, controls: np.ndarray, data: StepData) -> bool:
+        positions = data.position + np.cumsum(controls, axis=0) * self.dt
+        near = self.steps <= self.config.restart_steps
+        return bool((disk_violation(positions, data)[:, near] > 1e-3).any())
+
+    def _sqp(self, data: StepData, around: np.ndarray) -> tuple[str, np.ndarray | None, int]:
+        """``sqp_iterations`` QPs, each linearised around the previous one's plan."""
+        z, z_guess, status, iterations = None, None, "unsolved", 0
+        for _ in range(self.config.sqp_iterations):
+            qp = self.qp(data, around)
+            self.last_qp = qp
+            status, z, its = self._solve_qp(qp, z_guess)
+            iterations += its
+            if status not in ACCEPTED:
+                return status, None, iterations
+            z_guess = z
+            around = data.position + (self.L @ z[: self.nu]).reshape(self.N, 2)
+        return status, z, iterations
 
     def _solve_qp(self, qp: dict, z_guess: np.ndarray | None) -> tuple[str, np.ndarray | None, int]:
         if self._solver is not None:

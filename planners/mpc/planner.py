@@ -10,7 +10,7 @@ from conformal import ConstantVelocityPredictor, DtACIConfig, Predictor, Uncerta
 from sim.observation import Observation
 
 from ..base import EpisodeInfo
-from .problem import BACKENDS, MPCConfig, MPCResult, StepData, extend_predictions, reference_path
+from .problem import BACKENDS, MPCConfig, MPCResult, StepData, disk_steps, extend_predictions, reference_path
 
 
 def make_solver(backend: str, config: MPCConfig, num_humans: int, dt: float, v_max: float):
@@ -91,11 +91,13 @@ class ConformalMPC:
         info = self.info
         N = self.config.horizon
         centers, radii = extend_predictions(estimate.predictions[0], estimate.radii[0], N)
-        clearance = info.robot_radius + observation.human_radius[:, None] + radii + self.config.margin
+        reach = info.robot_radius + observation.human_radius[:, None]
         return StepData(position=observation.robot_pos, velocity=observation.robot_vel,
                         reference=reference_path(observation.robot_pos, observation.robot_goal, info.v_max, info.dt, N),
-                        centers=centers, clearance=clearance, active=estimate.mask[0].copy(), dt=info.dt,
-                        v_max=info.v_max)
+                        centers=np.concatenate([observation.human_pos[:, None], centers], axis=1),
+                        clearance=np.concatenate([reach + self.config.personal_space,
+                                                  reach + radii + self.config.margin], axis=1),
+                        steps=disk_steps(self.config), active=estimate.mask[0].copy(), dt=info.dt, v_max=info.v_max)
 
     def act(self, observation: Observation) -> np.ndarray:
         estimate = self.observe(observation)

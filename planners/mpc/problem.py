@@ -6,8 +6,10 @@ Holonomic single integrator over N steps of dt: ``p_{k+1} = p_k + dt u_k``, ``|u
                + sum_{h,k} decay^(k-1) (w_slack_l1 s_{h,k} + w_slack_l2 s_{h,k}^2)
     subject to |p_k - c_{h,k}| >= r_robot + r_h + delta_{h,k} + margin - s_{h,k},  s >= 0
 
-for every observed human h and step k = 1..N. ``r_k`` walks from the robot towards the goal at full
-speed (and stops there); ``c_{h,k}`` is the predicted position and ``delta_{h,k}`` the DtACI radius.
+for every observed human h and step k = 1..N, and one more disk per human around its current position
+that the first planned position keeps clear of by ``personal_space`` (humans can turn at once; the
+same buffer the RL cost uses). ``r_k`` walks from the robot towards the goal at full speed (and stops
+there); ``c_{h,k}`` is the predicted position and ``delta_{h,k}`` the DtACI radius.
 Beyond the predictor's K steps the prediction is extrapolated at its last velocity and the radius
 keeps growing at its last rate. ``u_{-1}`` is the robot's current velocity. The slacks make every
 instance feasible; their heavy price keeps them at zero whenever the disks can be avoided.
@@ -29,22 +31,32 @@ class MPCConfig:
     horizon: int = 8
     """Steps N of the plan (8 x 0.25 s = 2 s)."""
     margin: float = 0.05
-    """Extra clearance added to every disk (m)."""
-    w_track: float = 1.0
+    """Extra clearance added to every predicted disk (m)."""
+    personal_space: float = 0.25
+    """Clearance (m, beyond the radii) the next position keeps from each human's current position."""
+    w_track: float = 0.25
     """Weight of the distance to the reference at each step (grows linearly to 2x at the last step)."""
-    w_terminal: float = 4.0
+    w_terminal: float = 1.0
     """Extra weight of the last step's distance to the reference."""
     w_effort: float = 0.05
     w_smooth: float = 0.3
     w_slack_l1: float = 200.0
     w_slack_l2: float = 200.0
-    slack_decay: float = 0.5
-    """The price of violating a disk at step k is scaled by ``slack_decay ** (k - 1)``: the near future is
-    (almost) hard, the far future, where predictions and radii are least certain, advisory."""
+    slack_decay: float = 0.4
+    """The price of violating a disk at step k is scaled by ``max(slack_decay ** (k - 1), slack_floor)``:
+    the near future is (almost) hard, the far future, where predictions and radii are least certain,
+    advisory."""
+    slack_floor: float = 0.0
     polygon_sides: int = 16
     """The OSQP back end bounds the speed by this regular polygon inscribed in the speed circle."""
     sqp_iterations: int = 2
     """OSQP back end: linearise the disks and solve this many times per step."""
+    restarts: bool = True
+    """OSQP back end: when the plan from the shifted previous plan cuts into a disk within the first
+    ``restart_steps`` steps, also start from the straight reference and from standing still, and keep
+    the plan of least exact cost (the disks are non-convex: which side to pass a person on is decided by
+    the linearisation point)."""
+    restart_steps: int = 3
     time_limit: float = 0.1
     """A solve slower than this (s) counts as late: the safe action is used instead."""
     max_iter: int = 4000
@@ -60,6 +72,8 @@ class MPCConfig:
             raise ValueError(f"horizon must be a positive integer, got {self.horizon!r}")
         if self.margin < 0:
             raise ValueError(f"margin must be >= 0, got {self.margin!r}")
+        if self.personal_space < 0:
+            raise ValueError(f"personal_space must be >= 0, got {self.personal_space!r}")
         for name in ("w_track", "w_terminal", "w_effort", "w_smooth", "w_slack_l1", "w_slack_l2"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
@@ -77,9 +91,14 @@ class MPCConfig:
             raise ValueError(f"nlp_solver must be 'ipopt' or 'fatrop', got {self.nlp_solver!r}")
 
 
+def disk_steps(config: MPCConfig) -> np.ndarray:
+    """(D,) the planned step each disk constrains: the personal-space disk (step 1), then steps 1..N."""
+    return np.concatenate([[1], np.arange(1, config.horizon + 1)])
+
+
 @dataclass(frozen=True)
 class StepData:
-    """Everything one solve needs (H human slots, N steps)."""
+    """Everything one solve needs (H human slots, D = N + 1 disks each, N steps)."""
 
     position: np.ndarray
     """(2,) robot position now."""
@@ -88,9 +107,11 @@ class StepData:
     reference: np.ndarray
     """(N, 2) reference positions r_1..r_N."""
     centers: np.ndarray
-    """(H, N, 2) predicted human positions at steps 1..N."""
+    """(H, D, 2) disk centres: the current position, then the predictions at steps 1..N."""
     clearance: np.ndarray
-    """(H, N) required centre distance r_robot + r_h + delta + margin."""
+    """(H, D) required centre distance: r_robot + r_h + personal_space, then r_robot + r_h + delta + margin."""
+    steps: np.ndarray
+    """(D,) the planned step (1..N) each disk constrains (:func:`disk_steps`)."""
     active: np.ndarray
     """(H,) humans observed now (their disks are enforced)."""
     dt: float
@@ -108,7 +129,7 @@ class MPCResult:
     positions: np.ndarray
     """(N, 2) planned positions p_1..p_N."""
     slacks: np.ndarray
-    """(H, N) disk violations the plan accepts (m)."""
+    """(H, D) disk violations the plan accepts (m)."""
     status: str
     """Solver status, or why the safe action was used."""
     ok: bool
@@ -145,8 +166,8 @@ def reference_path(position: np.ndarray, goal: np.ndarray, v_max: float, dt: flo
 
 
 def slack_weights(config: MPCConfig) -> np.ndarray:
-    """(N,) multiplier of the slack price at steps 1..N."""
-    return config.slack_decay ** np.arange(config.horizon)
+    """(D,) multiplier of each disk's slack price: that of the step it constrains."""
+    return np.maximum(config.slack_decay ** (disk_steps(config) - 1.0), config.slack_floor)
 
 
 def step_weights(config: MPCConfig) -> np.ndarray:
@@ -158,15 +179,15 @@ def step_weights(config: MPCConfig) -> np.ndarray:
 
 
 def disk_violation(positions: np.ndarray, data: StepData) -> np.ndarray:
-    """(H, N) how far each planned position lies inside each active disk (m, >= 0)."""
-    dist = np.linalg.norm(positions[None] - data.centers, axis=-1)
+    """(H, D) how far the planned positions lie inside each active disk (m, >= 0)."""
+    dist = np.linalg.norm(positions[data.steps - 1][None] - data.centers, axis=-1)
     return np.where(data.active[:, None], np.maximum(data.clearance - dist, 0.0), 0.0)
 
 
 def failed_result(status: str, iterations: int, elapsed: float, horizon: int, num_humans: int) -> MPCResult:
     """A result that carries no plan: the planner substitutes its safe action."""
     return MPCResult(action=np.zeros(2), controls=np.zeros((horizon, 2)), positions=np.zeros((horizon, 2)),
-                     slacks=np.zeros((num_humans, horizon)), status=status, ok=False, iterations=iterations,
+                     slacks=np.zeros((num_humans, horizon + 1)), status=status, ok=False, iterations=iterations,
                      solve_time=elapsed, safe_action="brake")
 
 
@@ -174,3 +195,17 @@ def clip_speed(u: np.ndarray, v_max: float) -> np.ndarray:
     """``u`` scaled down to ``v_max`` if longer, direction kept."""
     speed = float(np.linalg.norm(u))
     return u * (v_max / speed) if speed > v_max else u
+
+
+def plan_cost(config: MPCConfig, data: StepData, controls: np.ndarray) -> float:
+    """The exact objective of a plan (controls (N, 2)), disk violations priced as slacks."""
+    positions = data.position + np.cumsum(controls, axis=0) * data.dt
+    w = step_weights(config)
+    tracking = float(np.sum(w * np.sum((positions - data.reference) ** 2, axis=1)))
+    effort = config.w_effort * float(np.sum(controls**2))
+    previous = np.vstack([data.velocity, controls[:-1]])
+    smooth = config.w_smooth * float(np.sum((controls - previous) ** 2))
+    violation = disk_violation(positions, data)
+    price = slack_weights(config)[None, :]
+    slack = float(np.sum(price * (config.w_slack_l1 * violation + config.w_slack_l2 * violation**2)))
+    return tracking + effort + smooth + slack
