@@ -21,7 +21,6 @@ import signal
 import subprocess
 import sys
 import tempfile
-from dataclasses import asdict
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -57,6 +56,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--batch-size", type=int, default=32, help="environments stepped together per worker")
     p.add_argument("--out", type=Path, default=None, help="output directory (default runs/<timestamp>)")
     p.add_argument("--visible", action="store_true", help="make the robot visible to humans in every scenario")
+    p.add_argument("--predictor", choices=["cv", "gst"], default=None,
+                   help="trajectory predictor of every MPC (and safety fallback); default: the method's own")
+    p.add_argument("--mpc-option", nargs="+", default=[], metavar="KEY=VALUE",
+                   help="MPC settings (planners.mpc.MPCConfig fields), e.g. horizon=10 margin=0.1 solver=clarabel")
     p.add_argument("--save-trajectories", action="store_true", help="write one .npz per episode")
     p.add_argument("--render", type=int, default=0, metavar="K",
                    help="render the first K episodes of each seed (PNG, GIF, MP4)")
@@ -114,13 +117,44 @@ def _validate(args) -> tuple[list[str], list[Scenario]]:
     names = [s.name for s in scenarios]
     if len(set(names)) != len(names):
         raise UsageError(f"two scenarios share a name: {' '.join(names)}")
-    return args.method, scenarios
+    return args.method, scenarios, _method_options(args)
 
 
-def _run_description(methods: list[str], scenarios: list[Scenario], args) -> dict:
+def _method_options(args) -> dict:
+    """``--predictor`` and ``--mpc-option`` as the options every method factory receives (validated)."""
+    import yaml
+
+    from .predictors import make_mpc_config
+
+    mpc: dict = {}
+    for item in args.mpc_option:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise UsageError(f"--mpc-option expects KEY=VALUE, got {item!r}")
+        try:
+            mpc[key] = yaml.safe_load(value)
+        except yaml.YAMLError:
+            raise UsageError(f"--mpc-option {key}: cannot read value {value!r}") from None
+    options = {"predictor": args.predictor, "mpc": mpc}
+    try:
+        make_mpc_config(options)
+    except ValueError as err:
+        raise UsageError(f"--mpc-option: {err}") from None
+    if args.predictor == "gst":
+        try:
+            from .predictors import make_predictor
+
+            make_predictor("gst")
+        except (ImportError, FileNotFoundError) as err:
+            raise UsageError(f"--predictor gst is unavailable: {err}") from None
+    return options
+
+
+def _run_description(methods: list[str], scenarios: list[Scenario], args, options: dict) -> dict:
     """The part of run.json that fixes the results; a resumed run must match it."""
     return {
         "methods": methods,
+        "method_options": options,
         "scenarios": [s.to_dict() for s in scenarios],
         "seeds": list(args.seeds),
         "episodes": args.episodes,
@@ -171,12 +205,13 @@ def _main(argv: list[str] | None) -> int:
     if args.list:
         for name in sorted(METHODS):
             console.print(f"method   {name:<14} {METHODS[name].description}")
+        console.print("method   NAME+fallback  any method above under the conformal-MPC safety fallback")
         for name in builtin_scenarios():
             console.print(f"scenario {name:<14} {get_scenario(name).description}")
         return 0
-    methods, scenarios = _validate(args)
+    methods, scenarios, options = _validate(args)
     out = args.out or Path("runs") / datetime.now().strftime("%Y%m%d-%H%M%S")
-    description = _run_description(methods, scenarios, args)
+    description = _run_description(methods, scenarios, args, options)
     existing = _prepare_out(out, description, args.resume)
     if not args.resume:
         meta = {**description, "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
@@ -192,7 +227,7 @@ def _main(argv: list[str] | None) -> int:
             tasks = tuple((seed, e) for seed in args.seeds for e in range(args.episodes)
                           if (m, s.name, seed, e) not in done)
             if tasks:
-                jobs.append(Job(m, s, tasks))
+                jobs.append(Job(m, s, tasks, options))
     outputs = Outputs(
         trajectory_dir=_subdir(out, "trajectories") if args.save_trajectories else None,
         render_dir=_subdir(out, "renders") if args.render else None,

@@ -1,4 +1,8 @@
-"""The methods ``evaluate --method`` knows, each a factory of :class:`planners.Planner`."""
+"""The methods ``evaluate --method`` knows, each a factory of :class:`planners.Planner`.
+
+Any method can be wrapped in the safety fallback by appending ``+fallback`` (``orca+fallback``).
+Options (``--predictor``, ``--mpc-option KEY=VALUE``) reach every MPC, the fallback's included.
+"""
 
 from __future__ import annotations
 
@@ -7,12 +11,27 @@ from typing import Callable
 
 from planners import ORCAPlanner, Planner, SocialForcePlanner
 
+FALLBACK_SUFFIX = "+fallback"
+
 
 @dataclass(frozen=True)
 class MethodSpec:
     name: str
     description: str
     factory: Callable[[dict], Planner]
+
+
+def _mpc(backend: str, predictor: str, name: str) -> Callable[[dict], Planner]:
+    def factory(options: dict) -> Planner:
+        from planners.mpc import ConformalMPC
+
+        from .predictors import make_mpc_config, make_predictor
+
+        chosen = options.get("predictor") or predictor
+        return ConformalMPC(backend=backend, predictor=make_predictor(chosen), config=make_mpc_config(options),
+                            name=name)
+
+    return factory
 
 
 METHODS: dict[str, MethodSpec] = {
@@ -28,6 +47,12 @@ METHODS: dict[str, MethodSpec] = {
         MethodSpec("sf-paper", "social force as the authors' baseline runs it: observed humans plus their "
                    "constant-velocity positions 1-5 steps ahead as extra agents",
                    lambda options: SocialForcePlanner(future_steps=5, name="sf-paper")),
+        MethodSpec("mpc", "conformal MPC, OSQP back end (linearised disks, SQP), constant-velocity predictor",
+                   _mpc("osqp", "cv", "mpc")),
+        MethodSpec("mpc-casadi", "conformal MPC, CasADi/IPOPT back end (exact disks), constant-velocity predictor",
+                   _mpc("casadi", "cv", "mpc-casadi")),
+        MethodSpec("mpc-gst", "conformal MPC, OSQP back end, GST predictor (shipped weights)",
+                   _mpc("osqp", "gst", "mpc-gst")),
     )
 }
 
@@ -37,11 +62,24 @@ class UnknownMethodError(ValueError):
 
 
 def check_method(name: str) -> None:
-    if name not in METHODS:
-        raise UnknownMethodError(f"unknown method {name!r}; available: {', '.join(sorted(METHODS))}")
+    base = name[: -len(FALLBACK_SUFFIX)] if name.endswith(FALLBACK_SUFFIX) else name
+    if base not in METHODS:
+        known = ", ".join(sorted(METHODS))
+        raise UnknownMethodError(f"unknown method {name!r}; available: {known} (each also as NAME{FALLBACK_SUFFIX})")
 
 
 def make_planner(name: str, options: dict | None = None) -> Planner:
-    """A fresh planner for method ``name``."""
+    """A fresh planner for method ``name`` (``NAME+fallback`` wraps NAME in the safety fallback)."""
     check_method(name)
-    return METHODS[name].factory(options or {})
+    options = options or {}
+    if name.endswith(FALLBACK_SUFFIX):
+        from planners.fallback import SafetyFallback
+        from planners.mpc import ConformalMPC
+
+        from .predictors import make_mpc_config, make_predictor
+
+        policy = make_planner(name[: -len(FALLBACK_SUFFIX)], options)
+        mpc = ConformalMPC(predictor=make_predictor(options.get("predictor") or "cv"),
+                           config=make_mpc_config(options))
+        return SafetyFallback(policy=policy, mpc=mpc, name=name)
+    return METHODS[name].factory(options)

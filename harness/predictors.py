@@ -1,18 +1,37 @@
-"""Predictors by name, for the CLIs (``--predictor``)."""
+"""Predictors and MPC settings by name, for the CLIs (``--predictor``, ``--mpc-option``)."""
 
 from __future__ import annotations
+
+from functools import lru_cache
 
 from conformal.predictors import ConstantVelocityPredictor, Predictor
 
 PREDICTORS = ("cv", "gst")
 
 
-def make_predictor(name: str, dt: float) -> Predictor:
-    """``cv``: constant velocity; ``gst``: the Gumbel Social Transformer with the shipped weights."""
+@lru_cache(maxsize=None)
+def _gst():
+    from conformal.gst import GSTPredictor
+
+    return GSTPredictor.pretrained()
+
+
+def make_predictor(name: str, dt: float | None = None) -> Predictor:
+    """``cv``: constant velocity; ``gst``: the Gumbel Social Transformer with the shipped weights (loaded
+    once per process and shared: the predictor keeps no per-episode state)."""
     if name == "cv":
         return ConstantVelocityPredictor()
     if name == "gst":
-        from conformal.gst import GSTPredictor
-
-        return GSTPredictor.pretrained(dt=dt)
+        gst = _gst()
+        if dt is not None and abs(dt - gst.dt) > 1e-9:
+            raise ValueError(f"the shipped GST weights were trained at dt = {gst.dt} s, not {dt} s")
+        return gst
     raise ValueError(f"unknown predictor {name!r}; available: {', '.join(PREDICTORS)}")
+
+
+def make_mpc_config(options: dict):
+    """:class:`~planners.mpc.MPCConfig` with ``options["mpc"]`` (a dict of field values) applied."""
+    from planners.mpc import MPCConfig
+    from sim.scenario import apply_overrides
+
+    return apply_overrides(MPCConfig(), dict(options.get("mpc") or {}), prefix="mpc.")

@@ -200,7 +200,7 @@ class OSQPMPC:
             self._solver.update(q=qp["q"], l=qp["l"], u=qp["u"], Ax=qp["Ax"])
             if z_guess is not None:
                 self._solver.warm_start(x=z_guess)
-            result = self._solver.solve()
+            result = self._solver.solve(raise_error=False)
             return result.info.status, result.x, int(result.info.iter)
         import qpsolvers
 

@@ -1,0 +1,94 @@
+"""Safety fallback: the conformal MPC takes over whenever a policy's action would enter a conformal disk."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from sim.observation import Observation
+
+from .base import EpisodeInfo, Planner
+from .mpc import ConformalMPC
+from .mpc.problem import disk_violation
+
+
+@dataclass
+class SafetyFallback:
+    """Wraps any :class:`Planner`. Each step the wrapped policy proposes an action; if holding it for the
+    next ``check_steps`` steps would bring the robot inside any conformal disk of the MPC's problem
+    (predicted position, human radius, DtACI radius and margin; plus the personal-space disk around
+    each current position), the MPC's action is used instead.
+
+    The MPC's uncertainty pipeline is updated every step, so its radii stay current whoever drives.
+    ``interventions`` counts the steps the MPC took over.
+    """
+
+    policy: Planner
+    mpc: ConformalMPC = field(default_factory=ConformalMPC)
+    check_steps: int = 3
+    """Steps ahead (of dt) the policy's action is held to check it (3 x 0.25 s)."""
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        if self.check_steps < 1:
+            raise ValueError(f"check_steps must be >= 1, got {self.check_steps!r}")
+        if not self.name:
+            self.name = f"{getattr(self.policy, 'name', 'policy')}+fallback"
+        self.steps = 0
+        self.interventions = 0
+        self.last_intervened = False
+
+    def reset(self, seed: int, info: EpisodeInfo) -> None:
+        self.policy.reset(seed, info)
+        self.mpc.reset(seed, info)
+        self.steps = self.interventions = 0
+        self.last_intervened = False
+
+    def act(self, observation: Observation) -> np.ndarray:
+        proposed = np.asarray(self.policy.act(observation), dtype=np.float64)
+        estimate = self.mpc.observe(observation)
+        data = self.mpc.step_data(observation, estimate)
+        self.steps += 1
+        if not self.unsafe(proposed, data):
+            self.last_intervened = False
+            return proposed
+        self.interventions += 1
+        self.last_intervened = True
+        return self.mpc.plan(observation, estimate).action
+
+    def unsafe(self, action: np.ndarray, data) -> bool:
+        """Would holding ``action`` for ``check_steps`` steps enter a disk (steps beyond the horizon are
+        not checked)?"""
+        speed = float(np.linalg.norm(action))
+        if speed > data.v_max:
+            action = action * (data.v_max / speed)
+        n = min(self.check_steps, data.reference.shape[0])
+        held = data.position + np.arange(1, data.reference.shape[0] + 1)[:, None] * data.dt * action
+        checked = data.steps <= n
+        return bool((disk_violation(held, data)[:, checked] > 0).any())
+
+    @property
+    def intervention_rate(self) -> float:
+        return self.interventions / self.steps if self.steps else 0.0
+
+    @property
+    def diagnostics(self) -> dict:
+        return {"intervened": self.last_intervened, "intervention_rate": self.intervention_rate,
+                **(self.mpc.diagnostics if self.last_intervened else {})}
+
+    def episode_diagnostics(self) -> dict:
+        out = {"fallback_rate": self.intervention_rate}
+        if self.interventions:
+            out.update(self.mpc.episode_diagnostics())
+        return out
+
+    def step_record(self) -> dict[str, np.ndarray]:
+        record = self.mpc.step_record() if self.last_intervened else {}
+        estimate = self.mpc.estimate
+        if estimate is None:
+            return record
+        N = self.mpc.config.horizon
+        return {"plan": record.get("plan", np.full((N, 2), np.nan)), "disk_centers": estimate.predictions[0],
+                "disk_radii": estimate.radii[0], "disk_mask": estimate.mask[0],
+                "intervened": np.array(self.last_intervened)}
