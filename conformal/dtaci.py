@@ -23,7 +23,7 @@ weighted mean, default), ``"sample"`` (one expert drawn by weight, as the author
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 import numba
 import numpy as np

@@ -21,7 +21,7 @@ import signal
 import subprocess
 import sys
 import tempfile
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 from sim.config import ConfigError
@@ -214,7 +214,7 @@ def _main(argv: list[str] | None) -> int:
     description = _run_description(methods, scenarios, args, options)
     existing = _prepare_out(out, description, args.resume)
     if not args.resume:
-        meta = {**description, "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        meta = {**description, "created": datetime.now(UTC).isoformat(timespec="seconds"),
                 "git_commit": _git_commit(), "argv": sys.argv[1:] if argv is None else list(argv)}
         write_atomic(out / RUN_FILE, json.dumps(meta, indent=2) + "\n")
 
@@ -254,7 +254,14 @@ def _subdir(out: Path, name: str) -> Path:
 
 
 def _execute(jobs, outputs, args, log: EpisodeLog, records: list[dict], total: int, console) -> int:
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
 
     columns = (TextColumn("evaluating"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                TextColumn("eta"), TimeRemainingColumn())

@@ -27,15 +27,15 @@ from pathlib import Path
 import numpy as np
 
 from conformal.pipeline import DtACIConfig, UncertaintyPipeline
+from planners import BatchedPlanner, EpisodeInfo
 from sim.config import ConfigError
 from sim.scenario import Scenario, get_scenario
 from sim.world import CrowdWorld, episode_seed
 
-from .methods import check_method, make_planner, UnknownMethodError
+from .methods import UnknownMethodError, check_method, make_planner
 from .predictors import PREDICTORS, make_predictor
 from .records import json_safe, write_atomic
 from .runner import episode_int_seed
-from planners import BatchedPlanner, EpisodeInfo
 
 
 @dataclass
@@ -175,7 +175,8 @@ def _table(results: dict, console) -> None:
                      "scores"):
             table.add_column(name, justify="right")
         for k in range(len(summary["coverage"])):
-            table.add_row(str(k + 1), f"{100 * summary['coverage'][k]:.2f}", f"{100 * summary['coverage_summary'][k]:.2f}",
+            table.add_row(str(k + 1), f"{100 * summary['coverage'][k]:.2f}",
+                          f"{100 * summary['coverage_summary'][k]:.2f}",
                           f"{100 * summary['coverage_at_prediction'][k]:.2f}", f"{summary['mean_radius'][k]:.3f}",
                           f"{summary['mean_error'][k]:.3f}", str(summary["scores"][k]))
         console.print(table)

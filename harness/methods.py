@@ -6,8 +6,8 @@ Options (``--predictor``, ``--mpc-option KEY=VALUE``) reach every MPC, the fallb
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 from planners import ORCAPlanner, Planner, SocialForcePlanner
 

@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 
 from conformal.predictors import ConstantVelocityPredictor, Predictor
 
 PREDICTORS = ("cv", "gst")
 
 
-@lru_cache(maxsize=None)
+@cache
 def _gst():
     from conformal.gst import GSTPredictor
 

@@ -6,8 +6,9 @@ import json
 import math
 import os
 import tempfile
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 EPISODES_FILE = "episodes.jsonl"
 SUMMARY_JSON = "summary.json"

@@ -12,9 +12,9 @@ import queue as queue_module
 import signal
 import traceback
 from collections import deque
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterator
 
 import numba
 import numpy as np

@@ -47,9 +47,9 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from .step_kernels import gym_observation
 from .scenario import Scenario, get_scenario
-from .world import OUTCOMES, SUCCESS, COLLISION, TIMEOUT, CrowdWorld, StepResult
+from .step_kernels import gym_observation
+from .world import COLLISION, OUTCOMES, SUCCESS, TIMEOUT, CrowdWorld, StepResult
 
 SUCCESS_REWARD = 10.0
 COLLISION_PENALTY = -20.0

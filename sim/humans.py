@@ -13,8 +13,8 @@ from typing import TYPE_CHECKING, Protocol
 import numpy as np
 
 from .orca import orca_velocities
-from .step_kernels import gather_agents
 from .social_force import social_force_velocities
+from .step_kernels import gather_agents
 
 if TYPE_CHECKING:
     from .world import CrowdWorld

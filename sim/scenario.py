@@ -135,7 +135,8 @@ def apply_overrides(config: Any, overrides: dict[str, Any], prefix: str = "") ->
 
 def _coerce(hint: Any, current: Any, value: Any, dotted: str) -> Any:
     """Check ``value`` against the field's type ``hint`` and convert lists to tuples, ints to floats."""
-    options = typing.get_args(hint) if isinstance(hint, types.UnionType) or typing.get_origin(hint) is typing.Union else (hint,)
+    is_union = isinstance(hint, types.UnionType) or typing.get_origin(hint) is typing.Union
+    options = typing.get_args(hint) if is_union else (hint,)
     if value is None:
         if type(None) in options:
             return None

@@ -18,8 +18,8 @@ Example::
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 
@@ -27,9 +27,8 @@ from . import spawn
 from .config import WorldConfig
 from .humans import HumanPolicy, make_human_policy
 from .observation import Observation
-from .step_kernels import (COLLISION, RUNNING, SUCCESS, TIMEOUT, advance, goal_directed_into, masked_humans,
-                           sense)
 from .social_force import desired_velocity
+from .step_kernels import RUNNING, advance, goal_directed_into, masked_humans, sense
 
 OUTCOMES = ("running", "success", "collision", "timeout")
 

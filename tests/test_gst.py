@@ -37,9 +37,7 @@ def test_model_shapes_and_invisible_humans_do_not_matter(edge_heads):
 
 
 def test_constant_velocity_is_the_untrained_starting_point():
-    model = GumbelSocialTransformer(GSTConfig())
-    torch.nn.init.zeros_(model.head.weight)
-    torch.nn.init.zeros_(model.head.bias)
+    model = GumbelSocialTransformer(GSTConfig())  # untrained: the heads start at zero
     pos = torch.zeros(1, 1, 5, 2)
     pos[0, 0, :, 0] = torch.arange(5) * 0.25
     positions = model(pos, torch.ones(1, 1, 5, dtype=torch.bool))[3]

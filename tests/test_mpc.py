@@ -57,8 +57,7 @@ def test_qp_matches_an_independent_cvxpy_solve():
         problem.solve(solver=cp.CLARABEL)
         assert problem.status == "optimal"
         np.testing.assert_allclose(z[: solver.nu], x.value[: solver.nu], atol=2e-3)
-        objective = lambda v: 0.5 * v @ P @ v + qp["q"] @ v  # noqa: E731
-        assert objective(z) == pytest.approx(problem.value, rel=1e-3, abs=1e-3)
+        assert 0.5 * z @ P @ z + qp["q"] @ z == pytest.approx(problem.value, rel=1e-3, abs=1e-3)
 
 
 @pytest.mark.parametrize("backend", ["osqp", "casadi"])
@@ -96,9 +95,10 @@ def test_boxed_in_robot_gets_slacks_not_an_exception(backend):
     angles = np.linspace(0, 2 * np.pi, 8, endpoint=False)
     ring = 0.75 * np.stack([np.cos(angles), np.sin(angles)], axis=1)  # 8 people shoulder to shoulder
     centers = np.repeat(ring[:, None], N + 1, axis=1)
-    data = StepData(position=np.zeros(2), velocity=np.zeros(2), reference=reference_path(np.zeros(2), np.array([5.0, 0]),
-                    1.0, 0.25, N), centers=centers, clearance=np.full((8, N + 1), 0.7), steps=disk_steps(CONFIG),
-                    active=np.ones(8, bool), dt=0.25, v_max=1.0)
+    reference = reference_path(np.zeros(2), np.array([5.0, 0]), 1.0, 0.25, N)
+    data = StepData(position=np.zeros(2), velocity=np.zeros(2), reference=reference, centers=centers,
+                    clearance=np.full((8, N + 1), 0.7), steps=disk_steps(CONFIG), active=np.ones(8, bool), dt=0.25,
+                    v_max=1.0)
     result = make_solver(backend, CONFIG, 8, 0.25, 1.0).solve(data)
     assert result.ok, result.status
     assert result.slacks.max() > 0.01

@@ -28,7 +28,8 @@ def test_visible_flag_on_any_scenario():
 
 def test_user_yaml_and_toml(tmp_path):
     yaml_file = tmp_path / "dense.yaml"
-    yaml_file.write_text("name: dense\ndescription: many people\nbase: rushing\nhumans:\n  num: 30\nrobot: {visible: true}\n")
+    yaml_file.write_text("name: dense\ndescription: many people\nbase: rushing\n"
+                         "humans:\n  num: 30\nrobot: {visible: true}\n")
     s = get_scenario(str(yaml_file))
     assert s.name == "dense" and s.config.humans.num == 30 and s.config.robot.visible
     assert s.config.humans.rushing_fraction == 0.2  # from the base

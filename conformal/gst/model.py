@@ -118,9 +118,13 @@ class GumbelSocialTransformer(nn.Module):
         self.embed = nn.Linear(3, cfg.embedding)  # displacement (2) and whether it was observed
         self.spatial = SpatialLayer(cfg)
         self.lstm = nn.LSTMCell(cfg.embedding, cfg.lstm_hidden)
-        self.head = nn.Linear(cfg.lstm_hidden, 5)  # mean (2), log std (2), correlation (1)
-        nn.init.zeros_(self.head.weight)  # start from constant velocity with unit spread
-        nn.init.zeros_(self.head.bias)
+        self.mean_head = nn.Linear(cfg.lstm_hidden, 2)
+        # the spread (log std (2), correlation (1)) is read off the motion features without shaping
+        # them: only the mean's error trains the encoder
+        self.spread_head = nn.Linear(cfg.lstm_hidden, 3)
+        for head in (self.mean_head, self.spread_head):
+            nn.init.zeros_(head.weight)  # start from constant velocity with unit spread
+            nn.init.zeros_(head.bias)
 
     def forward(self, obs_pos: torch.Tensor, obs_valid: torch.Tensor, tau: float = 0.5):
         """obs_pos (S, N, T, 2) m, obs_valid (S, N, T) bool.
@@ -144,10 +148,10 @@ class GumbelSocialTransformer(nn.Module):
         means, log_stds, corrs, positions = [], [], [], []
         last = disp[:, :, -1]
         for _ in range(cfg.pred_len):
-            out = self.head(h).view(S, N, 5)
             # the network predicts a correction to the previous displacement (constant velocity is free)
-            mean = last + out[..., :2]
-            log_std, corr = out[..., 2:4].clamp(-6.0, 3.0), torch.tanh(out[..., 4]) * 0.95
+            mean = last + self.mean_head(h).view(S, N, 2)
+            spread = self.spread_head(h.detach()).view(S, N, 3)
+            log_std, corr = spread[..., :2].clamp(-6.0, 3.0), torch.tanh(spread[..., 2]) * 0.95
             last = mean
             means.append(mean)
             log_stds.append(log_std)

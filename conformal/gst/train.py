@@ -2,12 +2,14 @@
 
     gst-data --scenario default --episodes 600 --seed 1000 --out data/gst/train.npz
     gst-data --scenario default --episodes 100 --seed 2000 --out data/gst/val.npz
-    gst-train --train data/gst/train.npz --val data/gst/val.npz --run runs/gst --export conformal/gst/weights/gst_default.pt
+    gst-train --train data/gst/train.npz --val data/gst/val.npz --run runs/gst \
+        --export conformal/gst/weights/gst_default.pt
 
 The mean is trained on the displacement error of the predicted positions (the ADE the predictor is
 judged by); the spread and correlation are trained on the Gaussian negative log-likelihood of every
-observed future displacement, with the mean held fixed in that term, so the heteroscedastic weighting of
-the likelihood does not pull the mean towards the easy, straight-walking cases. Validation reports ADE
+observed future displacement, with the mean and the encoder held fixed in that term, so the
+heteroscedastic weighting of the likelihood does not pull the mean towards the easy, straight-walking
+cases. Validation reports ADE
 and FDE (m) of the predicted means against constant velocity on tracks observed for at least two steps
 with a full future. The exported file holds the architecture and the weights of the
 epoch with the best validation ADE. TensorBoard logs go to ``RUN/tb`` when tensorboard is installed.

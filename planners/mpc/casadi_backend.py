@@ -14,7 +14,17 @@ import time
 import casadi as ca
 import numpy as np
 
-from .problem import MPCConfig, MPCResult, StepData, clip_speed, disk_violation, disk_steps, failed_result, slack_weights, step_weights
+from .problem import (
+    MPCConfig,
+    MPCResult,
+    StepData,
+    clip_speed,
+    disk_steps,
+    disk_violation,
+    failed_result,
+    slack_weights,
+    step_weights,
+)
 
 EPS = 1e-6
 ACCEPTED = ("Solve_Succeeded", "Solved_To_Acceptable_Level", "Feasible_Point_Found", "SUCCESS")
@@ -71,7 +81,8 @@ class CasadiMPC:
     """Built once for H human slots; call :meth:`solve` every step."""
 
     def __init__(self, config: MPCConfig, num_humans: int, dt: float, v_max: float):
-        self.config, self.H, self.N, self.dt, self.v_max = config, int(num_humans), config.horizon, float(dt), float(v_max)
+        self.config, self.H, self.N = config, int(num_humans), config.horizon
+        self.dt, self.v_max = float(dt), float(v_max)
         self.D = len(disk_steps(config))
         x, params, cost, g, self.lbg, self.ubg, self.lbx, self.ubx = build_nlp(config, self.H, self.dt, self.v_max)
         nlp = {"x": x, "p": params, "f": cost, "g": g}

@@ -19,7 +19,18 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
-from .problem import MPCConfig, MPCResult, StepData, clip_speed, disk_violation, disk_steps, failed_result, plan_cost, slack_weights, step_weights
+from .problem import (
+    MPCConfig,
+    MPCResult,
+    StepData,
+    clip_speed,
+    disk_steps,
+    disk_violation,
+    failed_result,
+    plan_cost,
+    slack_weights,
+    step_weights,
+)
 
 ACCEPTED = ("solved", "solved inaccurate")
 
@@ -61,7 +72,7 @@ class OSQPMPC:
         self._q0 = np.zeros(self.n)
 
     def _build_constraints(self) -> None:
-        N, H, D, dt, sides = self.N, self.H, self.D, self.dt, self.config.polygon_sides
+        N, H, D, sides = self.N, self.H, self.D, self.config.polygon_sides
         rows, cols, vals = [], [], []
         # disks: row h * D + j (disk j constrains p_k, k = steps[j]) holds n_x dt, n_y dt on u_0..u_{k-1}
         # and 1 on its slack

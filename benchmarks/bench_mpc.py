@@ -1,0 +1,124 @@
+"""Per-step solve time of the conformal MPC back ends, next to a naive CasADi version.
+
+Episode states are recorded first (default scenario, the robot driven by the OSQP MPC itself, all 20
+humans treated as observed so every step has 20 people's disks), then replayed, in order, through
+  - the OSQP back end (set up once, values updated, warm-started from the shifted previous plan),
+  - the CasADi back end (NLP built once with parameters, IPOPT warm-started),
+  - a naive CasADi/IPOPT version that rebuilds the same NLP with ``casadi.Opti`` at every step (what a
+    user writes first),
+and the median and 99th percentile of the wall time of one step's solve are printed, with the ratio.
+Run: ``python benchmarks/bench_mpc.py [--states 300] [--naive 60]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+
+import casadi as ca
+import numpy as np
+
+from conformal import ConstantVelocityPredictor, UncertaintyPipeline
+from planners import EpisodeInfo
+from planners.mpc import ConformalMPC, MPCConfig, StepData, make_solver
+from planners.mpc.problem import slack_weights, step_weights
+from sim.config import WorldConfig
+from sim.world import CrowdWorld, episode_seed
+
+INFO = EpisodeInfo("default", dt=0.25, time_limit=50.0, robot_radius=0.3, v_max=1.0)
+
+
+def record_states(count: int, seed: int = 0) -> list[tuple[StepData, int]]:
+    """(step data, episode number) of consecutive steps of MPC-driven episodes, 20 humans observed."""
+    states: list[tuple[StepData, int]] = []
+    episode = 0
+    while len(states) < count:
+        world = CrowdWorld(WorldConfig(), 1)
+        world.reset([episode_seed(seed, episode)])
+        planner = ConformalMPC()
+        planner.reset(0, INFO)
+        pipeline = UncertaintyPipeline(1, world.num_humans, ConstantVelocityPredictor(), INFO.dt)
+        while not world.done[0] and len(states) < count:
+            obs = world.observe()[0]
+            everyone = dataclasses.replace(obs, human_pos=world.human_pos[0].copy(),
+                                           human_vel=world.human_vel[0].copy(),
+                                           human_radius=world.human_radius[0].copy(),
+                                           human_id=world.human_id[0].copy(), human_mask=np.ones(20, bool))
+            estimate = pipeline.update(everyone.human_pos[None], everyone.human_id[None], everyone.human_mask[None])
+            states.append((planner.step_data(everyone, estimate), episode))
+            world.step(planner.act(obs)[None])
+        episode += 1
+    return states
+
+
+def naive_solve(data: StepData, config: MPCConfig) -> float:
+    """Build the exact-disk NLP from scratch with casadi.Opti and solve it cold; returns seconds."""
+    start = time.perf_counter()
+    N, (H, D) = config.horizon, data.clearance.shape
+    opti = ca.Opti()
+    U = opti.variable(2, N)
+    S = opti.variable(H, D)
+    w, price = step_weights(config), slack_weights(config)
+    cost, p, u_prev, positions = 0, ca.DM(data.position), ca.DM(data.velocity), []
+    for k in range(N):
+        p = p + data.dt * U[:, k]
+        positions.append(p)
+        cost += w[k] * ca.sumsqr(p - data.reference[k]) + config.w_effort * ca.sumsqr(U[:, k])
+        cost += config.w_smooth * ca.sumsqr(U[:, k] - u_prev)
+        u_prev = U[:, k]
+        opti.subject_to(ca.sumsqr(U[:, k]) <= data.v_max**2)
+    for j, step in enumerate(data.steps):
+        for h in range(H):
+            if data.active[h]:
+                gap = ca.sqrt(ca.sumsqr(positions[step - 1] - data.centers[h, j]) + 1e-6)
+                opti.subject_to(gap + S[h, j] >= data.clearance[h, j])
+        cost += price[j] * (config.w_slack_l1 * ca.sum1(S[:, j]) + config.w_slack_l2 * ca.sumsqr(S[:, j]))
+    opti.subject_to(ca.vec(S) >= 0)
+    opti.minimize(cost)
+    opti.solver("ipopt", {"print_time": False}, {"print_level": 0, "sb": "yes", "max_iter": 200})
+    try:
+        opti.solve()
+    except RuntimeError:
+        pass  # a failed naive solve still cost its time
+    return time.perf_counter() - start
+
+
+def replay(solver, states) -> np.ndarray:
+    times, plan, last_episode = [], None, None
+    for data, episode in states:
+        guess = None
+        if plan is not None and episode == last_episode:
+            guess = np.vstack([plan[1:], plan[-1:] + (plan[-1] - plan[-2])])
+        start = time.perf_counter()
+        result = solver.solve(data, guess)
+        times.append(time.perf_counter() - start)
+        plan = result.positions if result.ok else None
+        last_episode = episode
+    return np.array(times)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--states", type=int, default=300)
+    parser.add_argument("--naive", type=int, default=60, help="states replayed through the naive version")
+    args = parser.parse_args()
+    config = MPCConfig()
+    states = record_states(args.states)
+    print(f"{len(states)} recorded states, 20 observed humans, horizon {config.horizon}")
+    osqp = make_solver("osqp", config, 20, INFO.dt, INFO.v_max)
+    casadi = make_solver("casadi", config, 20, INFO.dt, INFO.v_max)
+    replay(osqp, states[:5]), replay(casadi, states[:5])  # warm-up
+    results = {"osqp": replay(osqp, states), "casadi": replay(casadi, states)}
+    results["naive casadi (rebuild every step)"] = np.array([naive_solve(d, config) for d, _ in states[:args.naive]])
+    for name, t in results.items():
+        print(f"{name:34s} median {np.median(t) * 1e3:8.2f} ms   p99 {np.percentile(t, 99) * 1e3:8.2f} ms   "
+              f"({len(t)} steps)")
+    naive = np.median(results["naive casadi (rebuild every step)"])
+    print(f"ratio naive / osqp (median): {naive / np.median(results['osqp']):.0f}x (target >= 30); "
+          f"naive / casadi: {naive / np.median(results['casadi']):.1f}x")
+    print("targets: osqp median <= 2 ms, p99 <= 10 ms; casadi median <= 15 ms")
+
+
+if __name__ == "__main__":
+    main()
