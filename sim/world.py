@@ -28,9 +28,12 @@ from .config import WorldConfig
 from .humans import HumanPolicy, make_human_policy
 from .observation import Observation
 from .social_force import desired_velocity
-from .step_kernels import RUNNING, advance, goal_directed_into, masked_humans, sense
+from .step_kernels import COLLISION, RUNNING, SUCCESS, TIMEOUT, advance, goal_directed_into, masked_humans, sense
+
+__all__ = ["COLLISION", "OUTCOMES", "RUNNING", "SUCCESS", "TIMEOUT", "CrowdWorld", "StepResult", "episode_seed"]
 
 OUTCOMES = ("running", "success", "collision", "timeout")
+"""Outcome names, indexed by the codes RUNNING, SUCCESS, COLLISION, TIMEOUT."""
 
 SeedLike = int | np.random.SeedSequence
 
