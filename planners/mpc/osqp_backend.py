@@ -162,11 +162,12 @@ class OSQPMPC:
             if guess is not None:
                 starts.append(data.reference)
             starts.append(np.tile(data.position, (self.N, 1)))
-        best, best_cost, status, iterations = None, np.inf, "unsolved", 0
+        best, best_cost, status, iterations, best_start = None, np.inf, "unsolved", 0, 0
         for i, around in enumerate(starts):
             if i > 0 and best is not None and not self._near_violation(best, data):
                 break  # the first plan keeps clear of the near future: keep it
-            run_status, z, its = self._sqp(data, around)
+            # restarts get one linearisation pass; the winner is refined below if it came from one
+            run_status, z, its = self._sqp(data, around, passes=None if i == 0 else 1)
             iterations += its
             status = run_status if best is None else status
             if run_status not in ACCEPTED or z is None or not np.all(np.isfinite(z)):
@@ -174,7 +175,15 @@ class OSQPMPC:
             controls = z[: self.nu].reshape(self.N, 2)
             cost = plan_cost(self.config, data, controls)
             if cost < best_cost:
-                best, best_cost, status = controls, cost, run_status
+                best, best_cost, status, best_start = controls, cost, run_status, i
+        if best is not None and best_start > 0 and self.config.sqp_iterations > 1:
+            around = data.position + np.cumsum(best, axis=0) * self.dt
+            run_status, z, its = self._sqp(data, around, passes=self.config.sqp_iterations - 1)
+            iterations += its
+            if run_status in ACCEPTED and z is not None and np.all(np.isfinite(z)):
+                refined = z[: self.nu].reshape(self.N, 2)
+                if plan_cost(self.config, data, refined) < best_cost:
+                    best = refined
         elapsed = time.perf_counter() - start
         if best is None:
             return failed_result(status, iterations, elapsed, self.N, self.H)
@@ -192,10 +201,10 @@ class OSQPMPC:
         near = self.steps <= self.config.restart_steps
         return bool((disk_violation(positions, data)[:, near] > 1e-3).any())
 
-    def _sqp(self, data: StepData, around: np.ndarray) -> tuple[str, np.ndarray | None, int]:
-        """``sqp_iterations`` QPs, each linearised around the previous one's plan."""
+    def _sqp(self, data: StepData, around: np.ndarray, passes: int | None = None) -> tuple[str, np.ndarray | None, int]:
+        """``passes`` (default ``sqp_iterations``) QPs, each linearised around the previous one's plan."""
         z, z_guess, status, iterations = None, None, "unsolved", 0
-        for _ in range(self.config.sqp_iterations):
+        for _ in range(passes or self.config.sqp_iterations):
             qp = self.qp(data, around)
             self.last_qp = qp
             status, z, its = self._solve_qp(qp, z_guess)

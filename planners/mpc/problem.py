@@ -59,8 +59,8 @@ class MPCConfig:
     restart_steps: int = 3
     time_limit: float = 0.1
     """A solve slower than this (s) counts as late: the safe action is used instead."""
-    max_iter: int = 4000
-    """Solver iteration limit."""
+    max_iter: int = 1000
+    """Solver iteration limit (OSQP; IPOPT is capped at 200)."""
     solver: str = "osqp"
     """QP solver for the linearised problem: ``"osqp"`` (set up once, warm started) or any solver name
     qpsolvers knows (``"clarabel"``, ``"proxqp"``, ...), solved from scratch."""
