@@ -78,6 +78,18 @@ def test_plan_respects_speed_and_disks_when_feasible(backend):
     assert checked >= 5
 
 
+def test_qpsolvers_route_gives_the_osqp_plan():
+    pytest.importorskip("qpsolvers")
+    rng = np.random.default_rng(4)
+    other = make_solver("osqp", MPCConfig(solver="clarabel", time_limit=30.0), 6, 0.25, 1.0)
+    reference = make_solver("osqp", MPCConfig(), 6, 0.25, 1.0)
+    for _ in range(3):
+        data = scene(rng, n_humans=6, spread=4.0)
+        a, b = other.solve(data), reference.solve(data)
+        assert a.ok and b.ok
+        assert np.linalg.norm(a.action - b.action) < 0.05
+
+
 def test_backends_agree_on_easy_scenes():
     rng = np.random.default_rng(2)
     osqp_solver = make_solver("osqp", CONFIG, 2, 0.25, 1.0)
@@ -111,8 +123,8 @@ def test_bad_options_are_clear_errors():
         MPCConfig(margin=-0.1)
     with pytest.raises(ValueError, match="backend"):
         ConformalMPC(backend="gurobi-magic")
-    with pytest.raises(ValueError, match="nlp_solver"):
-        MPCConfig(nlp_solver="snopt")
+    with pytest.raises(ValueError, match="slack_decay"):
+        MPCConfig(slack_decay=0.0)
 
 
 def observations(seed=0, steps=12):

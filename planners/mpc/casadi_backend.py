@@ -1,5 +1,5 @@
-"""CasADi back end: the exact disk constraints, one NLP built once with parameters, IPOPT (or fatrop)
-warm-started from the shifted previous solution.
+"""CasADi back end: the exact disk constraints, one NLP built once with parameters, IPOPT warm-started
+from the shifted previous solution.
 
 Decision variables: controls U (2 x N) and slacks S (H x N); positions follow from the dynamics.
 Parameters: robot position and velocity, reference, disk centres (2 x H D), clearances (H x D). An
@@ -86,15 +86,11 @@ class CasadiMPC:
         self.D = len(disk_steps(config))
         x, params, cost, g, self.lbg, self.ubg, self.lbx, self.ubx = build_nlp(config, self.H, self.dt, self.v_max)
         nlp = {"x": x, "p": params, "f": cost, "g": g}
-        if config.nlp_solver == "ipopt":
-            options = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
-                       "ipopt.max_iter": min(config.max_iter, 200), "ipopt.tol": 1e-5,
-                       "ipopt.acceptable_tol": 1e-3, "ipopt.warm_start_init_point": "yes",
-                       "ipopt.mu_init": 1e-2, "ipopt.max_cpu_time": config.time_limit * 5}
-        else:
-            options = {"print_time": False, "fatrop.print_level": 0, "structure_detection": "auto",
-                       "fatrop.max_iter": min(config.max_iter, 200)}
-        self.solver = ca.nlpsol("conformal_mpc", config.nlp_solver, nlp, options)
+        options = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+                   "ipopt.max_iter": min(config.max_iter, 200), "ipopt.tol": 1e-5, "ipopt.acceptable_tol": 1e-3,
+                   "ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-2,
+                   "ipopt.max_cpu_time": config.time_limit * 5}
+        self.solver = ca.nlpsol("conformal_mpc", "ipopt", nlp, options)
         self._lam_g = None
 
     def solve(self, data: StepData, guess: np.ndarray | None = None) -> MPCResult:

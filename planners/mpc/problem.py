@@ -64,8 +64,6 @@ class MPCConfig:
     solver: str = "osqp"
     """QP solver for the linearised problem: ``"osqp"`` (set up once, warm started) or any solver name
     qpsolvers knows (``"clarabel"``, ``"proxqp"``, ...), solved from scratch."""
-    nlp_solver: str = "ipopt"
-    """CasADi back end: ``"ipopt"`` or ``"fatrop"``."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.horizon, (int, np.integer)) or self.horizon < 1:
@@ -87,8 +85,8 @@ class MPCConfig:
             raise ValueError(f"sqp_iterations must be >= 1, got {self.sqp_iterations!r}")
         if self.time_limit <= 0:
             raise ValueError(f"time_limit must be > 0, got {self.time_limit!r}")
-        if self.nlp_solver not in ("ipopt", "fatrop"):
-            raise ValueError(f"nlp_solver must be 'ipopt' or 'fatrop', got {self.nlp_solver!r}")
+        if not isinstance(self.solver, str) or not self.solver:
+            raise ValueError(f"solver must be a QP solver name, got {self.solver!r}")
 
 
 def disk_steps(config: MPCConfig) -> np.ndarray:
