@@ -6,8 +6,8 @@ Example::
         --workers 2 --out runs/baselines
 
 Files in ``--out``: ``run.json`` (what was asked, scenario configs, version), ``episodes.jsonl`` (one line
-per finished episode, appended as they finish), ``summary.json`` and ``summary.csv`` (written at the end),
-``trajectories/*.npz`` (``--save-trajectories``) and ``renders/*.{png,gif,mp4}`` (``--render K``).
+per finished episode, appended as they finish), ``summary.json``, ``summary.csv`` and ``summary.md`` (written
+at the end), ``trajectories/*.npz`` (``--save-trajectories``) and ``renders/*.{png,gif,mp4}`` (``--render K``).
 Bad input prints one line on stderr and exits with status 2 before anything is written. An interrupted
 run keeps every finished episode; rerun the same command with ``--resume`` to continue.
 """
@@ -28,8 +28,17 @@ from sim.config import ConfigError
 from sim.scenario import Scenario, builtin_scenarios, get_scenario
 
 from .methods import METHODS, UnknownMethodError, check_method
-from .records import EPISODES_FILE, RUN_FILE, SUMMARY_CSV, SUMMARY_JSON, EpisodeLog, episode_key, write_atomic
-from .results import summarize, summary_csv, summary_json, tables
+from .records import (
+    EPISODES_FILE,
+    RUN_FILE,
+    SUMMARY_CSV,
+    SUMMARY_JSON,
+    SUMMARY_MD,
+    EpisodeLog,
+    episode_key,
+    write_atomic,
+)
+from .results import summarize, summary_csv, summary_json, summary_markdown, tables
 from .runner import Job, Outputs, WorkerError, run_jobs
 
 EXIT_USAGE = 2
@@ -241,9 +250,10 @@ def _main(argv: list[str] | None) -> int:
     summary = summarize(records)
     write_atomic(out / SUMMARY_JSON, summary_json(summary))
     write_atomic(out / SUMMARY_CSV, summary_csv(summary))
+    write_atomic(out / SUMMARY_MD, summary_markdown(summary, [s.name for s in scenarios], methods))
     for table in tables(summary, [s.name for s in scenarios], methods):
         console.print(table)
-    console.print(f"results: {out / SUMMARY_JSON}, {out / SUMMARY_CSV}, {out / EPISODES_FILE}")
+    console.print(f"results: {out / SUMMARY_JSON}, {out / SUMMARY_CSV}, {out / SUMMARY_MD}, {out / EPISODES_FILE}")
     return 0
 
 

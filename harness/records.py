@@ -13,6 +13,7 @@ from typing import Any
 EPISODES_FILE = "episodes.jsonl"
 SUMMARY_JSON = "summary.json"
 SUMMARY_CSV = "summary.csv"
+SUMMARY_MD = "summary.md"
 RUN_FILE = "run.json"
 
 

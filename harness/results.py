@@ -98,6 +98,21 @@ def format_cell(key: str, mean: float | None, std: float | None) -> str:
     return f"{mean * scale:.2f} ± {std * scale:.2f}"
 
 
+def summary_markdown(summary: dict, scenarios: list[str], methods: list[str]) -> str:
+    """One Markdown table, a row per (scenario, method), for papers and READMEs."""
+    head = ["scenario", "method", "episodes", *(HEADERS[k] for k in METRIC_KEYS)]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * 3 + "---:|" * len(METRIC_KEYS)]
+    for scenario in scenarios:
+        for method in methods:
+            e = summary.get(method, {}).get(scenario)
+            if e is None:
+                continue
+            stds = e["std"] if len(e["seeds"]) > 1 else {}
+            cells = [format_cell(k, e[k], stds.get(k)) for k in METRIC_KEYS]
+            lines.append("| " + " | ".join([scenario, f"`{method}`", str(e["episodes"]), *cells]) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def tables(summary: dict, scenarios: list[str], methods: list[str]):
     """One rich Table per scenario: methods as rows, SR CR TR NT PL ITR SD as columns."""
     from rich.table import Table

@@ -46,6 +46,10 @@ def test_run_writes_every_file(tmp_path, capsys):
         assert key in record
     csv_rows = (out / "summary.csv").read_text().splitlines()
     assert csv_rows[0].startswith("method,scenario,episodes,sr,cr") and len(csv_rows) == 5
+    md_rows = (out / "summary.md").read_text().splitlines()
+    assert md_rows[0].startswith("| scenario | method | episodes | SR %") and len(md_rows) == 2 + 4
+    sr, std = entry["sr"] * 100, entry["std"]["sr"] * 100
+    assert md_rows[2].startswith(f"| default | `orca` | 12 | {sr:.2f} ± {std:.2f} |")
     files = sorted((out / "trajectories").iterdir())
     assert len(files) == 48
     with np.load(files[0]) as data:
