@@ -6,8 +6,10 @@ humans treated as observed so every step has 20 people's disks), then replayed, 
   - the CasADi back end (NLP built once with parameters, IPOPT warm-started),
   - a naive CasADi/IPOPT version that rebuilds the same NLP with ``casadi.Opti`` at every step (what a
     user writes first),
-and the median and 99th percentile of the wall time of one step's solve are printed, with the ratio.
-Run: ``python benchmarks/bench_mpc.py [--states 300] [--naive 60]``.
+and the median and 99th percentile of the wall time of one step's solve are printed, with the ratio. Each
+back end replays the states ``--repeat`` times with a fresh solver and the replay with the lowest median is
+reported, as ``timeit`` reports its best round: a neighbour's load only ever adds time.
+Run: ``python benchmarks/bench_mpc.py [--states 300] [--naive 60] [--repeat 3]``.
 """
 
 from __future__ import annotations
@@ -102,15 +104,23 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--states", type=int, default=300)
     parser.add_argument("--naive", type=int, default=60, help="states replayed through the naive version")
+    parser.add_argument("--repeat", type=int, default=3,
+                        help="replays per back end; the one with the lowest median is reported (shared machines "
+                             "have noisy minutes)")
     args = parser.parse_args()
     config = MPCConfig()
     states = record_states(args.states)
     print(f"{len(states)} recorded states, 20 observed humans, horizon {config.horizon}")
-    osqp = make_solver("osqp", config, 20, INFO.dt, INFO.v_max)
-    casadi = make_solver("casadi", config, 20, INFO.dt, INFO.v_max)
-    replay(osqp, states[:5]), replay(casadi, states[:5])  # warm-up
-    results = {"osqp": replay(osqp, states), "casadi": replay(casadi, states)}
-    results["naive casadi (rebuild every step)"] = np.array([naive_solve(d, config) for d, _ in states[:args.naive]])
+    results: dict[str, np.ndarray] = {}
+    for name in ("osqp", "casadi"):
+        rounds = []
+        for _ in range(args.repeat):  # a fresh solver per round; keep the round with the lowest median
+            solver = make_solver(name, config, 20, INFO.dt, INFO.v_max)
+            replay(solver, states[:5])  # warm-up
+            rounds.append(replay(solver, states))
+        results[name] = min(rounds, key=np.median)
+    naive_rounds = [np.array([naive_solve(d, config) for d, _ in states[:args.naive]]) for _ in range(args.repeat)]
+    results["naive casadi (rebuild every step)"] = min(naive_rounds, key=np.median)
     for name, t in results.items():
         print(f"{name:34s} median {np.median(t) * 1e3:8.2f} ms   p99 {np.percentile(t, 99) * 1e3:8.2f} ms   "
               f"({len(t)} steps)")

@@ -51,7 +51,7 @@ def test_qp_matches_an_independent_cvxpy_solve():
         P = (qp["P"] + sp.triu(qp["P"], k=1).T).toarray()
         x = cp.Variable(solver.n)
         finite_l, finite_u = np.isfinite(qp["l"]), np.isfinite(qp["u"])
-        A = qp["A"].toarray()
+        A = solver.constraint_matrix(qp).toarray()
         constraints = [A[finite_l] @ x >= qp["l"][finite_l], A[finite_u] @ x <= qp["u"][finite_u]]
         problem = cp.Problem(cp.Minimize(0.5 * cp.quad_form(x, cp.psd_wrap(P)) + qp["q"] @ x), constraints)
         problem.solve(solver=cp.CLARABEL)

@@ -135,7 +135,7 @@ class OSQPMPC:
         return normal, lower
 
     def qp(self, data: StepData, around: np.ndarray) -> dict:
-        """The QP (P upper triangle, q, A, l, u) linearised around ``around``; for tests and other solvers."""
+        """The QP (P upper triangle, q, A's values, l, u) linearised around ``around``; for tests and other solvers."""
         c = self.config
         normal, lower = self._linearise(data, around)
         values = self._values.copy()
@@ -148,9 +148,11 @@ class OSQPMPC:
         q[self.nu:] = c.w_slack_l1 * self.slack_scale
         l, u = self._l0.copy(), self._u0.copy()
         l[: self.H * self.D] = lower.ravel()
-        return {"P": self.P, "q": q, "A": sp.csc_matrix((values[self._csc_from_entry], self.A.indices, self.A.indptr),
-                                                         shape=self.A.shape), "Ax": values[self._csc_from_entry],
-                "l": l, "u": u}
+        return {"P": self.P, "q": q, "Ax": values[self._csc_from_entry], "l": l, "u": u}
+
+    def constraint_matrix(self, qp: dict) -> sp.csc_matrix:
+        """``A`` of a :meth:`qp` (only its values change from step to step, so the QP carries just those)."""
+        return sp.csc_matrix((qp["Ax"], self.A.indices, self.A.indptr), shape=self.A.shape)
 
     def solve(self, data: StepData, guess: np.ndarray | None = None) -> MPCResult:
         """SQP from ``guess`` (N, 2), the plan to linearise around first (default: the reference), and,
@@ -224,7 +226,7 @@ class OSQPMPC:
             return result.info.status, result.x, int(result.info.iter)
         import qpsolvers
 
-        A = qp["A"].tocsr()
+        A = self.constraint_matrix(qp).tocsr()
         upper = np.isfinite(qp["u"])
         lower = np.isfinite(qp["l"])
         G = sp.vstack([A[upper], -A[lower]], format="csc")
