@@ -9,7 +9,7 @@ import pytest
 from planners import EpisodeInfo, ORCAPlanner
 from planners.fallback import SafetyFallback
 from planners.mpc import ConformalMPC, MPCConfig, StepData, make_solver
-from planners.mpc.problem import disk_steps, disk_violation, extend_predictions, reference_path
+from planners.mpc.problem import disk_steps, disk_violation, extend_predictions, plan_cost, reference_path
 from sim.config import WorldConfig
 from sim.world import CrowdWorld, episode_seed
 
@@ -88,6 +88,24 @@ def test_qpsolvers_route_gives_the_osqp_plan():
         a, b = other.solve(data), reference.solve(data)
         assert a.ok and b.ok
         assert np.linalg.norm(a.action - b.action) < 0.05
+
+
+@pytest.mark.parametrize("backend", ["osqp", "casadi"])
+def test_restarts_never_raise_the_cost_and_help_when_the_guess_is_stale(backend):
+    rng = np.random.default_rng(7)
+    lowered = 0
+    for _ in range(20):
+        data = scene(rng, spread=2.5)
+        stale = data.reference[::-1].copy()  # a previous plan heading back the way the robot came
+        costs = []
+        for restarts in (True, False):  # fresh solvers: no warm start carried over from another scene
+            solver = make_solver(backend, MPCConfig(restarts=restarts, time_limit=30.0), 20, 0.25, 1.0)
+            result = solver.solve(data, stale)
+            assert result.ok
+            costs.append(plan_cost(CONFIG, data, result.controls))
+        assert costs[0] <= costs[1] + 1e-6
+        lowered += costs[0] < costs[1] - 1e-3
+    assert lowered >= 1  # OSQP's linearisation needs restarts more: 15 of these 20, IPOPT 4
 
 
 def test_backends_agree_on_easy_scenes():

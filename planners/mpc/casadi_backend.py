@@ -1,5 +1,6 @@
 """CasADi back end: the exact disk constraints, one NLP built once with parameters, IPOPT warm-started
-from the shifted previous solution.
+from the shifted previous solution (and restarted from the reference and from standing still when that
+plan cuts into a disk in the near future).
 
 Decision variables: controls U (2 x N) and slacks S (H x N); positions follow from the dynamics.
 Parameters: robot position and velocity, reference, disk centres (2 x H D), clearances (H x D). An
@@ -19,10 +20,13 @@ from .problem import (
     MPCResult,
     StepData,
     clip_speed,
+    cuts_near_disk,
     disk_steps,
     disk_violation,
     failed_result,
+    plan_cost,
     slack_weights,
+    start_plans,
     step_weights,
 )
 
@@ -94,34 +98,59 @@ class CasadiMPC:
         self._lam_g = None
 
     def solve(self, data: StepData, guess: np.ndarray | None = None) -> MPCResult:
-        """``guess`` (N, 2) is a plan of positions to start from (default: the reference)."""
+        """``guess`` (N, 2) is a plan of positions to start from (default: the reference). With
+        ``restarts``, a plan that still cuts into a disk within ``restart_steps`` steps is solved again
+        from the reference and from standing still (while twice the slowest solve so far still fits in the
+        time limit), and the plan of least exact cost is kept."""
         start = time.perf_counter()
-        path = data.reference if guess is None else guess
+        params = step_parameters(data)
+        best, best_cost, best_duals, status, iterations, slowest = None, np.inf, None, "unsolved", 0, 0.0
+        for i, path in enumerate(start_plans(self.config, data, guess)):
+            elapsed = time.perf_counter() - start
+            if i > 0 and (best is not None and not cuts_near_disk(self.config, data, self._positions(data, best))
+                          or elapsed + 2 * slowest > self.config.time_limit):
+                break  # the plan is clear, or another (cold, so slower) start would likely make the step late
+            run_status, its, controls, duals = self._solve_from(path, params, data, warm_duals=i == 0)
+            slowest = max(slowest, time.perf_counter() - start - elapsed)
+            iterations += its
+            status = run_status if best is None else status
+            if controls is None:
+                continue
+            cost = plan_cost(self.config, data, controls)
+            if cost < best_cost:
+                best, best_cost, best_duals, status = controls, cost, duals, run_status
+        elapsed = time.perf_counter() - start
+        if best is None:
+            return failed_result(status, iterations, elapsed, self.N, self.H)
+        if elapsed > self.config.time_limit:
+            return failed_result(f"late ({elapsed * 1e3:.1f} ms)", iterations, elapsed, self.N, self.H)
+        self._lam_g = best_duals
+        positions = self._positions(data, best)
+        return MPCResult(action=clip_speed(best[0], self.v_max), controls=best, positions=positions,
+                         slacks=disk_violation(positions, data), status=status, ok=True, iterations=iterations,
+                         solve_time=elapsed)
+
+    def _positions(self, data: StepData, controls: np.ndarray) -> np.ndarray:
+        return data.position + np.cumsum(controls, axis=0) * self.dt
+
+    def _solve_from(self, path: np.ndarray, params: np.ndarray, data: StepData, warm_duals: bool):
+        """One IPOPT solve started from the controls that follow ``path``: (status, iterations,
+        controls (N, 2) or None, constraint multipliers)."""
         controls0 = np.diff(np.vstack([data.position, path]), axis=0) / self.dt
         speed = np.linalg.norm(controls0, axis=1, keepdims=True)
         controls0 = controls0 * np.minimum(1.0, self.v_max / np.maximum(speed, 1e-12))
-        x0 = np.concatenate([controls0.ravel(), np.zeros(self.H * self.D)])
-        kwargs = {"x0": x0, "p": step_parameters(data), "lbg": self.lbg, "ubg": self.ubg, "lbx": self.lbx,
-                  "ubx": self.ubx}
-        if self._lam_g is not None:
+        kwargs = {"x0": np.concatenate([controls0.ravel(), np.zeros(self.H * self.D)]), "p": params,
+                  "lbg": self.lbg, "ubg": self.ubg, "lbx": self.lbx, "ubx": self.ubx}
+        if warm_duals and self._lam_g is not None:
             kwargs["lam_g0"] = self._lam_g
         try:
             solution = self.solver(**kwargs)
         except RuntimeError as err:  # IPOPT raising inside CasADi: report, never crash an episode
-            return failed_result(f"error: {err}", 0, time.perf_counter() - start, self.N, self.H)
+            return f"error: {err}", 0, None, None
         stats = self.solver.stats()
-        elapsed = time.perf_counter() - start
         status = str(stats.get("return_status", "unknown"))
         iterations = int(stats.get("iter_count", 0))
         z = np.asarray(solution["x"]).ravel()
-        if status not in ACCEPTED:
-            return failed_result(status, iterations, elapsed, self.N, self.H)
-        if elapsed > self.config.time_limit:
-            return failed_result(f"late ({elapsed * 1e3:.1f} ms)", iterations, elapsed, self.N, self.H)
-        self._lam_g = np.asarray(solution["lam_g"]).ravel()
-        controls = z[: 2 * self.N].reshape(self.N, 2)
-        positions = data.position + np.cumsum(controls, axis=0) * self.dt
-        action = clip_speed(controls[0], self.v_max)
-        return MPCResult(action=action, controls=controls, positions=positions,
-                         slacks=disk_violation(positions, data), status=status, ok=True, iterations=iterations,
-                         solve_time=elapsed)
+        if status not in ACCEPTED or not np.all(np.isfinite(z)):
+            return status, iterations, None, None
+        return status, iterations, z[: 2 * self.N].reshape(self.N, 2), np.asarray(solution["lam_g"]).ravel()

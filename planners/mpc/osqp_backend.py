@@ -24,11 +24,13 @@ from .problem import (
     MPCResult,
     StepData,
     clip_speed,
+    cuts_near_disk,
     disk_steps,
     disk_violation,
     failed_result,
     plan_cost,
     slack_weights,
+    start_plans,
     step_weights,
 )
 
@@ -159,14 +161,10 @@ class OSQPMPC:
         with ``restarts``, also from the reference and from standing still when the first plan still
         cuts into a disk; the plan of least exact cost wins."""
         start = time.perf_counter()
-        starts = [data.reference if guess is None else guess]
-        if self.config.restarts:
-            if guess is not None:
-                starts.append(data.reference)
-            starts.append(np.tile(data.position, (self.N, 1)))
+        starts = start_plans(self.config, data, guess)
         best, best_cost, status, iterations, best_start = None, np.inf, "unsolved", 0, 0
         for i, around in enumerate(starts):
-            if i > 0 and best is not None and not self._near_violation(best, data):
+            if i > 0 and best is not None and not cuts_near_disk(self.config, data, self._positions(data, best)):
                 break  # the first plan keeps clear of the near future: keep it
             # restarts get one linearisation pass; the winner is refined below if it came from one
             run_status, z, its = self._sqp(data, around, passes=None if i == 0 else 1)
@@ -198,10 +196,8 @@ class OSQPMPC:
                          slacks=np.maximum(disk_violation(positions, data), 0.0), status=status, ok=True,
                          iterations=iterations, solve_time=elapsed)
 
-    def _near_violation(self, controls: np.ndarray, data: StepData) -> bool:
-        positions = data.position + np.cumsum(controls, axis=0) * self.dt
-        near = self.steps <= self.config.restart_steps
-        return bool((disk_violation(positions, data)[:, near] > 1e-3).any())
+    def _positions(self, data: StepData, controls: np.ndarray) -> np.ndarray:
+        return data.position + np.cumsum(controls, axis=0) * self.dt
 
     def _sqp(self, data: StepData, around: np.ndarray, passes: int | None = None) -> tuple[str, np.ndarray | None, int]:
         """``passes`` (default ``sqp_iterations``) QPs, each linearised around the previous one's plan."""

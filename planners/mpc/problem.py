@@ -52,10 +52,9 @@ class MPCConfig:
     sqp_iterations: int = 2
     """OSQP back end: linearise the disks and solve this many times per step."""
     restarts: bool = True
-    """OSQP back end: when the plan from the shifted previous plan cuts into a disk within the first
-    ``restart_steps`` steps, also start from the straight reference and from standing still, and keep
-    the plan of least exact cost (the disks are non-convex: which side to pass a person on is decided by
-    the linearisation point)."""
+    """When the plan from the shifted previous plan cuts into a disk within the first ``restart_steps``
+    steps, also start from the straight reference and from standing still, and keep the plan of least
+    exact cost (the disks are non-convex: which side to pass a person on is decided by the start)."""
     restart_steps: int = 3
     time_limit: float = 0.1
     """A solve slower than this (s) counts as late: the safe action is used instead."""
@@ -180,6 +179,23 @@ def disk_violation(positions: np.ndarray, data: StepData) -> np.ndarray:
     """(H, D) how far the planned positions lie inside each active disk (m, >= 0)."""
     dist = np.linalg.norm(positions[data.steps - 1][None] - data.centers, axis=-1)
     return np.where(data.active[:, None], np.maximum(data.clearance - dist, 0.0), 0.0)
+
+
+def start_plans(config: MPCConfig, data: StepData, guess: np.ndarray | None) -> list[np.ndarray]:
+    """Plans (N, 2) to start from, in order: ``guess`` (or the reference), then with ``restarts`` the
+    reference and standing still."""
+    starts = [data.reference if guess is None else guess]
+    if config.restarts:
+        if guess is not None:
+            starts.append(data.reference)
+        starts.append(np.tile(data.position, (config.horizon, 1)))
+    return starts
+
+
+def cuts_near_disk(config: MPCConfig, data: StepData, positions: np.ndarray) -> bool:
+    """Whether a plan enters a disk within the first ``restart_steps`` steps (the cue for a restart)."""
+    near = data.steps <= config.restart_steps
+    return bool((disk_violation(positions, data)[:, near] > 1e-3).any())
 
 
 def failed_result(status: str, iterations: int, elapsed: float, horizon: int, num_humans: int) -> MPCResult:
