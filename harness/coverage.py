@@ -27,12 +27,12 @@ from pathlib import Path
 import numpy as np
 
 from conformal.pipeline import DtACIConfig, UncertaintyPipeline
-from planners import BatchedPlanner, EpisodeInfo
+from planners import EpisodeInfo
 from sim.config import ConfigError
 from sim.scenario import Scenario, get_scenario
 from sim.world import CrowdWorld, episode_seed
 
-from .methods import UnknownMethodError, check_method, make_planner
+from .methods import UnknownMethodError, act_all, check_method, make_planners
 from .predictors import PREDICTORS, make_predictor
 from .records import json_safe, write_atomic
 from .runner import episode_int_seed
@@ -93,8 +93,7 @@ def run_coverage(scenario: Scenario, predictor_name: str, episodes: int, seed: i
         n = min(batch_size, episodes - start)
         world = CrowdWorld(config, n)
         world.reset([episode_seed(seed, e) for e in range(start, start + n)])
-        planner = make_planner(method)
-        planners = [planner] if isinstance(planner, BatchedPlanner) else [make_planner(method) for _ in range(n)]
+        planners, batched = make_planners(method, n)
         for b, p in enumerate(planners):
             p.reset(episode_int_seed(seed, start + b), info)
         pipeline = UncertaintyPipeline(n, world.num_humans, predictor, config.dt, dtaci=dtaci, seed=seed + start)
@@ -107,10 +106,7 @@ def run_coverage(scenario: Scenario, predictor_name: str, episodes: int, seed: i
             if start == 0 and running[trace_env]:
                 series.append((obs.human_id[trace_env].copy(), estimate.scores[trace_env].copy(),
                                estimate.radii_before[trace_env].copy(), estimate.score_valid[trace_env].copy()))
-            if isinstance(planner, BatchedPlanner):
-                actions = planner.act_batch(obs)
-            else:
-                actions = np.stack([planners[b].act(obs[b]) for b in range(n)])
+            actions = act_all(planners, batched, obs)
             world.step(np.where(running[:, None], actions, 0.0))
         if start == 0 and series:
             trace = _longest_track(series, config.dt)

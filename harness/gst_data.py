@@ -25,12 +25,12 @@ from pathlib import Path
 
 import numpy as np
 
-from planners import BatchedPlanner, EpisodeInfo
+from planners import EpisodeInfo
 from sim.config import ConfigError
 from sim.scenario import Scenario, get_scenario
 from sim.world import CrowdWorld, episode_seed
 
-from .methods import UnknownMethodError, check_method, make_planner
+from .methods import UnknownMethodError, act_all, check_method, make_planners
 from .runner import episode_int_seed
 
 
@@ -77,8 +77,7 @@ def collect(scenario: Scenario, episodes: int, seed: int, method: str = "orca", 
         n = min(batch_size, episodes - start)
         world = CrowdWorld(config, n)
         world.reset([episode_seed(seed, e) for e in range(start, start + n)])
-        planner = make_planner(method)
-        planners = [planner] if isinstance(planner, BatchedPlanner) else [make_planner(method) for _ in range(n)]
+        planners, batched = make_planners(method, n)
         for b, p in enumerate(planners):
             p.reset(episode_int_seed(seed, start + b), info)
         record_pos, record_vis, record_ids, length = [], [], [], np.zeros(n, dtype=np.int64)
@@ -91,10 +90,7 @@ def collect(scenario: Scenario, episodes: int, seed: int, method: str = "orca", 
             if not running.any():
                 break
             obs = world.observe()
-            if isinstance(planner, BatchedPlanner):
-                actions = planner.act_batch(obs)
-            else:
-                actions = np.stack([planners[b].act(obs[b]) for b in range(n)])
+            actions = act_all(planners, batched, obs)
             world.step(np.where(running[:, None], actions, 0.0))
         pos, vis, ids = np.stack(record_pos), np.stack(record_vis), np.stack(record_ids)
         for b in range(n):

@@ -9,7 +9,9 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from planners import ORCAPlanner, Planner, SocialForcePlanner
+import numpy as np
+
+from planners import BatchedPlanner, ORCAPlanner, Planner, SocialForcePlanner
 
 FALLBACK_SUFFIX = "+fallback"
 
@@ -83,3 +85,19 @@ def make_planner(name: str, options: dict | None = None) -> Planner:
                            config=make_mpc_config(options))
         return SafetyFallback(policy=policy, mpc=mpc, name=name)
     return METHODS[name].factory(options)
+
+
+def make_planners(name: str, num_envs: int, options: dict | None = None) -> tuple[list[Planner], bool]:
+    """The planners of ``num_envs`` environments: ``([planner], True)`` for a planner that acts for the
+    whole batch at once (no per-episode state), else one planner per environment and ``False``."""
+    first = make_planner(name, options)
+    if isinstance(first, BatchedPlanner):
+        return [first], True
+    return [first] + [make_planner(name, options) for _ in range(num_envs - 1)], False
+
+
+def act_all(planners: list[Planner], batched: bool, observation) -> np.ndarray:
+    """(B, 2) commands of :func:`make_planners`' planners for a batched observation."""
+    if batched:
+        return np.asarray(planners[0].act_batch(observation), dtype=np.float64)
+    return np.stack([p.act(observation[b]) for b, p in enumerate(planners)])

@@ -19,13 +19,13 @@ from pathlib import Path
 import numba
 import numpy as np
 
-from planners import BatchedPlanner, EpisodeInfo, Planner
+from planners import EpisodeInfo
 from sim.metrics import episode_metrics
 from sim.scenario import Scenario
 from sim.trajectory import Trajectory, TrajectoryRecorder
 from sim.world import CrowdWorld, episode_seed
 
-from .methods import make_planner
+from .methods import make_planners
 
 
 @dataclass(frozen=True)
@@ -109,10 +109,7 @@ def run_job(job: Job, outputs: Outputs, batch_size: int = 32, stop: Callable[[],
     recorder = TrajectoryRecorder(world)
     info = EpisodeInfo(scenario=job.scenario.name, dt=config.dt, time_limit=config.time_limit,
                        robot_radius=config.robot.radius, v_max=config.robot.v_max)
-    first = make_planner(job.method, job.method_options)
-    batched = isinstance(first, BatchedPlanner)
-    planners: list[Planner] = [first] if batched else [first] + [
-        make_planner(job.method, job.method_options) for _ in range(B - 1)]
+    planners, batched = make_planners(job.method, B, job.method_options)
     pending = deque(job.tasks)
     slot_task: list[tuple[int, int] | None] = [None] * B
     # per-step arrays a planner exposes (plans, disks) are kept for renders and trajectory files
@@ -142,7 +139,7 @@ def run_job(job: Job, outputs: Outputs, batch_size: int = 32, stop: Callable[[],
         active = np.array([t is not None for t in slot_task])
         obs = world.observe()
         if batched:
-            actions = np.asarray(first.act_batch(obs), dtype=np.float64)
+            actions = np.asarray(planners[0].act_batch(obs), dtype=np.float64)
         else:
             actions = np.zeros((B, 2))
             for b in np.flatnonzero(active):
