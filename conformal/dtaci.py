@@ -37,8 +37,7 @@ def _update(experts, weights, scores, valid, gammas, alpha, sigma, eta, quantile
     S, K, M = experts.shape
     under_cost = (1.0 - alpha) if quantile else alpha
     over_cost = alpha if quantile else (1.0 - alpha)
-    for s in numba.prange(S):
-        tilted = np.empty(M)
+    for s in numba.prange(S):  # no scratch arrays: an allocation per stream costs more than the update
         for k in range(K):
             score = scores[s, k]
             if not valid[s, k] or not math.isfinite(score):
@@ -47,11 +46,12 @@ def _update(experts, weights, scores, valid, gammas, alpha, sigma, eta, quantile
             for m in range(M):
                 d = experts[s, k, m]
                 loss = under_cost * (score - d) if score > d else over_cost * (d - score)
-                tilted[m] = weights[s, k, m] * math.exp(-eta * loss)
-                total += tilted[m]
+                tilted = weights[s, k, m] * math.exp(-eta * loss)  # uses the weights and expert before the score
+                weights[s, k, m] = tilted
+                total += tilted
                 experts[s, k, m] = d - gammas[m] * (alpha - (1.0 if d < score else 0.0))
             for m in range(M):
-                weights[s, k, m] = (1.0 - sigma) * tilted[m] / total + sigma / M
+                weights[s, k, m] = (1.0 - sigma) * weights[s, k, m] / total + sigma / M
 
 
 _update_parallel = numba.njit(cache=True, parallel=True)(_update)
