@@ -10,6 +10,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import queue as queue_module
 import signal
+import sys
 import traceback
 from collections import deque
 from collections.abc import Callable, Iterator
@@ -110,6 +111,8 @@ def run_job(job: Job, outputs: Outputs, batch_size: int = 32, stop: Callable[[],
     info = EpisodeInfo(scenario=job.scenario.name, dt=config.dt, time_limit=config.time_limit,
                        robot_radius=config.robot.radius, v_max=config.robot.v_max)
     planners, batched = make_planners(job.method, B, job.method_options)
+    if _single_threaded and "torch" in sys.modules:  # a GST planner: its threads would fight the other workers
+        sys.modules["torch"].set_num_threads(1)
     pending = deque(job.tasks)
     slot_task: list[tuple[int, int] | None] = [None] * B
     # per-step arrays a planner exposes (plans, disks) are kept for renders and trajectory files
@@ -164,9 +167,15 @@ def run_job(job: Job, outputs: Outputs, batch_size: int = 32, stop: Callable[[],
             start(list(finished))
 
 
+_single_threaded = False
+"""True in worker processes: the workers already use every core, so each computes on one thread."""
+
+
 def _worker(jobs: list[Job], outputs: Outputs, batch_size: int, queue) -> None:
+    global _single_threaded
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when to stop its workers
-    numba.set_num_threads(1)  # the workers already use every core
+    _single_threaded = True
+    numba.set_num_threads(1)
     try:
         for job in jobs:
             for record in run_job(job, outputs, batch_size):
