@@ -113,6 +113,10 @@ def summary_markdown(summary: dict, scenarios: list[str], methods: list[str]) ->
     return "\n".join(lines) + "\n"
 
 
+def _seeds(n: int) -> str:
+    return "1 seed" if n == 1 else f"{n} seeds"
+
+
 def tables(summary: dict, scenarios: list[str], methods: list[str]):
     """One rich Table per scenario: methods as rows, SR CR TR NT PL ITR SD as columns."""
     from rich.table import Table
@@ -120,13 +124,14 @@ def tables(summary: dict, scenarios: list[str], methods: list[str]):
     out = []
     for scenario in scenarios:
         entries = [(m, summary[m][scenario]) for m in methods if scenario in summary.get(m, {})]
-        counts = sorted({f"{e['episodes']} episodes, {len(e['seeds'])} seeds" for _, e in entries})
-        table = Table(title=f"scenario: {scenario} ({'; '.join(counts)}; mean ± std across seeds)",
-                      title_justify="left")
+        counts = sorted({f"{e['episodes']} episodes, {_seeds(len(e['seeds']))}" for _, e in entries})
+        spread = "; mean ± std across seeds" if any(len(e["seeds"]) > 1 for _, e in entries) else ""
+        table = Table(title=f"scenario: {scenario} ({'; '.join(counts)}{spread})", title_justify="left")
         table.add_column("method", style="bold", no_wrap=True)
         for key in METRIC_KEYS:
             table.add_column(HEADERS[key], justify="right", no_wrap=True)
         for method, e in entries:
-            table.add_row(method, *(format_cell(k, e[k], e["std"][k]) for k in METRIC_KEYS))
+            stds = e["std"] if len(e["seeds"]) > 1 else {}  # one seed has no spread to show
+            table.add_row(method, *(format_cell(k, e[k], stds.get(k)) for k in METRIC_KEYS))
         out.append(table)
     return out
