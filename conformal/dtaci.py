@@ -32,30 +32,46 @@ LOSSES = ("quantile", "paper")
 SUMMARIES = ("mean", "sample", "max")
 
 
-def _update(experts, weights, scores, valid, gammas, alpha, sigma, eta, quantile):
-    """In-place DtACI step for every (stream, horizon) with a valid score (see the module docstring)."""
-    S, K, M = experts.shape
-    under_cost = (1.0 - alpha) if quantile else alpha
-    over_cost = alpha if quantile else (1.0 - alpha)
-    for s in numba.prange(S):  # no scratch arrays: an allocation per stream costs more than the update
-        for k in range(K):
-            score = scores[s, k]
-            if not valid[s, k] or not math.isfinite(score):
-                continue
-            total = 0.0
-            for m in range(M):
-                d = experts[s, k, m]
-                loss = under_cost * (score - d) if score > d else over_cost * (d - score)
-                tilted = weights[s, k, m] * math.exp(-eta * loss)  # uses the weights and expert before the score
-                weights[s, k, m] = tilted
-                total += tilted
-                experts[s, k, m] = d - gammas[m] * (alpha - (1.0 if d < score else 0.0))
-            for m in range(M):
-                weights[s, k, m] = (1.0 - sigma) * weights[s, k, m] / total + sigma / M
+@numba.njit(cache=True)
+def _update_stream(experts, weights, scores, valid, s, gammas, alpha, sigma, eta, under_cost, over_cost):
+    """In-place DtACI step of stream s at every horizon with a valid score (see the module docstring).
+    No scratch arrays: an allocation per stream would cost more than the update."""
+    K, M = experts.shape[1], experts.shape[2]
+    for k in range(K):
+        score = scores[s, k]
+        if not valid[s, k] or not math.isfinite(score):
+            continue
+        total = 0.0
+        for m in range(M):
+            d = experts[s, k, m]
+            loss = under_cost * (score - d) if score > d else over_cost * (d - score)
+            tilted = weights[s, k, m] * math.exp(-eta * loss)  # uses the weights and expert before the score
+            weights[s, k, m] = tilted
+            total += tilted
+            experts[s, k, m] = d - gammas[m] * (alpha - (1.0 if d < score else 0.0))
+        for m in range(M):
+            weights[s, k, m] = (1.0 - sigma) * weights[s, k, m] / total + sigma / M
 
 
-_update_parallel = numba.njit(cache=True, parallel=True)(_update)
-_update_serial = numba.njit(cache=True)(_update)
+def _costs(alpha, quantile):
+    """(cost per metre of a score above the radius, cost per metre below)."""
+    return ((1.0 - alpha), alpha) if quantile else (alpha, (1.0 - alpha))
+
+
+# Two drivers with their own names, not one function compiled twice: numba's on-disk cache keys a
+# function by name and signature, not by the parallel flag, so the second build would load the first.
+@numba.njit(cache=True, parallel=True)
+def _update_parallel(experts, weights, scores, valid, gammas, alpha, sigma, eta, under_cost, over_cost):
+    for s in numba.prange(experts.shape[0]):
+        _update_stream(experts, weights, scores, valid, s, gammas, alpha, sigma, eta, under_cost, over_cost)
+
+
+@numba.njit(cache=True)
+def _update_serial(experts, weights, scores, valid, gammas, alpha, sigma, eta, under_cost, over_cost):
+    for s in range(experts.shape[0]):
+        _update_stream(experts, weights, scores, valid, s, gammas, alpha, sigma, eta, under_cost, over_cost)
+
+
 PARALLEL_MIN_STREAMS = 512
 """Fewer streams than this are updated on one thread (threads would cost more than they save)."""
 
@@ -142,7 +158,7 @@ class DtACI:
                 raise ValueError(f"valid must have shape {shape}, got {valid.shape}")
         kernel = _update_parallel if self.num_streams >= PARALLEL_MIN_STREAMS else _update_serial
         kernel(self._experts, self._weights, np.ascontiguousarray(scores), np.ascontiguousarray(valid),
-               self.gammas, self.alpha, self.sigma, self.eta, self.loss == "quantile")
+               self.gammas, self.alpha, self.sigma, self.eta, *_costs(self.alpha, self.loss == "quantile"))
 
     def radius(self, mode: str = "mean", rng: np.random.Generator | None = None) -> np.ndarray:
         """The radius of every stream (num_streams, horizon), m: a summary of the experts' distribution."""

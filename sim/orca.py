@@ -281,18 +281,9 @@ def _orca_env(b, pos, vel, radius, pref_vel, max_speed, present, compute, range_
         out[b, i, 1] = ry
 
 
-def _orca_velocities(pos, vel, radius, pref_vel, max_speed, present, compute, neighbour_dist,
-                     max_neighbours, time_horizon, time_step, out, group, same_group_shrink):
-    """New ORCA velocities for every agent with ``compute`` set; others get their current velocity.
-
-    Shapes: pos, vel, pref_vel, out (B, N, 2); radius, max_speed (B, N); present, compute (B, N) bool;
-    group (B, N) int. The float arrays share one dtype (float32 reproduces RVO2's arithmetic, float64
-    is more accurate). ``radius`` is the radius ORCA uses (padding included). ``max_neighbours < 0``
-    means all. Two agents of the same group (``group >= 0``) use a combined radius smaller by
-    ``same_group_shrink``, so members walk closer together than strangers; with all groups -1 this is
-    plain RVO2. :data:`orca_velocities` spreads environments over numba's threads; each is computed
-    independently, so the result does not depend on the thread count or on the batch.
-    """
+@numba.njit(cache=True)
+def _orca_setup(pos, neighbour_dist, max_neighbours, time_horizon, time_step, same_group_shrink):
+    """Constants in the agents' float type and per-environment scratch space for the drivers below."""
     n_envs, n_agents = pos.shape[0], pos.shape[1]
     if max_neighbours < 0 or max_neighbours > n_agents:
         max_neighbours = n_agents
@@ -301,32 +292,56 @@ def _orca_velocities(pos, vel, radius, pref_vel, max_speed, present, compute, ne
     params = np.empty(4, dtype=pos.dtype)
     params[0], params[1], params[2], params[3] = neighbour_dist, time_horizon, time_step, same_group_shrink
     nb_range, tau, dt, shrink = params[0], params[1], params[2], params[3]
-    range_sq = nb_range * nb_range
-    inv_tau = one / tau
-    inv_dt = one / dt
     lines = np.empty((n_envs, 4, n_agents, 2), dtype=pos.dtype)
     nb_idx = np.empty((n_envs, n_agents), dtype=np.int64)
     nb_dist = np.empty((n_envs, n_agents), dtype=pos.dtype)
-    for b in numba.prange(n_envs):
-        _orca_env(b, pos, vel, radius, pref_vel, max_speed, present, compute, range_sq, max_neighbours,
+    return max_neighbours, c, nb_range * nb_range, one / tau, one / dt, shrink, lines, nb_idx, nb_dist
+
+
+# Two drivers with their own names, not one function compiled twice: numba's on-disk cache keys a
+# function by name and signature, not by the parallel flag, so the second build would load the first.
+@numba.njit(cache=True, parallel=True)
+def _orca_parallel(pos, vel, radius, pref_vel, max_speed, present, compute, neighbour_dist, max_neighbours,
+                   time_horizon, time_step, out, group, same_group_shrink):
+    max_nb, c, range_sq, inv_tau, inv_dt, shrink, lines, nb_idx, nb_dist = _orca_setup(
+        pos, neighbour_dist, max_neighbours, time_horizon, time_step, same_group_shrink)
+    for b in numba.prange(pos.shape[0]):
+        _orca_env(b, pos, vel, radius, pref_vel, max_speed, present, compute, range_sq, max_nb,
                   inv_tau, inv_dt, shrink, c, out, group, lines, nb_idx, nb_dist)
     return out
 
 
-_orca_parallel = numba.njit(cache=True, parallel=True)(_orca_velocities)
-_orca_serial = numba.njit(cache=True)(_orca_velocities)
+@numba.njit(cache=True)
+def _orca_serial(pos, vel, radius, pref_vel, max_speed, present, compute, neighbour_dist, max_neighbours,
+                 time_horizon, time_step, out, group, same_group_shrink):
+    max_nb, c, range_sq, inv_tau, inv_dt, shrink, lines, nb_idx, nb_dist = _orca_setup(
+        pos, neighbour_dist, max_neighbours, time_horizon, time_step, same_group_shrink)
+    for b in range(pos.shape[0]):
+        _orca_env(b, pos, vel, radius, pref_vel, max_speed, present, compute, range_sq, max_nb,
+                  inv_tau, inv_dt, shrink, c, out, group, lines, nb_idx, nb_dist)
+    return out
+
+
 PARALLEL_MIN_ENVS = 8
 """Batches smaller than this run on one thread (thread start-up would cost more than it saves)."""
 
 
 def orca_velocities(pos, vel, radius, pref_vel, max_speed, present, compute, neighbour_dist, max_neighbours,
                     time_horizon, time_step, out, group, same_group_shrink):
+    """New ORCA velocities for every agent with ``compute`` set; others get their current velocity.
+
+    Shapes: pos, vel, pref_vel, out (B, N, 2); radius, max_speed (B, N); present, compute (B, N) bool;
+    group (B, N) int. The float arrays share one dtype (float32 reproduces RVO2's arithmetic, float64
+    is more accurate). ``radius`` is the radius ORCA uses (padding included). ``max_neighbours < 0``
+    means all. Two agents of the same group (``group >= 0``) use a combined radius smaller by
+    ``same_group_shrink``, so members walk closer together than strangers; with all groups -1 this is
+    plain RVO2. Batches of at least ``PARALLEL_MIN_ENVS`` environments are spread over numba's threads;
+    each is computed independently, so the result does not depend on the thread count or on the batch.
+    """
     kernel = _orca_parallel if pos.shape[0] >= PARALLEL_MIN_ENVS else _orca_serial
     return kernel(pos, vel, radius, pref_vel, max_speed, present, compute, neighbour_dist, max_neighbours,
                   time_horizon, time_step, out, group, same_group_shrink)
 
-
-orca_velocities.__doc__ = _orca_velocities.__doc__
 
 
 def run_orca(pos, vel, radius, pref_vel, max_speed, present, compute, neighbour_dist, max_neighbours,
