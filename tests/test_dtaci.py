@@ -128,3 +128,27 @@ def test_shape_mismatch_is_a_clear_error():
         dt.update(np.ones((3, 5)), np.ones((3, 4), bool))
     with pytest.raises(ValueError, match="mask must have shape"):
         dt.reset(np.ones(4, bool))
+
+
+def test_parallel_and_serial_kernels_are_cached_apart():
+    # numba's on-disk cache keys a kernel by its Python function's name, not by the parallel flag: one
+    # function compiled both ways made whichever build was cached first serve both
+    from conformal import dtaci
+    from sim import orca
+
+    for parallel, serial in ((dtaci._update_parallel, dtaci._update_serial), (orca._orca_parallel, orca._orca_serial)):
+        assert parallel.targetoptions.get("parallel") and not serial.targetoptions.get("parallel")
+        assert parallel.py_func.__qualname__ != serial.py_func.__qualname__
+
+
+def test_serial_and_parallel_updates_agree():
+    from conformal import dtaci
+
+    rng = np.random.default_rng(3)
+    scores, valid = np.abs(rng.normal(0, 0.3, (700, 5))), rng.random((700, 5)) > 0.2
+    gammas = np.array([0.05, 0.1, 0.2])
+    states = [(np.full((700, 5, 3), 0.2), np.full((700, 5, 3), 1 / 3)) for _ in range(2)]
+    for kernel, (experts, weights) in zip((dtaci._update_serial, dtaci._update_parallel), states):
+        for _ in range(5):
+            kernel(experts, weights, scores, valid, gammas, 0.1, 1e-3, 2.72, 0.9, 0.1)
+    assert np.array_equal(states[0][0], states[1][0]) and np.array_equal(states[0][1], states[1][1])
