@@ -3,7 +3,7 @@
 Episode states are recorded first (default scenario, the robot driven by the OSQP MPC itself, all 20
 humans treated as observed so every step has 20 people's disks), then replayed, in order, through
   - the OSQP back end (set up once, values updated, warm-started from the shifted previous plan),
-  - the CasADi back end (NLP built once with parameters, IPOPT warm-started),
+  - the CasADi back end (NLP built once with parameters, warm-started), with IPOPT and with fatrop,
   - a naive CasADi/IPOPT version that rebuilds the same NLP with ``casadi.Opti`` at every step (what a
     user writes first),
 and the median and 99th percentile of the wall time of one step's solve are printed, with the ratio. Each
@@ -112,10 +112,12 @@ def main() -> None:
     states = record_states(args.states)
     print(f"{len(states)} recorded states, 20 observed humans, horizon {config.horizon}")
     results: dict[str, np.ndarray] = {}
-    for name in ("osqp", "casadi"):
+    contenders = {"osqp": ("osqp", config), "casadi (ipopt)": ("casadi", config),
+                  "casadi (fatrop)": ("casadi", dataclasses.replace(config, nlp_solver="fatrop"))}
+    for name, (backend, backend_config) in contenders.items():
         rounds = []
         for _ in range(args.repeat):  # a fresh solver per round; keep the round with the lowest median
-            solver = make_solver(name, config, 20, INFO.dt, INFO.v_max)
+            solver = make_solver(backend, backend_config, 20, INFO.dt, INFO.v_max)
             replay(solver, states[:5])  # warm-up
             rounds.append(replay(solver, states))
         results[name] = min(rounds, key=np.median)
@@ -126,7 +128,8 @@ def main() -> None:
               f"({len(t)} steps)")
     naive = np.median(results["naive casadi (rebuild every step)"])
     print(f"ratio naive / osqp (median): {naive / np.median(results['osqp']):.0f}x (target >= 30); "
-          f"naive / casadi: {naive / np.median(results['casadi']):.1f}x")
+          f"naive / casadi (ipopt): {naive / np.median(results['casadi (ipopt)']):.1f}x; "
+          f"naive / casadi (fatrop): {naive / np.median(results['casadi (fatrop)']):.1f}x")
     print("targets: osqp median <= 2 ms, p99 <= 10 ms; casadi median <= 15 ms")
 
 

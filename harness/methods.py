@@ -23,15 +23,17 @@ class MethodSpec:
     factory: Callable[[dict], Planner]
 
 
-def _mpc(backend: str, predictor: str, name: str) -> Callable[[dict], Planner]:
+def _mpc(backend: str, predictor: str, name: str, **defaults) -> Callable[[dict], Planner]:
+    """Factory of a conformal MPC; ``defaults`` are MPCConfig fields that ``--mpc-option`` can still override."""
+
     def factory(options: dict) -> Planner:
         from planners.mpc import ConformalMPC
 
         from .predictors import make_mpc_config, make_predictor
 
         chosen = options.get("predictor") or predictor
-        return ConformalMPC(backend=backend, predictor=make_predictor(chosen), config=make_mpc_config(options),
-                            name=name)
+        config = make_mpc_config({**options, "mpc": {**defaults, **(options.get("mpc") or {})}})
+        return ConformalMPC(backend=backend, predictor=make_predictor(chosen), config=config, name=name)
 
     return factory
 
@@ -53,6 +55,8 @@ METHODS: dict[str, MethodSpec] = {
                    _mpc("osqp", "cv", "mpc")),
         MethodSpec("mpc-casadi", "conformal MPC, CasADi/IPOPT back end (exact disks), constant-velocity predictor",
                    _mpc("casadi", "cv", "mpc-casadi")),
+        MethodSpec("mpc-fatrop", "conformal MPC, CasADi back end solved by fatrop (staged form, exact disks), "
+                   "constant-velocity predictor", _mpc("casadi", "cv", "mpc-fatrop", nlp_solver="fatrop")),
         MethodSpec("mpc-gst", "conformal MPC, OSQP back end, GST predictor (shipped weights)",
                    _mpc("osqp", "gst", "mpc-gst")),
     )

@@ -30,8 +30,11 @@ def make_predictor(name: str, dt: float | None = None) -> Predictor:
 
 
 def make_mpc_config(options: dict):
-    """:class:`~planners.mpc.MPCConfig` with ``options["mpc"]`` (a dict of field values) applied."""
+    """:class:`~planners.mpc.MPCConfig` with ``options["mpc"]`` (a dict of field values) applied.
+
+    Evaluation runs with ``realtime=False`` unless asked otherwise: the numbers must not depend on how
+    busy the machine is (late solves are still counted in ``mpc_late_rate``)."""
     from planners.mpc import MPCConfig
     from sim.scenario import apply_overrides
 
-    return apply_overrides(MPCConfig(), dict(options.get("mpc") or {}), prefix="mpc.")
+    return apply_overrides(MPCConfig(realtime=False), dict(options.get("mpc") or {}), prefix="mpc.")

@@ -66,3 +66,26 @@ def test_evaluate_rejects_bad_mpc_options(tmp_path, capsys):
     assert "KEY=VALUE" in capsys.readouterr().err
     assert evaluate(["--method", "teleport+fallback", "--out", str(tmp_path / "x")]) == 2
     assert "unknown method" in capsys.readouterr().err
+
+
+def test_mpc_methods_pick_their_back_end_and_options_still_override():
+    from harness.methods import make_planner
+
+    fatrop = make_planner("mpc-fatrop")
+    assert fatrop.backend == "casadi" and fatrop.config.nlp_solver == "fatrop"
+    override = make_planner("mpc-fatrop", {"mpc": {"nlp_solver": "ipopt", "horizon": 6}})
+    assert override.config.nlp_solver == "ipopt" and override.config.horizon == 6
+    assert make_planner("mpc-casadi").config.nlp_solver == "ipopt" and make_planner("mpc").backend == "osqp"
+
+
+def test_mpc_summaries_do_not_depend_on_the_worker_count(tmp_path):
+    base = ["--method", "mpc", "mpc-fatrop", "--scenario", "rushing", "--episodes", "3", "--seeds", "0", "1",
+            "--quiet", "--batch-size", "2"]
+    assert evaluate(base + ["--out", str(tmp_path / "one"), "--workers", "1"]) == 0
+    assert evaluate(base + ["--out", str(tmp_path / "two"), "--workers", "2"]) == 0
+    one, two = (json.loads((tmp_path / d / "summary.json").read_text()) for d in ("one", "two"))
+    for summary in (one, two):  # solve times differ from run to run; the outcomes may not
+        for method in summary.values():
+            for entry in method.values():
+                entry.pop("diagnostics")
+    assert one == two

@@ -15,6 +15,10 @@ from sim.world import CrowdWorld, episode_seed
 
 INFO = EpisodeInfo("default", dt=0.25, time_limit=50.0, robot_radius=0.3, v_max=1.0)
 CONFIG = MPCConfig()
+# a generous time limit: these tests are about the solution, and a loaded machine must not make it "late"
+SOLVERS = [("osqp", MPCConfig(time_limit=30.0)), ("casadi", MPCConfig(time_limit=30.0)),
+           ("casadi", MPCConfig(nlp_solver="fatrop", time_limit=30.0))]
+SOLVER_IDS = ["osqp", "casadi-ipopt", "casadi-fatrop"]
 
 
 def scene(rng, n_humans=20, active=None, spread=3.0):
@@ -60,10 +64,10 @@ def test_qp_matches_an_independent_cvxpy_solve():
         assert 0.5 * z @ P @ z + qp["q"] @ z == pytest.approx(problem.value, rel=1e-3, abs=1e-3)
 
 
-@pytest.mark.parametrize("backend", ["osqp", "casadi"])
-def test_plan_respects_speed_and_disks_when_feasible(backend):
+@pytest.mark.parametrize("backend, config", SOLVERS, ids=SOLVER_IDS)
+def test_plan_respects_speed_and_disks_when_feasible(backend, config):
     rng = np.random.default_rng(1)
-    solver = make_solver(backend, CONFIG, 6, 0.25, 1.0)
+    solver = make_solver(backend, config, 6, 0.25, 1.0)
     checked = 0
     for _ in range(15):
         data = scene(rng, n_humans=6, spread=4.0)
@@ -82,7 +86,7 @@ def test_qpsolvers_route_gives_the_osqp_plan():
     pytest.importorskip("qpsolvers")
     rng = np.random.default_rng(4)
     other = make_solver("osqp", MPCConfig(solver="clarabel", time_limit=30.0), 6, 0.25, 1.0)
-    reference = make_solver("osqp", MPCConfig(), 6, 0.25, 1.0)
+    reference = make_solver("osqp", MPCConfig(time_limit=30.0), 6, 0.25, 1.0)
     for _ in range(3):
         data = scene(rng, n_humans=6, spread=4.0)
         a, b = other.solve(data), reference.solve(data)
@@ -108,10 +112,11 @@ def test_restarts_never_raise_the_cost_and_help_when_the_guess_is_stale(backend)
     assert lowered >= 1  # OSQP's linearisation needs restarts more: 15 of these 20, IPOPT 4
 
 
-def test_backends_agree_on_easy_scenes():
+@pytest.mark.parametrize("nlp_solver", ["ipopt", "fatrop"])
+def test_backends_agree_on_easy_scenes(nlp_solver):
     rng = np.random.default_rng(2)
-    osqp_solver = make_solver("osqp", CONFIG, 2, 0.25, 1.0)
-    casadi_solver = make_solver("casadi", CONFIG, 2, 0.25, 1.0)
+    osqp_solver = make_solver("osqp", MPCConfig(time_limit=30.0), 2, 0.25, 1.0)
+    casadi_solver = make_solver("casadi", MPCConfig(nlp_solver=nlp_solver, time_limit=30.0), 2, 0.25, 1.0)
     for _ in range(6):
         data = scene(rng, n_humans=2, spread=6.0)
         a, b = osqp_solver.solve(data), casadi_solver.solve(data)
@@ -119,8 +124,20 @@ def test_backends_agree_on_easy_scenes():
         assert np.linalg.norm(a.action - b.action) < 0.1
 
 
-@pytest.mark.parametrize("backend", ["osqp", "casadi"])
-def test_boxed_in_robot_gets_slacks_not_an_exception(backend):
+def test_fatrop_and_ipopt_solve_the_same_problem():
+    rng = np.random.default_rng(5)
+    ipopt = make_solver("casadi", MPCConfig(restarts=False, time_limit=30.0), 20, 0.25, 1.0)
+    fatrop = make_solver("casadi", MPCConfig(nlp_solver="fatrop", restarts=False, time_limit=30.0), 20, 0.25, 1.0)
+    for _ in range(8):
+        data = scene(rng, spread=3.0)  # crowded: slacks are active at the optimum
+        a, b = ipopt.solve(data), fatrop.solve(data)
+        assert a.ok and b.ok, (a.status, b.status)
+        assert plan_cost(CONFIG, data, b.controls) == pytest.approx(plan_cost(CONFIG, data, a.controls), rel=0.02,
+                                                                   abs=0.05)
+
+
+@pytest.mark.parametrize("backend, config", SOLVERS, ids=SOLVER_IDS)
+def test_boxed_in_robot_gets_slacks_not_an_exception(backend, config):
     N = CONFIG.horizon
     angles = np.linspace(0, 2 * np.pi, 8, endpoint=False)
     ring = 0.75 * np.stack([np.cos(angles), np.sin(angles)], axis=1)  # 8 people shoulder to shoulder
@@ -129,7 +146,7 @@ def test_boxed_in_robot_gets_slacks_not_an_exception(backend):
     data = StepData(position=np.zeros(2), velocity=np.zeros(2), reference=reference, centers=centers,
                     clearance=np.full((8, N + 1), 0.7), steps=disk_steps(CONFIG), active=np.ones(8, bool), dt=0.25,
                     v_max=1.0)
-    result = make_solver(backend, CONFIG, 8, 0.25, 1.0).solve(data)
+    result = make_solver(backend, config, 8, 0.25, 1.0).solve(data)
     assert result.ok, result.status
     assert result.slacks.max() > 0.01
 
@@ -143,6 +160,8 @@ def test_bad_options_are_clear_errors():
         ConformalMPC(backend="gurobi-magic")
     with pytest.raises(ValueError, match="slack_decay"):
         MPCConfig(slack_decay=0.0)
+    with pytest.raises(ValueError, match="nlp_solver"):
+        MPCConfig(nlp_solver="snopt")
 
 
 def observations(seed=0, steps=12):
@@ -156,7 +175,7 @@ def observations(seed=0, steps=12):
 
 
 def test_planner_runs_and_reports():
-    planner = ConformalMPC()
+    planner = ConformalMPC(config=MPCConfig(time_limit=30.0))
     planner.reset(0, INFO)
     for obs in observations():
         action = planner.act(obs)
@@ -183,6 +202,15 @@ def test_late_solve_uses_the_previous_plan_then_brakes():
         action = planner.act(o)
     assert planner.last.safe_action == "brake" and np.all(action == 0)
     assert planner.diagnostics["status"].startswith("late")
+
+
+def test_without_realtime_a_slow_solve_is_counted_not_replaced():
+    planner = ConformalMPC(config=MPCConfig(time_limit=1e-9, realtime=False))
+    planner.reset(0, INFO)
+    for obs in observations(steps=3):
+        planner.act(obs)
+        assert planner.last.ok and not planner.last.safe_action
+    assert planner.episode_diagnostics()["mpc_late_rate"] == 1.0
 
 
 def test_fallback_intervenes_only_when_the_policy_heads_into_a_disk():

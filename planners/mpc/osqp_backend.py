@@ -52,12 +52,22 @@ class OSQPMPC:
         self._build_cost()
         self._build_constraints()
         self._solver = None
-        if config.solver == "osqp":
-            self._solver = osqp.OSQP()
-            self._solver.setup(self.P, self._q0, self.A, self._l0, self._u0, verbose=False, warm_starting=True,
-                               polishing=False, eps_abs=1e-3, eps_rel=1e-3, max_iter=config.max_iter,
-                               time_limit=config.time_limit, adaptive_rho=True, check_termination=10)
+        self.reset()
         self.last_qp: dict | None = None
+
+    def reset(self) -> None:
+        """Set the QP up afresh, forgetting the warm start (iterates, adapted step size): an episode
+        must not depend on which episodes this solver served before."""
+        if self.config.solver != "osqp":
+            return
+        config = self.config
+        self._solver = osqp.OSQP()
+        # copies: OSQP keeps and overwrites the arrays it is given, and its data scaling is computed here,
+        # so a solver set up from mutated data would round differently from a fresh one
+        self._solver.setup(self.P.copy(), self._q0.copy(), self.A.copy(), self._l0.copy(), self._u0.copy(),
+                           verbose=False, warm_starting=True, polishing=False, eps_abs=1e-3, eps_rel=1e-3,
+                           max_iter=config.max_iter, time_limit=config.time_limit if config.realtime else 1e10,
+                           adaptive_rho=True, check_termination=10)
 
     # ---------------------------------------------------------------- structure, built once
     def _build_cost(self) -> None:
@@ -189,7 +199,7 @@ class OSQPMPC:
             return failed_result(status, iterations, elapsed, self.N, self.H)
         controls = best
         positions = data.position + np.cumsum(controls, axis=0) * self.dt
-        if elapsed > self.config.time_limit:
+        if self.config.realtime and elapsed > self.config.time_limit:
             return failed_result(f"late ({elapsed * 1e3:.1f} ms)", iterations, elapsed, self.N, self.H)
         action = clip_speed(controls[0], self.v_max)
         return MPCResult(action=action, controls=controls, positions=positions,

@@ -26,6 +26,10 @@ def make_solver(backend: str, config: MPCConfig, num_humans: int, dt: float, v_m
     raise ValueError(f"unknown backend {backend!r}; expected one of {BACKENDS}")
 
 
+def _fresh_stats() -> dict:
+    return {"steps": 0, "failures": 0, "solve_time": 0.0, "max_solve_time": 0.0, "slack_steps": 0, "late_steps": 0}
+
+
 @dataclass
 class ConformalMPC:
     """Model predictive control around the predicted humans, each inside its DtACI disk.
@@ -54,7 +58,7 @@ class ConformalMPC:
         self._plan: np.ndarray | None = None  # positions of the last good plan
         self._plan_controls: np.ndarray | None = None
         self._plan_age = 0
-        self._stats = {"steps": 0, "failures": 0, "solve_time": 0.0, "max_solve_time": 0.0, "slack_steps": 0}
+        self._stats = _fresh_stats()
         self.info: EpisodeInfo | None = None
 
     # ------------------------------------------------------------------ Planner
@@ -64,10 +68,12 @@ class ConformalMPC:
         self._plan_age = 0
         self.last = None
         self.estimate = None
-        self._stats = {"steps": 0, "failures": 0, "solve_time": 0.0, "max_solve_time": 0.0, "slack_steps": 0}
+        self._stats = _fresh_stats()
         self._seed = seed
         if self.pipeline is not None:
             self.pipeline.reset()
+        if self._solver is not None:
+            self._solver.reset()
 
     def _ensure(self, num_humans: int) -> None:
         info = self.info
@@ -141,6 +147,7 @@ class ConformalMPC:
         s["solve_time"] += result.solve_time
         s["max_solve_time"] = max(s["max_solve_time"], result.solve_time)
         s["slack_steps"] += int(result.ok and float(result.slacks.max(initial=0.0)) > 1e-3)
+        s["late_steps"] += int(result.solve_time > self.config.time_limit)
 
     # ------------------------------------------------------------------ reporting
     @property
@@ -157,7 +164,8 @@ class ConformalMPC:
         s = self._stats
         steps = max(s["steps"], 1)
         return {"mpc_failure_rate": s["failures"] / steps, "mpc_mean_solve_ms": 1e3 * s["solve_time"] / steps,
-                "mpc_max_solve_ms": 1e3 * s["max_solve_time"], "mpc_slack_rate": s["slack_steps"] / steps}
+                "mpc_max_solve_ms": 1e3 * s["max_solve_time"], "mpc_slack_rate": s["slack_steps"] / steps,
+                "mpc_late_rate": s["late_steps"] / steps}
 
     def step_record(self) -> dict[str, np.ndarray]:
         """Arrays to keep with the trajectory for renders: the plan, and every disk of this step."""

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 BACKENDS = ("osqp", "casadi")
+NLP_SOLVERS = ("ipopt", "fatrop")
 
 
 @dataclass(frozen=True)
@@ -57,12 +58,20 @@ class MPCConfig:
     exact cost (the disks are non-convex: which side to pass a person on is decided by the start)."""
     restart_steps: int = 3
     time_limit: float = 0.1
-    """A solve slower than this (s) counts as late: the safe action is used instead."""
+    """A solve slower than this (s) counts as late."""
+    realtime: bool = True
+    """Act on the wall clock, as on a robot: a late solve is replaced by the safe action, the solvers stop
+    at ``time_limit`` and a restart that would not fit is skipped. ``False`` (what ``evaluate`` uses) makes
+    the plans independent of the machine's speed and load, so the same seeds give the same numbers:
+    solves run to their iteration limits and late ones are only counted (``mpc_late_rate``)."""
     max_iter: int = 1000
     """Solver iteration limit (OSQP; IPOPT is capped at 200)."""
     solver: str = "osqp"
     """QP solver for the linearised problem: ``"osqp"`` (set up once, warm started) or any solver name
     qpsolvers knows (``"clarabel"``, ``"proxqp"``, ...), solved from scratch."""
+    nlp_solver: str = "ipopt"
+    """CasADi back end: ``"ipopt"`` (condensed problem) or ``"fatrop"`` (the same problem in staged form,
+    solved by the structure-exploiting interior-point solver)."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.horizon, (int, np.integer)) or self.horizon < 1:
@@ -84,6 +93,8 @@ class MPCConfig:
             raise ValueError(f"sqp_iterations must be >= 1, got {self.sqp_iterations!r}")
         if self.time_limit <= 0:
             raise ValueError(f"time_limit must be > 0, got {self.time_limit!r}")
+        if self.nlp_solver not in NLP_SOLVERS:
+            raise ValueError(f"nlp_solver must be one of {NLP_SOLVERS}, got {self.nlp_solver!r}")
         if not isinstance(self.solver, str) or not self.solver:
             raise ValueError(f"solver must be a QP solver name, got {self.solver!r}")
 
