@@ -217,7 +217,7 @@ class CasadiMPC:
         return data.position + np.cumsum(controls, axis=0) * self.dt
 
     def _solve_from(self, path: np.ndarray, params: np.ndarray, data: StepData, warm_duals: bool):
-        """One IPOPT solve started from the controls that follow ``path``: (status, iterations,
+        """One NLP solve started from the controls that follow ``path``: (status, iterations,
         controls (N, 2) or None, constraint multipliers)."""
         controls0 = np.diff(np.vstack([data.position, path]), axis=0) / self.dt
         speed = np.linalg.norm(controls0, axis=1, keepdims=True)
@@ -232,7 +232,7 @@ class CasadiMPC:
             kwargs["lam_g0"] = self._lam_g
         try:
             solution = self.solver(**kwargs)
-        except RuntimeError as err:  # IPOPT raising inside CasADi: report, never crash an episode
+        except RuntimeError as err:  # the solver raising inside CasADi: report, never crash an episode
             return f"error: {err}", 0, None, None
         stats = self.solver.stats()
         status = str(stats.get("return_status", "unknown"))
