@@ -61,6 +61,6 @@ class GSTPredictor:
             pad = T - pos.shape[2]
             pos = np.concatenate([np.repeat(pos[:, :, :1], pad, axis=2), pos], axis=2)
             valid = np.concatenate([np.zeros(valid.shape[:2] + (pad,), bool), valid], axis=2)
-        with torch.no_grad():
+        with torch.inference_mode():
             *_, positions = self.model(torch.as_tensor(pos, dtype=torch.float32), torch.as_tensor(valid))
         return positions.numpy().astype(np.float64)

@@ -65,7 +65,7 @@ class MPCConfig:
     the plans independent of the machine's speed and load, so the same seeds give the same numbers:
     solves run to their iteration limits and late ones are only counted (``mpc_late_rate``)."""
     max_iter: int = 1000
-    """Solver iteration limit (OSQP; IPOPT is capped at 200)."""
+    """Solver iteration limit (OSQP; IPOPT and fatrop are capped at 200)."""
     solver: str = "osqp"
     """QP solver for the linearised problem: ``"osqp"`` (set up once, warm started) or any solver name
     qpsolvers knows (``"clarabel"``, ``"proxqp"``, ...), solved from scratch."""
