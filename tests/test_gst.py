@@ -4,15 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch  # a dev dependency: the GST tests must not be skipped silently
 
-torch = pytest.importorskip("torch")
-
-from conformal import ConstantVelocityPredictor, History, UncertaintyPipeline  # noqa: E402
-from conformal.gst import DEFAULT_WEIGHTS, GSTConfig, GSTPredictor, GumbelSocialTransformer, gaussian_nll  # noqa: E402
-from conformal.gst.train import TrainConfig, train  # noqa: E402
-from harness.gst_data import collect, save_npz, track_numbers, windows  # noqa: E402
-from harness.gst_eval import displacement_errors  # noqa: E402
-from sim.scenario import get_scenario  # noqa: E402
+from conformal import ConstantVelocityPredictor, History, UncertaintyPipeline
+from conformal.gst import DEFAULT_WEIGHTS, GSTConfig, GSTPredictor, GumbelSocialTransformer, gaussian_nll
+from conformal.gst.train import TrainConfig, train
+from harness.gst_data import collect, save_npz, track_numbers, windows
+from harness.gst_eval import displacement_errors
+from sim.scenario import get_scenario
 
 
 def scene(S=3, N=6, seed=0):

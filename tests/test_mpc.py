@@ -41,7 +41,7 @@ def scene(rng, n_humans=20, active=None, spread=3.0):
 
 
 def test_qp_matches_an_independent_cvxpy_solve():
-    cp = pytest.importorskip("cvxpy")
+    import cvxpy as cp
     rng = np.random.default_rng(0)
     solver = make_solver("osqp", MPCConfig(), 20, 0.25, 1.0)
     solver._solver.update_settings(eps_abs=1e-6, eps_rel=1e-6, max_iter=20000)
@@ -83,7 +83,6 @@ def test_plan_respects_speed_and_disks_when_feasible(backend, config):
 
 
 def test_qpsolvers_route_gives_the_osqp_plan():
-    pytest.importorskip("qpsolvers")
     rng = np.random.default_rng(4)
     other = make_solver("osqp", MPCConfig(solver="clarabel", time_limit=30.0), 6, 0.25, 1.0)
     reference = make_solver("osqp", MPCConfig(time_limit=30.0), 6, 0.25, 1.0)

@@ -9,13 +9,11 @@ bit in practice. The float64 kernel differs where RVO2's single-precision roundi
 from __future__ import annotations
 
 import numpy as np
-import pytest
+import pyrvo  # a dev dependency: the reference must not be skipped silently
 
 from sim.config import WorldConfig
 from sim.orca import goal_directed_velocity, run_orca
 from sim.world import CrowdWorld, episode_seed
-
-pyrvo = pytest.importorskip("pyrvo")
 
 TOL = 1e-5
 NEIGHBOR_DIST, TIME_HORIZON, DT = 10.0, 5.0, 0.25

@@ -36,7 +36,7 @@ def test_protocols_and_single_matches_batch(planner):
 
 
 def test_orca_planner_matches_rvo2_robot_query():
-    pyrvo = pytest.importorskip("pyrvo")
+    import pyrvo
     obs = observations(n_envs=8, steps=30, seed=3)
     planner = ORCAPlanner()
     planner.reset(0, INFO)
