@@ -79,7 +79,7 @@ def test_mpc_methods_pick_their_back_end_and_options_still_override():
 
 
 def test_mpc_summaries_do_not_depend_on_the_worker_count(tmp_path):
-    base = ["--method", "mpc", "mpc-fatrop", "--scenario", "rushing", "--episodes", "3", "--seeds", "0", "1",
+    base = ["--method", "mpc", "mpc-fatrop", "mpc-gst", "--scenario", "rushing", "--episodes", "3", "--seeds", "0", "1",
             "--quiet", "--batch-size", "2"]
     assert evaluate(base + ["--out", str(tmp_path / "one"), "--workers", "1"]) == 0
     assert evaluate(base + ["--out", str(tmp_path / "two"), "--workers", "2"]) == 0
