@@ -82,11 +82,9 @@ def _write_outputs(job: Job, seed: int, episode: int, traj: Trajectory, outputs:
     if outputs.trajectory_dir is not None:
         traj.save(outputs.trajectory_dir / f"{stem}.npz")
     if outputs.render_dir is not None and episode < outputs.render_episodes:
-        from sim.render import animate_trajectory, plot_trajectory
+        from sim.render import animate_trajectory, planner_overlays, plot_trajectory
 
         label = f"{job.method} | {job.scenario.name} | seed {seed} ep {episode}"
-        from sim.render import planner_overlays
-
         plot_trajectory(traj, outputs.render_dir / f"{stem}.png", label=label)
         animate_trajectory(traj, outputs.render_dir / f"{stem}.gif", outputs.render_dir / f"{stem}.mp4",
                            label=label, overlays=planner_overlays(traj))

@@ -10,7 +10,7 @@ from sim.observation import Observation
 
 from .base import EpisodeInfo, Planner
 from .mpc import ConformalMPC
-from .mpc.problem import disk_violation
+from .mpc.problem import clip_speed, disk_violation
 
 
 @dataclass
@@ -60,9 +60,7 @@ class SafetyFallback:
     def unsafe(self, action: np.ndarray, data) -> bool:
         """Would holding ``action`` for ``check_steps`` steps enter a disk (steps beyond the horizon are
         not checked)?"""
-        speed = float(np.linalg.norm(action))
-        if speed > data.v_max:
-            action = action * (data.v_max / speed)
+        action = clip_speed(action, data.v_max)
         n = min(self.check_steps, data.reference.shape[0])
         held = data.position + np.arange(1, data.reference.shape[0] + 1)[:, None] * data.dt * action
         checked = data.steps <= n

@@ -9,10 +9,9 @@ The mean is trained on the displacement error of the predicted positions (the AD
 judged by); the spread and correlation are trained on the Gaussian negative log-likelihood of every
 observed future displacement, with the mean and the encoder held fixed in that term, so the
 heteroscedastic weighting of the likelihood does not pull the mean towards the easy, straight-walking
-cases. Validation reports ADE
-and FDE (m) of the predicted means against constant velocity on tracks observed for at least two steps
-with a full future. The exported file holds the architecture and the weights of the
-epoch with the best validation ADE. TensorBoard logs go to ``RUN/tb`` when tensorboard is installed.
+cases. Validation reports ADE and FDE (m) of the predicted means against constant velocity on tracks
+observed for at least two steps with a full future. The exported file holds the architecture and the
+weights of the epoch with the best validation ADE. TensorBoard logs go to ``RUN/tb`` when tensorboard is installed.
 """
 
 from __future__ import annotations

@@ -34,6 +34,7 @@ from .problem import (
     disk_violation,
     failed_result,
     plan_cost,
+    plan_positions,
     slack_weights,
     start_plans,
     step_weights,
@@ -190,7 +191,7 @@ class CasadiMPC:
         best, best_cost, best_duals, status, iterations, slowest = None, np.inf, None, "unsolved", 0, 0.0
         for i, path in enumerate(start_plans(self.config, data, guess)):
             elapsed = time.perf_counter() - start
-            if i > 0 and (best is not None and not cuts_near_disk(self.config, data, self._positions(data, best))
+            if i > 0 and (best is not None and not cuts_near_disk(self.config, data, plan_positions(data, best))
                           or self.config.realtime and elapsed + 2 * slowest > self.config.time_limit):
                 break  # the plan is clear, or another (cold, so slower) start would likely make the step late
             run_status, its, controls, duals = self._solve_from(path, params, data, warm_duals=i == 0)
@@ -208,13 +209,10 @@ class CasadiMPC:
         if self.config.realtime and elapsed > self.config.time_limit:
             return failed_result(f"late ({elapsed * 1e3:.1f} ms)", iterations, elapsed, self.N, self.H)
         self._lam_g = best_duals
-        positions = self._positions(data, best)
+        positions = plan_positions(data, best)
         return MPCResult(action=clip_speed(best[0], self.v_max), controls=best, positions=positions,
                          slacks=disk_violation(positions, data), status=status, ok=True, iterations=iterations,
                          solve_time=elapsed)
-
-    def _positions(self, data: StepData, controls: np.ndarray) -> np.ndarray:
-        return data.position + np.cumsum(controls, axis=0) * self.dt
 
     def _solve_from(self, path: np.ndarray, params: np.ndarray, data: StepData, warm_duals: bool):
         """One NLP solve started from the controls that follow ``path``: (status, iterations,

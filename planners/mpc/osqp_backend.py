@@ -29,6 +29,7 @@ from .problem import (
     disk_violation,
     failed_result,
     plan_cost,
+    plan_positions,
     slack_weights,
     start_plans,
     step_weights,
@@ -174,7 +175,7 @@ class OSQPMPC:
         starts = start_plans(self.config, data, guess)
         best, best_cost, status, iterations, best_start = None, np.inf, "unsolved", 0, 0
         for i, around in enumerate(starts):
-            if i > 0 and best is not None and not cuts_near_disk(self.config, data, self._positions(data, best)):
+            if i > 0 and best is not None and not cuts_near_disk(self.config, data, plan_positions(data, best)):
                 break  # the first plan keeps clear of the near future: keep it
             # restarts get one linearisation pass; the winner is refined below if it came from one
             run_status, z, its = self._sqp(data, around, passes=None if i == 0 else 1)
@@ -187,7 +188,7 @@ class OSQPMPC:
             if cost < best_cost:
                 best, best_cost, status, best_start = controls, cost, run_status, i
         if best is not None and best_start > 0 and self.config.sqp_iterations > 1:
-            around = data.position + np.cumsum(best, axis=0) * self.dt
+            around = plan_positions(data, best)
             run_status, z, its = self._sqp(data, around, passes=self.config.sqp_iterations - 1)
             iterations += its
             if run_status in ACCEPTED and z is not None and np.all(np.isfinite(z)):
@@ -198,16 +199,13 @@ class OSQPMPC:
         if best is None:
             return failed_result(status, iterations, elapsed, self.N, self.H)
         controls = best
-        positions = data.position + np.cumsum(controls, axis=0) * self.dt
+        positions = plan_positions(data, controls)
         if self.config.realtime and elapsed > self.config.time_limit:
             return failed_result(f"late ({elapsed * 1e3:.1f} ms)", iterations, elapsed, self.N, self.H)
         action = clip_speed(controls[0], self.v_max)
         return MPCResult(action=action, controls=controls, positions=positions,
                          slacks=np.maximum(disk_violation(positions, data), 0.0), status=status, ok=True,
                          iterations=iterations, solve_time=elapsed)
-
-    def _positions(self, data: StepData, controls: np.ndarray) -> np.ndarray:
-        return data.position + np.cumsum(controls, axis=0) * self.dt
 
     def _sqp(self, data: StepData, around: np.ndarray, passes: int | None = None) -> tuple[str, np.ndarray | None, int]:
         """``passes`` (default ``sqp_iterations``) QPs, each linearised around the previous one's plan."""

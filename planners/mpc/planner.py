@@ -10,7 +10,16 @@ from conformal import ConstantVelocityPredictor, DtACIConfig, Predictor, Uncerta
 from sim.observation import Observation
 
 from ..base import EpisodeInfo
-from .problem import BACKENDS, MPCConfig, MPCResult, StepData, disk_steps, extend_predictions, reference_path
+from .problem import (
+    BACKENDS,
+    MPCConfig,
+    MPCResult,
+    StepData,
+    disk_steps,
+    extend_predictions,
+    failed_result,
+    reference_path,
+)
 
 
 def make_solver(backend: str, config: MPCConfig, num_humans: int, dt: float, v_max: float):
@@ -59,6 +68,7 @@ class ConformalMPC:
         self._plan_controls: np.ndarray | None = None
         self._plan_age = 0
         self._stats = _fresh_stats()
+        self._seed = 0
         self.info: EpisodeInfo | None = None
 
     # ------------------------------------------------------------------ Planner
@@ -83,7 +93,7 @@ class ConformalMPC:
         if self._key != key:
             self._solver = make_solver(self.backend, self.config, num_humans, info.dt, info.v_max)
             self.pipeline = UncertaintyPipeline(1, num_humans, self.predictor, info.dt, dtaci=self.dtaci,
-                                                seed=getattr(self, "_seed", 0))
+                                                seed=self._seed)
             self._key = key
 
     def observe(self, observation: Observation) -> UncertaintyEstimate:
@@ -118,8 +128,6 @@ class ConformalMPC:
         try:
             result = self._solver.solve(data, guess)
         except Exception as err:  # a solver bug must not end the episode; report it
-            from .problem import failed_result
-
             result = failed_result(f"exception: {type(err).__name__}: {err}", 0, 0.0, self.config.horizon,
                                    data.clearance.shape[0])
         if result.ok:

@@ -222,9 +222,14 @@ def clip_speed(u: np.ndarray, v_max: float) -> np.ndarray:
     return u * (v_max / speed) if speed > v_max else u
 
 
+def plan_positions(data: StepData, controls: np.ndarray) -> np.ndarray:
+    """(N, 2) positions p_1..p_N reached by the controls (N, 2) from the robot's position."""
+    return data.position + np.cumsum(controls, axis=0) * data.dt
+
+
 def plan_cost(config: MPCConfig, data: StepData, controls: np.ndarray) -> float:
     """The exact objective of a plan (controls (N, 2)), disk violations priced as slacks."""
-    positions = data.position + np.cumsum(controls, axis=0) * data.dt
+    positions = plan_positions(data, controls)
     w = step_weights(config)
     tracking = float(np.sum(w * np.sum((positions - data.reference) ** 2, axis=1)))
     effort = config.w_effort * float(np.sum(controls**2))
