@@ -99,50 +99,73 @@ class UncertaintyPipeline:
         self.dtaci.reset(stream_mask.ravel())
         self.radii[envs] = np.asarray(self.config.init)
 
-    def update(self, human_pos: np.ndarray, human_id: np.ndarray, human_mask: np.ndarray) -> UncertaintyEstimate:
-        """One step: the currently observed humans (B, H, 2), their ids (B, H) and mask (B, H)."""
+    def update(self, human_pos: np.ndarray, human_id: np.ndarray, human_mask: np.ndarray,
+               env_indices=None) -> UncertaintyEstimate:
+        """One step: the currently observed humans (n, H, 2), their ids (n, H) and mask (n, H).
+
+        ``env_indices`` (n,) names the environments these rows belong to (default: all B, in order); the
+        other environments are left as they are. A trainer uses it to give environments it has just reset
+        their first step without stepping the others twice. The estimate has the same n rows.
+        """
         B, H, K = self.B, self.H, self.K
-        if human_pos.shape != (B, H, 2) or human_id.shape != (B, H) or human_mask.shape != (B, H):
-            raise ValueError(f"update expects human_pos ({B}, {H}, 2), human_id and human_mask ({B}, {H}); got "
+        rows = np.arange(B) if env_indices is None else np.asarray(env_indices, dtype=np.int64).ravel()
+        n = len(rows)
+        if human_pos.shape != (n, H, 2) or human_id.shape != (n, H) or human_mask.shape != (n, H):
+            raise ValueError(f"update expects human_pos ({n}, {H}, 2), human_id and human_mask ({n}, {H}); got "
                              f"{human_pos.shape}, {human_id.shape}, {human_mask.shape}")
         mask = np.asarray(human_mask, dtype=bool)
-        continuing = mask & (self.age > 0) & (human_id == self.track_id)
+        age = self.age[rows]
+        continuing = mask & (age > 0) & (human_id == self.track_id[rows])
         starting = mask & ~continuing
-        self.age = np.where(continuing, self.age + 1, np.where(starting, 1, 0))
-        self.track_id = np.where(mask, human_id, -1)
+        age = np.where(continuing, age + 1, np.where(starting, 1, 0))
+        self.age[rows] = age
+        self.track_id[rows] = np.where(mask, human_id, -1)
 
         # score every horizon against the prediction made k steps ago for this track
         horizons = np.arange(1, K + 1)
-        made_ago = self.past_pred[:, :, horizons - 1, horizons - 1]  # (B, H, K, 2): horizon k from k steps ago
+        past_pred, past_radii = self.past_pred[rows], self.past_radii[rows]
+        made_ago = past_pred[:, :, horizons - 1, horizons - 1]  # (n, H, K, 2): horizon k from k steps ago
         scores = np.linalg.norm(human_pos[:, :, None, :] - made_ago, axis=-1)
-        score_valid = mask[..., None] & (self.age[..., None] > horizons)
-        radii_at_pred = self.past_radii[:, :, horizons - 1, horizons - 1]
+        score_valid = mask[..., None] & (age[..., None] > horizons)
+        radii_at_pred = past_radii[:, :, horizons - 1, horizons - 1]
         if starting.any():
-            self.dtaci.reset(starting.ravel())
-        radii_before = self._current_radii()
-        experts = self.dtaci.experts.reshape(B, H, K, -1)
-        weights = self.dtaci.weights.reshape(B, H, K, -1)
+            self.dtaci.reset(self._streams(rows, starting))
+        radii_before = self._current_radii()[rows]
+        M = self.dtaci.num_experts
+        experts = self.dtaci.experts.reshape(B, H, K, M)[rows]
+        weights = self.dtaci.weights.reshape(B, H, K, M)[rows]
         covered_prob = np.minimum(np.sum(weights * (scores[..., None] <= experts), axis=-1), 1.0)
-        self.dtaci.update(scores.reshape(B * H, K), score_valid.reshape(B * H, K))
+        all_scores, all_valid = np.zeros((B, H, K)), np.zeros((B, H, K), dtype=bool)
+        all_scores[rows], all_valid[rows] = scores, score_valid
+        self.dtaci.update(all_scores.reshape(B * H, K), all_valid.reshape(B * H, K))
 
         # history window, newest last; a new track forgets the slot's past
-        self.hist_pos = np.roll(self.hist_pos, -1, axis=2)
-        self.hist_valid = np.roll(self.hist_valid, -1, axis=2)
-        self.hist_valid[starting, :-1] = False
-        self.hist_pos[..., -1, :] = np.where(mask[..., None], human_pos, 0.0)
-        self.hist_valid[..., -1] = mask
+        hist_pos = np.roll(self.hist_pos[rows], -1, axis=2)
+        hist_valid = np.roll(self.hist_valid[rows], -1, axis=2)
+        hist_valid[starting, :-1] = False
+        hist_pos[..., -1, :] = np.where(mask[..., None], human_pos, 0.0)
+        hist_valid[..., -1] = mask
+        self.hist_pos[rows], self.hist_valid[rows] = hist_pos, hist_valid
 
-        predictions = self.predictor.predict(History(self.hist_pos, self.hist_valid, self.dt))
+        predictions = self.predictor.predict(History(hist_pos, hist_valid, self.dt))
         predictions = np.where(mask[..., None, None], predictions, 0.0)
-        self.radii = self._current_radii()
-        self.past_pred = np.roll(self.past_pred, 1, axis=2)
-        self.past_pred[:, :, 0] = predictions
-        self.past_radii = np.roll(self.past_radii, 1, axis=2)
-        self.past_radii[:, :, 0] = self.radii
-        return UncertaintyEstimate(predictions=predictions, radii=np.where(mask[..., None], self.radii, 0.0),
+        radii = self._current_radii()[rows]
+        self.radii[rows] = radii
+        past_pred = np.roll(past_pred, 1, axis=2)
+        past_pred[:, :, 0] = predictions
+        past_radii = np.roll(past_radii, 1, axis=2)
+        past_radii[:, :, 0] = radii
+        self.past_pred[rows], self.past_radii[rows] = past_pred, past_radii
+        return UncertaintyEstimate(predictions=predictions, radii=np.where(mask[..., None], radii, 0.0),
                                    mask=mask, scores=np.where(score_valid, scores, 0.0), score_valid=score_valid,
                                    radii_before=radii_before, radii_at_pred=radii_at_pred,
                                    covered_prob=np.where(score_valid, covered_prob, 0.0))
+
+    def _streams(self, rows: np.ndarray, per_row: np.ndarray) -> np.ndarray:
+        """(B * H,) stream mask that is ``per_row`` (n, H) on the given rows and False elsewhere."""
+        out = np.zeros((self.B, self.H), dtype=bool)
+        out[rows] = per_row
+        return out.ravel()
 
     def _current_radii(self) -> np.ndarray:
         r = self.dtaci.radius(self.config.summary, rng=self.rng).reshape(self.B, self.H, self.K)

@@ -11,6 +11,7 @@ files hold them).
 from __future__ import annotations
 
 import math
+import dataclasses
 from dataclasses import dataclass, field
 
 
@@ -21,6 +22,17 @@ class ConfigError(ValueError):
 def _check(condition: bool, message: str) -> None:
     if not condition:
         raise ConfigError(message)
+
+
+def check_finite(config, prefix: str = "") -> None:
+    """Every number of a config dataclass (tuples included) must be finite: an infinite time limit,
+    speed or horizon is always a mistake, and NaN would slip past the range checks."""
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        items = value if isinstance(value, tuple) else (value,)
+        for item in items:
+            if isinstance(item, float) and not math.isfinite(item):
+                raise ConfigError(f"{prefix}{f.name} must be finite, got {value!r}")
 
 
 def _check_range(name: str, value: tuple[float, float], lower: float = 0.0) -> None:
@@ -34,8 +46,10 @@ def _check_range(name: str, value: tuple[float, float], lower: float = 0.0) -> N
 class ORCAConfig:
     """ORCA parameters, as CrowdNav passes them to RVO2."""
 
-    neighbor_dist: float = 10.0
-    """Centre-to-centre distance (m) within which other agents are considered."""
+    neighbor_dist: float | tuple[float, float] = (5.0, 10.0)
+    """Centre-to-centre distance (m) within which an agent considers the others. A number: every agent
+    uses it (CrowdNav++: 10). A ``(low, high)`` pair: each human draws its own uniformly when it is
+    spawned, as the authors' code does in effect (it re-samples U(5, 10) for every agent it builds)."""
     max_neighbors: int = -1
     """Most neighbours considered, nearest first; -1 means all."""
     time_horizon: float = 5.0
@@ -51,9 +65,13 @@ class ORCAConfig:
     RVO2's order (bit-identical velocities); ``"float64"`` is more accurate near degenerate contacts."""
 
     def __post_init__(self) -> None:
+        check_finite(self, "orca.")
         _check(self.precision in ("float32", "float64"),
                f"orca.precision must be 'float32' or 'float64', got {self.precision!r}")
-        _check(self.neighbor_dist > 0, f"orca.neighbor_dist must be > 0, got {self.neighbor_dist!r}")
+        low, high = self.neighbor_dist_range
+        _check(0 < low <= high < math.inf,
+               f"orca.neighbor_dist must be a finite number > 0 or a (low, high) pair with 0 < low <= high, "
+               f"got {self.neighbor_dist!r}")
         _check(self.max_neighbors == -1 or self.max_neighbors >= 0,
                f"orca.max_neighbors must be -1 (all) or >= 0, got {self.max_neighbors!r}")
         _check(self.time_horizon > 0, f"orca.time_horizon must be > 0, got {self.time_horizon!r}")
@@ -61,6 +79,15 @@ class ORCAConfig:
                f"orca.time_horizon_obst must be > 0, got {self.time_horizon_obst!r}")
         _check(self.radius_padding >= 0, f"orca.radius_padding must be >= 0, got {self.radius_padding!r}")
         _check(self.safety_space >= 0, f"orca.safety_space must be >= 0, got {self.safety_space!r}")
+
+    @property
+    def neighbor_dist_range(self) -> tuple[float, float]:
+        """``neighbor_dist`` as a (low, high) pair (equal bounds for a fixed distance)."""
+        nd = self.neighbor_dist
+        if isinstance(nd, tuple):
+            _check(len(nd) == 2, f"orca.neighbor_dist must be a number or a (low, high) pair, got {nd!r}")
+            return float(nd[0]), float(nd[1])
+        return float(nd), float(nd)
 
     @property
     def padding(self) -> float:
@@ -83,6 +110,7 @@ class SocialForceConfig:
     """Inverse relaxation time (1/s) towards the desired velocity."""
 
     def __post_init__(self) -> None:
+        check_finite(self, "social_force.")
         _check(self.A >= 0, f"social_force.A must be >= 0, got {self.A!r}")
         _check(self.B > 0, f"social_force.B must be > 0, got {self.B!r}")
         _check(self.KI >= 0, f"social_force.KI must be >= 0, got {self.KI!r}")
@@ -102,6 +130,7 @@ class GroupConfig:
     """ORCA safety space between members of the same group (m); tighter than between strangers."""
 
     def __post_init__(self) -> None:
+        check_finite(self, "groups.")
         lo, hi = self.size_range
         _check(1 <= lo <= hi, f"groups.size_range must satisfy 1 <= low <= high, got {self.size_range!r}")
         _check(self.spawn_spread > 0, f"groups.spawn_spread must be > 0, got {self.spawn_spread!r}")
@@ -153,6 +182,7 @@ class HumanConfig:
     """Rejection-sampling attempts before a spawn gives up the clearance rule (never loops forever)."""
 
     def __post_init__(self) -> None:
+        check_finite(self, "humans.")
         _check(isinstance(self.num, int) and self.num >= 1, f"humans.num must be an integer >= 1, got {self.num!r}")
         _check(self.policy in HUMAN_POLICIES,
                f"humans.policy must be one of {HUMAN_POLICIES}, got {self.policy!r}")
@@ -193,6 +223,7 @@ class RobotConfig:
     """Start and goal are redrawn until at least this far apart (m)."""
 
     def __post_init__(self) -> None:
+        check_finite(self, "robot.")
         _check(self.radius > 0, f"robot.radius must be > 0, got {self.radius!r}")
         _check(self.v_max > 0, f"robot.v_max must be > 0, got {self.v_max!r}")
         _check(self.sensor_range >= 0, f"robot.sensor_range must be >= 0, got {self.sensor_range!r}")
@@ -211,8 +242,10 @@ class WorldConfig:
 
     dt: float = 0.25
     """Time step (s)."""
-    time_limit: float = 50.0
-    """Episode time limit (s); the authors' code times out one second earlier."""
+    time_limit: float = 48.75
+    """Episode time limit (s): an episode still running after ``time_limit / dt`` moves times out. The
+    default is what the authors' code does: its 50 s limit is checked one second early and before success,
+    so a success registers only within 195 moves (48.75 s). The paper's text says 50 s (200 moves)."""
     collision_check: str = "discrete"
     """``"discrete"``: centre distance < r_robot + r_h after the step; ``"swept"``: also during it."""
     humans: HumanConfig = field(default_factory=HumanConfig)
@@ -221,8 +254,10 @@ class WorldConfig:
     social_force: SocialForceConfig = field(default_factory=SocialForceConfig)
 
     def __post_init__(self) -> None:
-        _check(self.dt > 0, f"dt must be > 0, got {self.dt!r}")
-        _check(self.time_limit >= self.dt, f"time_limit must be >= dt, got {self.time_limit!r}")
+        check_finite(self, "")
+        _check(0 < self.dt < math.inf, f"dt must be a finite number > 0, got {self.dt!r}")
+        _check(self.dt <= self.time_limit < math.inf,
+               f"time_limit must be a finite number >= dt, got {self.time_limit!r}")
         _check(self.collision_check in COLLISION_CHECKS,
                f"collision_check must be one of {COLLISION_CHECKS}, got {self.collision_check!r}")
 

@@ -48,7 +48,7 @@ class ORCAHumans:
                 "radius": np.zeros((n_envs, n_agents), dtype), "pref": np.zeros((n_envs, n_agents, 2), dtype),
                 "vmax": np.zeros((n_envs, n_agents), dtype), "out": np.zeros((n_envs, n_agents, 2), dtype),
                 "present": np.zeros((n_envs, n_agents), bool), "compute": np.zeros((n_envs, n_agents), bool),
-                "group": np.full((n_envs, n_agents), -1, np.int64),
+                "group": np.full((n_envs, n_agents), -1, np.int64), "neighbor_dist": np.zeros((n_envs, n_agents), dtype),
             }
         return self._buffers
 
@@ -61,11 +61,12 @@ class ORCAHumans:
         if cfg.humans.groups is not None:
             shrink = max(0.0, 2.0 * (cfg.orca.safety_space - cfg.humans.groups.member_safety_space))
         gather_agents(world.human_pos, world.human_vel, world.human_radius, world.preferred_velocities(),
-                      world.human_v_max, world.human_active, world.human_group, world.robot_pos, world.robot_vel,
-                      cfg.robot.radius, visible, cfg.orca.padding, a["pos"], a["vel"], a["radius"], a["pref"],
-                      a["vmax"], a["present"], a["compute"], a["group"])
+                      world.human_v_max, world.human_active, world.human_group, world.human_neighbor_dist,
+                      world.robot_pos, world.robot_vel, cfg.robot.radius, visible, cfg.orca.padding, a["pos"],
+                      a["vel"], a["radius"], a["pref"], a["vmax"], a["present"], a["compute"], a["group"],
+                      a["neighbor_dist"])
         orca_velocities(a["pos"], a["vel"], a["radius"], a["pref"], a["vmax"], a["present"], a["compute"],
-                        cfg.orca.neighbor_dist, cfg.orca.max_neighbors, cfg.orca.time_horizon, cfg.dt, a["out"],
+                        a["neighbor_dist"], cfg.orca.max_neighbors, cfg.orca.time_horizon, cfg.dt, a["out"],
                         a["group"], shrink)
         return a["out"][:, :n_humans].astype(np.float64)
 

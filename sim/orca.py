@@ -168,7 +168,9 @@ def orca_half_plane(rel_pos_x, rel_pos_y, rel_vel_x, rel_vel_y, vel_x, vel_y, co
     """The ORCA half-plane of one agent against one neighbour.
 
     ``rel_pos`` is neighbour minus agent, ``rel_vel`` agent minus neighbour. Returns the line as
-    ``(point_x, point_y, dir_x, dir_y)``; permitted velocities lie to the left of the direction.
+    ``(point_x, point_y, dir_x, dir_y, defined)``; permitted velocities lie to the left of the direction.
+    ``defined`` is False when the two agents share position and velocity exactly: the half-plane has no
+    direction there (RVO2 computes NaN, which every later comparison ignores), so it is left out.
     ``responsibility`` is the share of the avoidance this agent takes (0.5 is reciprocal); ``c`` holds
     the typed constants (0, 1, 0.5, epsilon).
     """
@@ -207,21 +209,25 @@ def orca_half_plane(rel_pos_x, rel_pos_y, rel_vel_x, rel_vel_y, vel_x, vel_y, co
         wx = rel_vel_x - inv_time_step * rel_pos_x
         wy = rel_vel_y - inv_time_step * rel_pos_y
         w_len = math.sqrt(wx * wx + wy * wy)
-        if w_len > zero:
-            inv_len = one / w_len
-            ux_w, uy_w = wx * inv_len, wy * inv_len
-        else:
-            # Exactly coincident relative state (RVO2 divides by zero here); push straight apart.
-            ux_w, uy_w = one, zero
+        if not w_len > zero:
+            # Exactly coincident relative state: RVO2's line is NaN and constrains nothing.
+            return zero, zero, zero, zero, False
+        inv_len = one / w_len
+        ux_w, uy_w = wx * inv_len, wy * inv_len
         dir_x, dir_y = uy_w, -ux_w
         scale = combined_radius * inv_time_step - w_len
         u_x, u_y = scale * ux_w, scale * uy_w
-    return vel_x + responsibility * u_x, vel_y + responsibility * u_y, dir_x, dir_y
+    return vel_x + responsibility * u_x, vel_y + responsibility * u_y, dir_x, dir_y, True
 
 
 @numba.njit(cache=True)
 def _sorted_neighbours(b, i, pos, present, n_agents, range_sq, max_neighbours, nb_idx, nb_dist):
-    """Indices of agent i's neighbours (present, centre distance^2 < range_sq), nearest first."""
+    """Indices of agent i's neighbours (present, centre distance^2 < range_sq), nearest first.
+
+    Neighbours at exactly equal distances keep their index order (RVO2 keeps its kd-tree's visiting
+    order, which may differ); the order changes the velocity only when the linear program is
+    degenerate. A neighbour tied with the farthest kept one when ``max_neighbours`` is reached is left
+    out, as in RVO2."""
     count = 0
     for j in range(n_agents):
         if j == i or not present[b, j]:
@@ -247,7 +253,7 @@ def _sorted_neighbours(b, i, pos, present, n_agents, range_sq, max_neighbours, n
 
 
 @numba.njit(cache=True)
-def _orca_env(b, pos, vel, radius, pref_vel, max_speed, present, compute, range_sq, max_neighbours,
+def _orca_env(b, pos, vel, radius, pref_vel, max_speed, present, compute, neighbour_dist, max_neighbours,
               inv_tau, inv_dt, shrink, c, out, group, lines, nb_idx, nb_dist):
     """ORCA velocities of every computed agent of environment b. Scratch space (``lines``: half-planes
     and projected lines; neighbour indices and distances) is per environment, so environments can
@@ -261,41 +267,46 @@ def _orca_env(b, pos, vel, radius, pref_vel, max_speed, present, compute, range_
             out[b, i, 0] = vel[b, i, 0]
             out[b, i, 1] = vel[b, i, 1]
             continue
+        # RVO2 squares the agent's neighbour distance in the agents' float type
+        range_sq = neighbour_dist[b, i] * neighbour_dist[b, i]
         n_nb = _sorted_neighbours(b, i, pos, present, n_agents, range_sq, max_neighbours, nb_idx, nb_dist)
+        n_lines = 0
         for k in range(n_nb):
             j = nb_idx[k]
             combined = radius[b, i] + radius[b, j]
             if group[b, i] >= 0 and group[b, i] == group[b, j]:
                 combined -= shrink
-            px, py, dx, dy = orca_half_plane(
+            px, py, dx, dy, defined = orca_half_plane(
                 pos[b, j, 0] - pos[b, i, 0], pos[b, j, 1] - pos[b, i, 1],
                 vel[b, i, 0] - vel[b, j, 0], vel[b, i, 1] - vel[b, j, 1],
                 vel[b, i, 0], vel[b, i, 1], combined, inv_tau, inv_dt, half, c,
             )
-            pt[k, 0], pt[k, 1], dr[k, 0], dr[k, 1] = px, py, dx, dy
-        fail, rx, ry = linear_program_2(pt, dr, n_nb, max_speed[b, i], pref_vel[b, i, 0], pref_vel[b, i, 1],
+            if defined:
+                pt[n_lines, 0], pt[n_lines, 1], dr[n_lines, 0], dr[n_lines, 1] = px, py, dx, dy
+                n_lines += 1
+        fail, rx, ry = linear_program_2(pt, dr, n_lines, max_speed[b, i], pref_vel[b, i, 0], pref_vel[b, i, 1],
                                         False, c)
-        if fail < n_nb:
-            rx, ry = linear_program_3(pt, dr, n_nb, fail, max_speed[b, i], rx, ry, proj_pt, proj_dr, c)
+        if fail < n_lines:
+            rx, ry = linear_program_3(pt, dr, n_lines, fail, max_speed[b, i], rx, ry, proj_pt, proj_dr, c)
         out[b, i, 0] = rx
         out[b, i, 1] = ry
 
 
 @numba.njit(cache=True)
-def _orca_setup(pos, neighbour_dist, max_neighbours, time_horizon, time_step, same_group_shrink):
+def _orca_setup(pos, max_neighbours, time_horizon, time_step, same_group_shrink):
     """Constants in the agents' float type and per-environment scratch space for the drivers below."""
     n_envs, n_agents = pos.shape[0], pos.shape[1]
     if max_neighbours < 0 or max_neighbours > n_agents:
         max_neighbours = n_agents
     c = typed_constants(pos.dtype)
     one = c[1]
-    params = np.empty(4, dtype=pos.dtype)
-    params[0], params[1], params[2], params[3] = neighbour_dist, time_horizon, time_step, same_group_shrink
-    nb_range, tau, dt, shrink = params[0], params[1], params[2], params[3]
+    params = np.empty(3, dtype=pos.dtype)
+    params[0], params[1], params[2] = time_horizon, time_step, same_group_shrink
+    tau, dt, shrink = params[0], params[1], params[2]
     lines = np.empty((n_envs, 4, n_agents, 2), dtype=pos.dtype)
     nb_idx = np.empty((n_envs, n_agents), dtype=np.int64)
     nb_dist = np.empty((n_envs, n_agents), dtype=pos.dtype)
-    return max_neighbours, c, nb_range * nb_range, one / tau, one / dt, shrink, lines, nb_idx, nb_dist
+    return max_neighbours, c, one / tau, one / dt, shrink, lines, nb_idx, nb_dist
 
 
 # Two drivers with their own names, not one function compiled twice: numba's on-disk cache keys a
@@ -303,10 +314,10 @@ def _orca_setup(pos, neighbour_dist, max_neighbours, time_horizon, time_step, sa
 @numba.njit(cache=True, parallel=True)
 def _orca_parallel(pos, vel, radius, pref_vel, max_speed, present, compute, neighbour_dist, max_neighbours,
                    time_horizon, time_step, out, group, same_group_shrink):
-    max_nb, c, range_sq, inv_tau, inv_dt, shrink, lines, nb_idx, nb_dist = _orca_setup(
-        pos, neighbour_dist, max_neighbours, time_horizon, time_step, same_group_shrink)
+    max_nb, c, inv_tau, inv_dt, shrink, lines, nb_idx, nb_dist = _orca_setup(
+        pos, max_neighbours, time_horizon, time_step, same_group_shrink)
     for b in numba.prange(pos.shape[0]):
-        _orca_env(b, pos, vel, radius, pref_vel, max_speed, present, compute, range_sq, max_nb,
+        _orca_env(b, pos, vel, radius, pref_vel, max_speed, present, compute, neighbour_dist, max_nb,
                   inv_tau, inv_dt, shrink, c, out, group, lines, nb_idx, nb_dist)
     return out
 
@@ -314,10 +325,10 @@ def _orca_parallel(pos, vel, radius, pref_vel, max_speed, present, compute, neig
 @numba.njit(cache=True)
 def _orca_serial(pos, vel, radius, pref_vel, max_speed, present, compute, neighbour_dist, max_neighbours,
                  time_horizon, time_step, out, group, same_group_shrink):
-    max_nb, c, range_sq, inv_tau, inv_dt, shrink, lines, nb_idx, nb_dist = _orca_setup(
-        pos, neighbour_dist, max_neighbours, time_horizon, time_step, same_group_shrink)
+    max_nb, c, inv_tau, inv_dt, shrink, lines, nb_idx, nb_dist = _orca_setup(
+        pos, max_neighbours, time_horizon, time_step, same_group_shrink)
     for b in range(pos.shape[0]):
-        _orca_env(b, pos, vel, radius, pref_vel, max_speed, present, compute, range_sq, max_nb,
+        _orca_env(b, pos, vel, radius, pref_vel, max_speed, present, compute, neighbour_dist, max_nb,
                   inv_tau, inv_dt, shrink, c, out, group, lines, nb_idx, nb_dist)
     return out
 
@@ -330,8 +341,9 @@ def orca_velocities(pos, vel, radius, pref_vel, max_speed, present, compute, nei
                     time_horizon, time_step, out, group, same_group_shrink):
     """New ORCA velocities for every agent with ``compute`` set; others get their current velocity.
 
-    Shapes: pos, vel, pref_vel, out (B, N, 2); radius, max_speed (B, N); present, compute (B, N) bool;
-    group (B, N) int. The float arrays share one dtype (float32 reproduces RVO2's arithmetic, float64
+    Shapes: pos, vel, pref_vel, out (B, N, 2); radius, max_speed, neighbour_dist (B, N); present, compute
+    (B, N) bool; group (B, N) int. Each agent considers the others within its own ``neighbour_dist``
+    (centre to centre), as RVO2 agents do. The float arrays share one dtype (float32 reproduces RVO2's arithmetic, float64
     is more accurate). ``radius`` is the radius ORCA uses (padding included). ``max_neighbours < 0``
     means all. Two agents of the same group (``group >= 0``) use a combined radius smaller by
     ``same_group_shrink``, so members walk closer together than strangers; with all groups -1 this is
@@ -346,15 +358,18 @@ def orca_velocities(pos, vel, radius, pref_vel, max_speed, present, compute, nei
 
 def run_orca(pos, vel, radius, pref_vel, max_speed, present, compute, neighbour_dist, max_neighbours,
              time_horizon, time_step, precision="float32", group=None, same_group_shrink=0.0):
-    """:func:`orca_velocities` on float64 arrays, computed in ``precision``; returns float64 (B, N, 2)."""
+    """:func:`orca_velocities` on float64 arrays, computed in ``precision``; returns float64 (B, N, 2).
+
+    ``neighbour_dist`` is one distance for every agent or an array (B, N) of per-agent distances."""
     dtype = np.dtype(precision)
+    neighbour_dist = np.broadcast_to(np.asarray(neighbour_dist, dtype=np.float64), radius.shape)
     cast = lambda a: np.ascontiguousarray(a, dtype=dtype)  # noqa: E731
     if group is None:
         group = np.full(radius.shape, -1, dtype=np.int64)
     out = np.empty(pos.shape, dtype=dtype)
     orca_velocities(cast(pos), cast(vel), cast(radius), cast(pref_vel), cast(max_speed),
                     np.ascontiguousarray(present, dtype=bool), np.ascontiguousarray(compute, dtype=bool),
-                    float(neighbour_dist), int(max_neighbours), float(time_horizon), float(time_step), out,
+                    cast(neighbour_dist), int(max_neighbours), float(time_horizon), float(time_step), out,
                     np.ascontiguousarray(group, dtype=np.int64), float(same_group_shrink))
     return out.astype(np.float64)
 

@@ -35,9 +35,10 @@ def _clear_of_agents(b, x, y, r, skip_lo, skip_hi, hpos, hgoal, hrad, hactive, n
 
 
 @numba.njit(cache=True)
-def _draw_attributes(rng, b, h, hrad, hvmax, hpref, hrush, radius_lo, radius_hi, vpref_lo, vpref_hi,
-                     orca_pref_speed, rushing_fraction, rushing_speed):
+def _draw_attributes(rng, b, h, hrad, hvmax, hpref, hrush, hnd, radius_lo, radius_hi, vpref_lo, vpref_hi,
+                     orca_pref_speed, rushing_fraction, rushing_speed, nd_lo, nd_hi):
     hrad[b, h] = rng.uniform(radius_lo, radius_hi)
+    hnd[b, h] = rng.uniform(nd_lo, nd_hi)
     v = rng.uniform(vpref_lo, vpref_hi)
     rush = rng.random() < rushing_fraction
     if rush:
@@ -49,10 +50,10 @@ def _draw_attributes(rng, b, h, hrad, hvmax, hpref, hrush, radius_lo, radius_hi,
 
 
 @numba.njit(cache=True)
-def spawn_individuals(rng, b, slots, hpos, hvel, hgoal, hrad, hvmax, hpref, hrush, hid, hgroup,
+def spawn_individuals(rng, b, slots, hpos, hvel, hgoal, hrad, hvmax, hpref, hrush, hnd, hid, hgroup,
                       hoffset, hactive, next_id, rpos, rgoal, robot_radius, circle_radius, spawn_noise,
                       margin, radius_lo, radius_hi, vpref_lo, vpref_hi, orca_pref_speed,
-                      rushing_fraction, rushing_speed, max_tries):
+                      rushing_fraction, rushing_speed, nd_lo, nd_hi, max_tries):
     """Circle-crossing spawn of the humans in ``slots`` of env b (CrowdNav++'s rule).
 
     A human appears on the circle plus a one-sided ``U(0, spawn_noise)`` offset and heads for the
@@ -62,8 +63,8 @@ def spawn_individuals(rng, b, slots, hpos, hvel, hgoal, hrad, hvmax, hpref, hrus
     relaxed = 0
     for h in slots:
         hactive[b, h] = False
-        _draw_attributes(rng, b, h, hrad, hvmax, hpref, hrush, radius_lo, radius_hi, vpref_lo,
-                         vpref_hi, orca_pref_speed, rushing_fraction, rushing_speed)
+        _draw_attributes(rng, b, h, hrad, hvmax, hpref, hrush, hnd, radius_lo, radius_hi, vpref_lo,
+                         vpref_hi, orca_pref_speed, rushing_fraction, rushing_speed, nd_lo, nd_hi)
         x = y = 0.0
         for attempt in range(max_tries):
             angle = rng.random() * 2.0 * math.pi
@@ -86,10 +87,10 @@ def spawn_individuals(rng, b, slots, hpos, hvel, hgoal, hrad, hvmax, hpref, hrus
 
 
 @numba.njit(cache=True)
-def spawn_group(rng, b, members, group, hpos, hvel, hgoal, hrad, hvmax, hpref, hrush, hid, hgroup,
+def spawn_group(rng, b, members, group, hpos, hvel, hgoal, hrad, hvmax, hpref, hrush, hnd, hid, hgroup,
                 hoffset, hactive, next_id, ggoal, rpos, rgoal, robot_radius, circle_radius,
                 spawn_noise, margin, spread, radius_lo, radius_hi, vpref_lo, vpref_hi,
-                orca_pref_speed, rushing_fraction, rushing_speed, max_tries):
+                orca_pref_speed, rushing_fraction, rushing_speed, nd_lo, nd_hi, max_tries):
     """Spawn a whole group (slots ``members``) around a centre on the circle.
 
     Members share one speed (so the group stays together) and one goal, the point opposite the
@@ -101,13 +102,14 @@ def spawn_group(rng, b, members, group, hpos, hvel, hgoal, hrad, hvmax, hpref, h
     for h in members:
         hactive[b, h] = False
     lo, hi = members.min(), members.max() + 1
-    _draw_attributes(rng, b, members[0], hrad, hvmax, hpref, hrush, radius_lo, radius_hi, vpref_lo,
-                     vpref_hi, orca_pref_speed, rushing_fraction, rushing_speed)
+    _draw_attributes(rng, b, members[0], hrad, hvmax, hpref, hrush, hnd, radius_lo, radius_hi, vpref_lo,
+                     vpref_hi, orca_pref_speed, rushing_fraction, rushing_speed, nd_lo, nd_hi)
     for h in members:
         hvmax[b, h] = hvmax[b, members[0]]
         hpref[b, h] = hpref[b, members[0]]
         hrush[b, h] = hrush[b, members[0]]
         hrad[b, h] = rng.uniform(radius_lo, radius_hi)
+        hnd[b, h] = rng.uniform(nd_lo, nd_hi)
     cx = cy = 0.0
     for attempt in range(max_tries):
         angle = rng.random() * 2.0 * math.pi

@@ -30,8 +30,8 @@ def goal_directed_into(pos, goal, speed, out):
 
 @numba.njit(cache=True)
 def gather_agents(human_pos, human_vel, human_radius, human_pref, human_vmax, human_active, human_group,
-                  robot_pos, robot_vel, robot_radius, include_robot, padding,
-                  pos, vel, radius, pref, vmax, present, compute, group):
+                  human_neighbor_dist, robot_pos, robot_vel, robot_radius, include_robot, padding,
+                  pos, vel, radius, pref, vmax, present, compute, group, neighbor_dist):
     """Fill ORCA's agent arrays (any float dtype): humans, then the robot when it is visible.
 
     The robot is present (others avoid it) but not computed; radii get ``padding``.
@@ -47,6 +47,7 @@ def gather_agents(human_pos, human_vel, human_radius, human_pref, human_vmax, hu
             present[b, h] = human_active[b, h]
             compute[b, h] = True
             group[b, h] = human_group[b, h]
+            neighbor_dist[b, h] = human_neighbor_dist[b, h]
         if include_robot:
             pos[b, H, 0], pos[b, H, 1] = robot_pos[b, 0], robot_pos[b, 1]
             vel[b, H, 0], vel[b, H, 1] = robot_vel[b, 0], robot_vel[b, 1]
@@ -56,6 +57,7 @@ def gather_agents(human_pos, human_vel, human_radius, human_pref, human_vmax, hu
             present[b, H] = True
             compute[b, H] = False
             group[b, H] = -1
+            neighbor_dist[b, H] = 0.0
 
 
 @numba.njit(cache=True)

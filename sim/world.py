@@ -78,6 +78,8 @@ class CrowdWorld:
         self.human_pref_speed = np.ones((B, H))
         """Magnitude of the preferred velocity ORCA humans aim for."""
         self.human_rushing = np.zeros((B, H), dtype=bool)
+        self.human_neighbor_dist = np.full((B, H), 10.0)
+        """ORCA neighbour distance of each human (m), drawn at spawn from ``orca.neighbor_dist``."""
         self.human_id = np.zeros((B, H), dtype=np.int64)
         self.human_group = np.full((B, H), -1, dtype=np.int64)
         self.human_offset = np.zeros((B, H, 2))
@@ -139,10 +141,10 @@ class CrowdWorld:
         self.relaxed_spawns += spawn.spawn_individuals(
             self.rngs[b], b, slots.astype(np.int64), self.human_pos, self.human_vel, self.human_goal,
             self.human_radius, self.human_v_max, self.human_pref_speed, self.human_rushing,
-            self.human_id, self.human_group, self.human_offset, self.human_active, self._next_id,
-            self.robot_pos, self.robot_goal, rc.radius, hc.circle_radius, hc.spawn_noise,
+            self.human_neighbor_dist, self.human_id, self.human_group, self.human_offset, self.human_active,
+            self._next_id, self.robot_pos, self.robot_goal, rc.radius, hc.circle_radius, hc.spawn_noise,
             hc.spawn_margin, *hc.radius_range, *hc.v_pref_range, self._orca_pref_speed(),
-            hc.rushing_fraction, hc.rushing_speed, hc.max_spawn_tries,
+            hc.rushing_fraction, hc.rushing_speed, *self.config.orca.neighbor_dist_range, hc.max_spawn_tries,
         )
 
     def _spawn_group(self, b: int, group: int, members: np.ndarray) -> None:
@@ -150,11 +152,11 @@ class CrowdWorld:
         self.relaxed_spawns += spawn.spawn_group(
             self.rngs[b], b, members.astype(np.int64), group, self.human_pos, self.human_vel,
             self.human_goal, self.human_radius, self.human_v_max, self.human_pref_speed,
-            self.human_rushing, self.human_id, self.human_group, self.human_offset, self.human_active,
-            self._next_id, self.group_goal, self.robot_pos, self.robot_goal, rc.radius,
+            self.human_rushing, self.human_neighbor_dist, self.human_id, self.human_group, self.human_offset,
+            self.human_active, self._next_id, self.group_goal, self.robot_pos, self.robot_goal, rc.radius,
             hc.circle_radius, hc.spawn_noise, hc.spawn_margin, hc.groups.spawn_spread,
             *hc.radius_range, *hc.v_pref_range, self._orca_pref_speed(), hc.rushing_fraction,
-            hc.rushing_speed, hc.max_spawn_tries,
+            hc.rushing_speed, *self.config.orca.neighbor_dist_range, hc.max_spawn_tries,
         )
 
     def _orca_pref_speed(self) -> float:

@@ -24,11 +24,13 @@ def f32(x):
 
 
 def rvo2_velocities(pos, vel, radius, pref, max_speed, neighbor_dist=NEIGHBOR_DIST, max_neighbors=None):
+    """RVO2's velocities; ``neighbor_dist`` is one distance or one per agent."""
     n = len(pos)
     max_neighbors = n if max_neighbors is None else max_neighbors
-    sim = pyrvo.RVOSimulator(DT, neighbor_dist, max_neighbors, TIME_HORIZON, TIME_HORIZON, 0.3, 1.0)
-    for p, v, r, s in zip(pos, vel, radius, max_speed):
-        sim.add_agent((float(p[0]), float(p[1])), neighbor_dist, max_neighbors, TIME_HORIZON, TIME_HORIZON,
+    dists = np.broadcast_to(np.asarray(neighbor_dist, dtype=np.float64), (n,))
+    sim = pyrvo.RVOSimulator(DT, float(dists[0]), max_neighbors, TIME_HORIZON, TIME_HORIZON, 0.3, 1.0)
+    for p, v, r, s, nd in zip(pos, vel, radius, max_speed, dists):
+        sim.add_agent((float(p[0]), float(p[1])), float(nd), max_neighbors, TIME_HORIZON, TIME_HORIZON,
                       float(r), float(s), (float(v[0]), float(v[1])))
     for i, q in enumerate(pref):
         sim.set_agent_pref_velocity(i, (float(q[0]), float(q[1])))
@@ -40,8 +42,9 @@ def kernel_velocities(pos, vel, radius, pref, max_speed, neighbor_dist=NEIGHBOR_
                       precision="float32"):
     n = len(pos)
     everyone = np.ones((1, n), bool)
+    dists = np.broadcast_to(np.asarray(neighbor_dist, dtype=np.float64), (n,))[None]
     return run_orca(pos[None], vel[None], radius[None], pref[None], max_speed[None], everyone, everyone,
-                    neighbor_dist, max_neighbors, TIME_HORIZON, DT, precision)[0]
+                    dists, max_neighbors, TIME_HORIZON, DT, precision)[0]
 
 
 def _place(rng, n, half, radius, allow_overlap):
@@ -114,7 +117,7 @@ def _agreement(precision):
 
 def test_orca_float32_matches_rvo2_on_random_scenes():
     rate, report = _agreement("float32")
-    assert rate >= 0.999, report
+    assert rate == 1.0, report
 
 
 def test_orca_float64_agrees_with_rvo2_away_from_degenerate_contacts():
@@ -125,6 +128,7 @@ def test_orca_float64_agrees_with_rvo2_away_from_degenerate_contacts():
 
 def test_orca_matches_rvo2_on_simulated_episodes():
     cfg = WorldConfig()
+    assert cfg.orca.neighbor_dist_range == (5.0, 10.0)  # each human its own distance, as in the authors' code
     world = CrowdWorld(cfg, num_envs=8)
     world.reset([episode_seed(7, e) for e in range(8)])
     rng = np.random.default_rng(0)
@@ -133,16 +137,44 @@ def test_orca_matches_rvo2_on_simulated_episodes():
     for step in range(120):
         pos, vel, radius = f32(world.human_pos), f32(world.human_vel), f32(world.human_radius + pad)
         pref, vmax = f32(world.preferred_velocities()), f32(world.human_v_max)
+        nd = f32(world.human_neighbor_dist)
+        stepped = world.human_policy.velocities(world)  # what the world's own step uses
         for b in range(world.num_envs):
-            ref = rvo2_velocities(pos[b], vel[b], radius[b], pref[b], vmax[b])
-            ours = kernel_velocities(pos[b], vel[b], radius[b], pref[b], vmax[b], precision=cfg.orca.precision)
-            ok = np.linalg.norm(ours - ref, axis=1) <= TOL
+            ref = rvo2_velocities(pos[b], vel[b], radius[b], pref[b], vmax[b], neighbor_dist=nd[b])
+            ok = np.linalg.norm(stepped[b] - ref, axis=1) <= TOL
             agree += int(ok.sum())
             total += len(ok)
         world.step(rng.uniform(-1, 1, (world.num_envs, 2)))
     print(f"\nORCA vs RVO2 on simulated episodes: {total} agents, agreement {agree / total:.5f}")
     assert total >= 15000
-    assert agree / total >= 0.999
+    assert agree == total
+    spread = world.human_neighbor_dist
+    assert spread.min() >= 5.0 and spread.max() <= 10.0 and spread.std() > 0.5
+
+
+def test_per_agent_neighbour_distances_match_rvo2():
+    rng = np.random.default_rng(11)
+    agree = total = 0
+    for _ in range(100):
+        scene = random_scene(rng, "crowded")
+        nd = f32(rng.uniform(0.5, 4.0, len(scene[0])))
+        ours = kernel_velocities(*scene, neighbor_dist=nd)
+        ref = rvo2_velocities(*scene, neighbor_dist=nd)
+        agree += int((np.linalg.norm(ours - ref, axis=1) <= TOL).sum())
+        total += len(nd)
+    assert agree == total
+
+
+def test_coincident_agents_drop_the_undefined_constraint_like_rvo2():
+    # same point, same velocity: RVO2's half-plane is NaN and ignored; each agent keeps its preferred velocity
+    pos = np.zeros((2, 2))
+    vel = np.array([[0.5, 0.25], [0.5, 0.25]])
+    pref = np.array([[0.5, 0.25], [0.0, 1.0]])
+    radius, vmax = np.array([0.46, 0.46]), np.ones(2)
+    for precision in ("float32", "float64"):
+        ours = kernel_velocities(pos, vel, radius, pref, vmax, precision=precision)
+        np.testing.assert_allclose(ours, rvo2_velocities(pos, vel, radius, pref, vmax), atol=TOL)
+        np.testing.assert_allclose(ours, pref, atol=TOL)
 
 
 def test_neighbour_limits_match_rvo2():
@@ -152,7 +184,7 @@ def test_neighbour_limits_match_rvo2():
         for neighbor_dist, max_neighbors in ((2.0, 20), (10.0, 3), (1.2, 1)):
             ours = kernel_velocities(*scene, neighbor_dist=neighbor_dist, max_neighbors=max_neighbors)
             ref = rvo2_velocities(*scene, neighbor_dist=neighbor_dist, max_neighbors=max_neighbors)
-            assert (np.linalg.norm(ours - ref, axis=1) <= TOL).mean() >= 0.9
+            assert (np.linalg.norm(ours - ref, axis=1) <= TOL).all()
 
 
 def test_free_agent_takes_its_preferred_velocity():

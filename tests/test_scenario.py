@@ -44,7 +44,7 @@ def test_user_yaml_and_toml(tmp_path):
     ("colour: red", "unknown key 'colour'"),
     ("humans: {num: 2.5}", "humans.num must be an integer"),
     ("humans: {num: 0}", "humans.num must be an integer >= 1"),
-    ("dt: -1", "dt must be > 0"),
+    ("dt: -1", "dt must be a finite number > 0"),
     ("humans: {radius_range: [0.3]}", "humans.radius_range must be a list of 2 numbers"),
     ("robot: {visible: 3}", "robot.visible must be true or false"),
     ("humans: {policy: teleport}", "humans.policy must be one of"),

@@ -107,10 +107,6 @@ def test_wrong_action_shape_and_unreset_world():
         CrowdWorld(WorldConfig(), 0)
 
 
-def _steer_robot_to(world, target):
-    world.robot_pos[0] = target
-
-
 def test_success_collision_timeout_outcomes():
     cfg = WorldConfig()
     w = CrowdWorld(cfg, 3)
@@ -127,12 +123,34 @@ def test_success_collision_timeout_outcomes():
     # outcome is latched
     again = w.step(np.zeros((3, 2)))
     assert again.outcome[0] == SUCCESS and not again.done[0]
-    # env 2 stands still until the time limit
-    for _ in range(cfg.max_steps - 2):
-        w.step(np.zeros((3, 2)))
-    assert w.outcome[2] in (TIMEOUT, COLLISION)
-    if w.outcome[2] == TIMEOUT:
-        assert w.step_count[2] == cfg.max_steps
+
+
+def _lonely_world(time_limit: float) -> CrowdWorld:
+    """One env whose single human walks far away from a robot that starts 19.85 m from its goal."""
+    cfg = dataclasses.replace(WorldConfig(time_limit=time_limit),
+                              humans=dataclasses.replace(WorldConfig().humans, num=1, replace_at_goal=False,
+                                                         goal_change_prob=0.0))
+    w = CrowdWorld(cfg, 1)
+    w.reset([0])
+    w.robot_pos[0], w.robot_goal[0] = [0.0, 0.0], [19.85, 0.0]
+    w.human_pos[0, 0], w.human_goal[0, 0] = [0.0, 40.0], [0.0, 90.0]
+    return w
+
+
+@pytest.mark.parametrize("time_limit, moves, outcome", [(48.75, 195, TIMEOUT), (50.0, 196, SUCCESS)])
+def test_time_limit_cuts_success_at_the_authors_195_moves(time_limit, moves, outcome):
+    # 0.1 m per move: 0.35 m from the goal after move 195, 0.25 m (inside the 0.3 m radius) after move 196
+    w = _lonely_world(time_limit)
+    assert w.config.max_steps == int(round(time_limit / 0.25))
+    for _ in range(400):
+        result = w.step(np.array([[0.4, 0.0]]))
+        if result.done[0]:
+            break
+    assert int(w.step_count[0]) == moves and int(w.outcome[0]) == outcome
+
+
+def test_default_time_limit_is_the_authors_195_moves():
+    assert WorldConfig().max_steps == 195
 
 
 def test_swept_collision_catches_pass_through():
