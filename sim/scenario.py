@@ -167,6 +167,8 @@ def _coerce(hint: Any, current: Any, value: Any, dotted: str) -> Any:
             continue
         if typing.get_origin(option) is tuple:
             item_types = typing.get_args(option)
+            if len(item_types) == 2 and item_types[1] is Ellipsis and isinstance(value, (list, tuple)):
+                item_types = (item_types[0],) * len(value)  # tuple[float, ...]: any length
             if isinstance(value, (list, tuple)) and len(value) == len(item_types):
                 return tuple(_coerce(t, None, v, f"{dotted}[{i}]") for i, (t, v) in enumerate(zip(item_types, value)))
             continue
@@ -176,6 +178,7 @@ def _coerce(hint: Any, current: Any, value: Any, dotted: str) -> Any:
 
 def _type_name(option: Any) -> str:
     if typing.get_origin(option) is tuple:
-        return f"a list of {len(typing.get_args(option))} numbers"
+        args = typing.get_args(option)
+        return "a list of numbers" if Ellipsis in args else f"a list of {len(args)} numbers"
     return {bool: "true or false", int: "an integer", float: "a number", str: "a string"}.get(
         option, getattr(option, "__name__", str(option)))

@@ -1,0 +1,8 @@
+"""Small pieces every package of the toolkit uses: typed config overrides and crash-safe files.
+
+It imports nothing of ours, so ``sim``, ``conformal`` and the rest can all depend on it.
+"""
+
+from .files import atomic_output, write_atomic
+
+__all__ = ["atomic_output", "write_atomic"]

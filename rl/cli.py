@@ -1,0 +1,184 @@
+"""``train``: train a learned method with PPO-Lagrangian, resumable, with TensorBoard logs.
+
+    train --method ours-cv --out runs/train/ours-cv
+    train --method ours-cv --set cost_limit=0.8 seed=1 --out runs/train/ours-cv-limit0.8
+    train --config my_run.yaml --out runs/train/mine
+    train --resume runs/train/ours-cv          # after a kill: continues the same run
+
+Writes into ``--out``: ``config.json`` (the resolved configuration), ``checkpoint.pt`` (every
+``checkpoint_minutes`` and at the end), ``policy.pt`` (the weights ``evaluate --method rl --checkpoint``
+runs), ``history.jsonl`` (one line per iteration), ``train.log`` and TensorBoard event files.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import signal
+import sys
+from pathlib import Path
+
+import yaml
+
+from .env import RLConfigError
+from .methods import METHOD_PRESETS
+from .ppo_lag import PRESETS_TRAIN, TrainConfig, Trainer, config_to_dict
+
+EXIT_BAD_INPUT = 2
+
+
+def parse_value(text: str):
+    """A ``--set`` value: YAML scalars (numbers, true/false, null, lists) or a plain string."""
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError:
+        return text
+
+
+def nested(assignments: list[str]) -> dict:
+    """``["env.predictor=gst", "seed=1"]`` -> ``{"env": {"predictor": "gst"}, "seed": 1}``."""
+    out: dict = {}
+    for item in assignments:
+        if "=" not in item:
+            raise RLConfigError(f"--set expects KEY=VALUE, got {item!r}")
+        key, value = item.split("=", 1)
+        node = out
+        *parents, leaf = key.strip().split(".")
+        for part in parents:
+            node = node.setdefault(part, {})
+        node[leaf] = parse_value(value)
+    return out
+
+
+def merge(base: dict, extra: dict) -> dict:
+    out = dict(base)
+    for key, value in extra.items():
+        out[key] = merge(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
+    return out
+
+
+def build_config(method: str | None, preset: str, config_file: str | None, assignments: list[str]) -> TrainConfig:
+    """Method preset, then hyperparameter preset, then the file, then ``--set`` (later wins)."""
+    from sim.config import ConfigError
+    from sim.scenario import apply_overrides
+
+    overrides: dict = {}
+    if config_file is not None:
+        path = Path(config_file)
+        if not path.is_file():
+            raise RLConfigError(f"config file {str(path)!r} does not exist")
+        try:
+            data = yaml.safe_load(path.read_text())
+        except yaml.YAMLError as err:
+            raise RLConfigError(f"config file {str(path)!r} is not valid YAML: {err}") from None
+        if not isinstance(data, dict) or not data:
+            raise RLConfigError(f"config file {str(path)!r} must hold a non-empty mapping of TrainConfig fields")
+        overrides = data
+    extra = nested(assignments)
+    method = method or extra.get("method") or overrides.get("method") or "ours-cv"
+    if method not in METHOD_PRESETS:
+        raise RLConfigError(f"unknown method {method!r}; trainable: {', '.join(METHOD_PRESETS)}")
+    if preset not in PRESETS_TRAIN:
+        raise RLConfigError(f"unknown preset {preset!r}; available: {', '.join(PRESETS_TRAIN)}")
+    data = merge(merge(merge({**METHOD_PRESETS[method], "method": method}, PRESETS_TRAIN[preset]), overrides), extra)
+    try:
+        return apply_overrides(TrainConfig(), data)
+    except (ConfigError, ValueError) as err:
+        raise RLConfigError(str(err)) from None
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="train", description="Train a learned crowd-navigation policy (PPO-Lagrangian).",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser.add_argument("--method", choices=sorted(METHOD_PRESETS), default=None,
+                        help="learned method to train (default: ours-cv, or the config file's)")
+    parser.add_argument("--preset", default="cpu", choices=sorted(PRESETS_TRAIN),
+                        help="hyperparameter preset: cpu (this machine's defaults) or paper (the authors')")
+    parser.add_argument("--config", default=None, help="YAML file of TrainConfig fields")
+    parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+                        help="override any TrainConfig field, nested with dots (env.predictor=gst)")
+    parser.add_argument("--out", default=None, help="run directory (required unless --resume)")
+    parser.add_argument("--resume", default=None, metavar="DIR", help="continue the run saved in DIR")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar (log lines only)")
+    args = parser.parse_args(argv)
+    try:
+        if args.resume is not None:
+            if not (Path(args.resume) / "checkpoint.pt").is_file():
+                raise RLConfigError(f"--resume {args.resume!r}: no checkpoint.pt there")
+            out = Path(args.resume)
+            config = None
+        else:
+            if args.out is None:
+                raise RLConfigError("--out is required (or --resume DIR)")
+            config = build_config(args.method, args.preset, args.config, args.set)
+            out = Path(args.out)
+            if (out / "checkpoint.pt").exists():
+                raise RLConfigError(f"{str(out)!r} already holds a run; use --resume {str(out)!r} or another --out")
+    except RLConfigError as err:
+        print(f"train: error: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    return _train(config, out)
+
+
+def _train(config: TrainConfig | None, out: Path) -> int:
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    out.mkdir(parents=True, exist_ok=True)
+    log_file = (out / "train.log").open("a")
+
+    def log(line: str) -> None:
+        log_file.write(line + "\n")
+        log_file.flush()
+
+    trainer = Trainer.resume(out, log=log) if config is None else Trainer(config, out, log=log)
+    config = trainer.config
+    if not (out / "config.json").exists():
+        (out / "config.json").write_text(json.dumps(config_to_dict(config), indent=2) + "\n")
+    writer = _tensorboard(out, trainer.global_step)
+    stop = {"now": False}
+
+    def request_stop(signum, frame):
+        stop["now"] = True
+
+    signal.signal(signal.SIGINT, request_stop)
+    signal.signal(signal.SIGTERM, request_stop)
+    log(f"{'resumed' if trainer.iteration else 'started'} {config.method} at step {trainer.global_step}: "
+        f"{json.dumps(dataclasses.asdict(config))}")
+    columns = (TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.fields[status]}"),
+               TimeElapsedColumn(), TimeRemainingColumn())
+    total = config.iterations * config.batch_size
+    with Progress(*columns, disable=not sys.stderr.isatty()) as bar:
+        task = bar.add_task(config.method, total=total, completed=trainer.global_step, status="")
+
+        def progress(step: int, total_steps: int, row: dict) -> None:
+            status = (f"{row['sps']:.0f} sps  SR {row.get('success_rate', float('nan')):.2f}  "
+                      f"cost {row.get('episode_cost', float('nan')):.2f}  lambda {row['lambda']:.2f}")
+            bar.update(task, completed=step, status=status)
+            if row["iteration"] % config.log_every == 0:
+                log(json.dumps({k: (round(v, 5) if isinstance(v, float) else v) for k, v in row.items()}))
+
+        try:
+            trainer.run(progress=progress, stop=lambda: stop["now"], writer=writer)
+        except KeyboardInterrupt:
+            log(f"stopped at step {trainer.global_step}; resume with: train --resume {out}")
+            print(f"train: stopped at step {trainer.global_step}; resume with: train --resume {out}", file=sys.stderr)
+            return 130
+        finally:
+            if writer is not None:
+                writer.close()
+    log(f"finished at step {trainer.global_step} in {trainer.elapsed / 3600:.2f} h of training")
+    return 0
+
+
+def _tensorboard(out: Path, step: int):
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:  # tensorboard is in the [rl] extra; training works without it
+        return None
+    return SummaryWriter(str(out / "tensorboard"), purge_step=step or None)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

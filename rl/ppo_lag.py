@@ -1,0 +1,539 @@
+"""PPO-Lagrangian for crowd navigation: the paper's learner, in one file that reads top to bottom.
+
+    config -> environments -> networks -> loop { rollout, bootstrap, GAE x 2, lambda step, PPO epochs }
+
+- Policy: :class:`~rl.network.CrowdNavNet` (actor + reward critic); a second network of the same kind is
+  the cost critic, with its own optimiser and learning rate.
+- Advantages: reward and cost each by GAE; the reward advantage is standardised, the cost advantage
+  centred; the actor follows the clipped surrogate of ``(A_r - lambda A_c) / (1 + lambda)``.
+- Lagrange multiplier: before each policy update, ``lambda <- max(0, lambda + lr_lambda (J_c - limit))``
+  with ``J_c`` the mean cost of the last ``lambda_window`` finished episodes. A rollout in which no episode
+  finished leaves lambda as it is. ``lagrangian=False`` keeps lambda at 0 (plain PPO).
+- Truncated episodes (time limit) are bootstrapped with both critics' values of their last observation.
+- Recurrence: minibatches are whole 30-step sequences of a subset of environments, replayed from the GRU
+  state stored at the start of the rollout; the state is zeroed where an episode starts.
+- Checkpoints (every ``checkpoint_minutes``, and at the end) hold the networks, optimisers, lambda, the
+  environments' full state and every random generator, so ``resume`` continues the same run: the
+  resumed curve equals the uninterrupted one on the same machine and thread count.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import json
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from common import atomic_output, write_atomic
+
+from .bc import CloneConfig, clone
+from .env import EnvConfig, RLConfigError, SafeCrowdVectorEnv
+from .network import PRESETS, CrowdNavNet, NetworkConfig
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Every hyperparameter of a training run. ``PRESETS_TRAIN["paper"]`` holds the authors' values."""
+
+    method: str = "ours-cv"
+    """Name of the policy (recorded with the run)."""
+    env: EnvConfig = field(default_factory=EnvConfig)
+    network: str = "cpu"
+    """Network preset (``rl.network.PRESETS``): ``"cpu"`` or ``"paper"``."""
+    log_std_init: float | None = None
+    """Initial log standard deviation of the policy (None: the preset's, 0)."""
+    bc: CloneConfig = field(default_factory=CloneConfig)
+    """Behaviour-cloning warm start from the conformal MPC (``bc.rounds`` 0: train from scratch)."""
+    critic_warmup: int = 0
+    """First PPO iterations that train only the critics (the actor keeps its warm start meanwhile)."""
+    seed: int = 0
+    total_steps: int = 10_000_000
+    """Environment steps (all environments together) to train for."""
+    num_envs: int = 128
+    num_steps: int = 30
+    """Steps per environment in one rollout (also the recurrent sequence length)."""
+    epochs: int = 5
+    minibatches: int = 4
+    """Minibatches per epoch; each is ``num_envs / minibatches`` whole sequences (paper: 32)."""
+    lr: float = 3e-4
+    """Adam learning rate of the actor-critic (paper: 3e-5)."""
+    cost_lr: float = 1.5e-4
+    """Adam learning rate of the cost critic (paper: 1.5e-5)."""
+    anneal_lr: bool = False
+    """Decay both learning rates linearly to 0 over the run."""
+    clip: float = 0.2
+    """PPO ratio clip, also used to clip the value updates (paper: 0.08)."""
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    cost_gamma: float = 0.99
+    cost_gae_lambda: float = 0.95
+    value_coef: float = 0.5
+    entropy_coef: float = 0.0
+    max_grad_norm: float = 0.5
+    target_kl: float | None = None
+    """Stop an update's epochs early once the approximate KL exceeds this (None: never)."""
+    lagrangian: bool = True
+    """Constrain the episode cost with the Lagrange multiplier; False is plain PPO on the reward."""
+    cost_limit: float = 0.4
+    """Target mean episode cost."""
+    lambda_init: float = 0.0
+    lambda_lr: float = 0.05
+    """Step size of the multiplier per unit of cost above the limit (projected gradient ascent)."""
+    lambda_window: int = 100
+    """Finished episodes whose mean cost drives the multiplier."""
+    torch_threads: int = 2
+    checkpoint_minutes: float = 5.0
+    eval_every: int = 50
+    """Iterations between deterministic evaluations (0: never)."""
+    eval_episodes: int = 64
+    log_every: int = 1
+
+    def __post_init__(self) -> None:
+        if self.network not in PRESETS:
+            raise RLConfigError(f"network must be one of {sorted(PRESETS)}, got {self.network!r}")
+        if not isinstance(self.critic_warmup, int) or self.critic_warmup < 0:
+            raise RLConfigError(f"critic_warmup must be an integer >= 0, got {self.critic_warmup!r}")
+        if self.log_std_init is not None and not -10 < self.log_std_init < 10:
+            raise RLConfigError(f"log_std_init must lie in (-10, 10) or be null, got {self.log_std_init!r}")
+        for name in ("total_steps", "num_envs", "num_steps", "epochs", "minibatches", "torch_threads",
+                     "lambda_window", "log_every"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise RLConfigError(f"{name} must be a positive integer, got {value!r}")
+        if self.num_envs % self.minibatches:
+            raise RLConfigError(f"minibatches ({self.minibatches}) must divide num_envs ({self.num_envs})")
+        for name in ("lr", "cost_lr", "clip", "max_grad_norm", "checkpoint_minutes"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and 0 < value < math.inf):
+                raise RLConfigError(f"{name} must be a finite number > 0, got {value!r}")
+        for name in ("gamma", "gae_lambda", "cost_gamma", "cost_gae_lambda"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and 0 <= value <= 1):
+                raise RLConfigError(f"{name} must lie in [0, 1], got {value!r}")
+        for name in ("value_coef", "entropy_coef", "cost_limit", "lambda_init", "lambda_lr"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and 0 <= value < math.inf):
+                raise RLConfigError(f"{name} must be a finite number >= 0, got {value!r}")
+        if self.target_kl is not None and not 0 < self.target_kl < math.inf:
+            raise RLConfigError(f"target_kl must be a finite number > 0 or null, got {self.target_kl!r}")
+        if not isinstance(self.eval_every, int) or self.eval_every < 0 or self.eval_episodes < 1:
+            raise RLConfigError(f"eval_every must be >= 0 and eval_episodes >= 1, got {self.eval_every!r}, "
+                                f"{self.eval_episodes!r}")
+
+    @property
+    def batch_size(self) -> int:
+        return self.num_envs * self.num_steps
+
+    @property
+    def iterations(self) -> int:
+        return max(1, self.total_steps // self.batch_size)
+
+
+PRESETS_TRAIN = {
+    "cpu": {},
+    "paper": {"network": "paper", "num_envs": 128, "num_steps": 30, "epochs": 5, "minibatches": 32, "clip": 0.08,
+              "lr": 3e-5, "cost_lr": 1.5e-5, "total_steps": 20_000_000},
+}
+"""Overrides of :class:`TrainConfig` per preset."""
+
+
+# ---------------------------------------------------------------------------------------------- math
+def gae(rewards: torch.Tensor, values: torch.Tensor, dones: torch.Tensor, last_value: torch.Tensor,
+        gamma: float, lam: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Generalised advantage estimates and returns, (T, B) each.
+
+    ``dones[t]`` is True when the episode ended at step t (the next observation starts a new one);
+    truncated steps carry their bootstrap value in ``rewards`` already. ``last_value`` (B,) is the value of
+    the observation after the last step.
+    """
+    T = rewards.shape[0]
+    advantages = torch.zeros_like(rewards)
+    running = torch.zeros_like(last_value)
+    for t in reversed(range(T)):
+        next_value = last_value if t == T - 1 else values[t + 1]
+        live = 1.0 - dones[t].float()
+        delta = rewards[t] + gamma * next_value * live - values[t]
+        running = delta + gamma * lam * live * running
+        advantages[t] = running
+    return advantages, advantages + values
+
+
+def combined_advantage(adv_reward: torch.Tensor, adv_cost: torch.Tensor, multiplier: float) -> torch.Tensor:
+    """``(A_r - lambda A_c) / (1 + lambda)``: the Lagrangian's advantage, its scale kept as lambda grows."""
+    return (adv_reward - multiplier * adv_cost) / (1.0 + multiplier)
+
+
+def lagrange_step(multiplier: float, mean_episode_cost: float | None, limit: float, lr: float) -> float:
+    """Projected gradient ascent on lambda: up when the cost is over the limit, down (to 0) when under.
+    ``mean_episode_cost`` None (no finished episode) leaves lambda unchanged."""
+    if mean_episode_cost is None or not math.isfinite(mean_episode_cost):
+        return multiplier
+    return max(0.0, multiplier + lr * (mean_episode_cost - limit))
+
+
+# ---------------------------------------------------------------------------------------------- helpers
+def _tensors(obs: dict[str, np.ndarray]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    return (torch.from_numpy(obs["humans"]), torch.from_numpy(np.asarray(obs["human_mask"], dtype=bool)),
+            torch.from_numpy(obs["robot"]))
+
+
+def make_networks(config: TrainConfig, env: SafeCrowdVectorEnv) -> tuple[CrowdNavNet, CrowdNavNet]:
+    net_cfg: NetworkConfig = PRESETS[config.network]
+    if config.log_std_init is not None:
+        net_cfg = dataclasses.replace(net_cfg, log_std_init=config.log_std_init)
+    F = env.single_observation_space["humans"].shape[-1]
+    R = env.single_observation_space["robot"].shape[-1]
+    return CrowdNavNet(F, R, net_cfg, with_actor=True), CrowdNavNet(F, R, net_cfg, with_actor=False)
+
+
+@dataclass
+class EpisodeStats:
+    """Finished training episodes (a window for lambda, and counts for the logs)."""
+
+    window: int
+    costs: collections.deque = None
+    recent: list = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        self.costs = collections.deque(maxlen=self.window)
+
+    def add(self, episode: dict, ended: np.ndarray) -> None:
+        for b in np.flatnonzero(ended):
+            record = {k: float(v[b]) for k, v in episode.items()}
+            self.costs.append(record["cost"])
+            self.recent.append(record)
+
+    def take_recent(self) -> list[dict]:
+        out, self.recent = self.recent, []
+        return out
+
+    def mean_cost(self) -> float | None:
+        return float(np.mean(self.costs)) if self.costs else None
+
+
+# ---------------------------------------------------------------------------------------------- training
+class Trainer:
+    """One training run: :meth:`run` trains to ``total_steps``, checkpointing into ``out_dir``."""
+
+    def __init__(self, config: TrainConfig, out_dir: str | Path, predictor=None, log: Callable[[str], None] = print):
+        self.config = c = config
+        self.out = Path(out_dir)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.log = log
+        torch.set_num_threads(c.torch_threads)
+        torch.manual_seed(c.seed)
+        self.env = SafeCrowdVectorEnv(c.env, c.num_envs, predictor=predictor)
+        self.policy, self.cost_critic = make_networks(c, self.env)
+        self.optimizer = torch.optim.Adam(self.policy.parameters(), lr=c.lr, eps=1e-5)
+        self.cost_optimizer = torch.optim.Adam(self.cost_critic.parameters(), lr=c.cost_lr, eps=1e-5)
+        self.multiplier = c.lambda_init if c.lagrangian else 0.0
+        self.iteration = 0
+        self.global_step = 0
+        self.stats = EpisodeStats(c.lambda_window)
+        self.history: list[dict] = []
+        obs, _ = self.env.reset(seed=c.seed)
+        self.obs = obs
+        self.starts = np.ones(c.num_envs, dtype=bool)
+        self.state = self.policy.initial_state(c.num_envs)
+        self.cost_state = self.cost_critic.initial_state(c.num_envs)
+        self.elapsed = 0.0
+        self.bc_history: list[dict] = []
+
+    # ------------------------------------------------------------------ rollout
+    def rollout(self) -> dict[str, torch.Tensor]:
+        """``num_steps`` steps of every environment with the current stochastic policy."""
+        c, env = self.config, self.env
+        T, B = c.num_steps, c.num_envs
+        H, F = env.single_observation_space["humans"].shape
+        buf = {
+            "humans": torch.zeros(T, B, H, F), "mask": torch.zeros(T, B, H, dtype=torch.bool),
+            "robot": torch.zeros(T, B, env.single_observation_space["robot"].shape[0]),
+            "starts": torch.zeros(T, B, dtype=torch.bool), "actions": torch.zeros(T, B, 2),
+            "logprobs": torch.zeros(T, B), "values": torch.zeros(T, B), "cost_values": torch.zeros(T, B),
+            "rewards": torch.zeros(T, B), "costs": torch.zeros(T, B), "dones": torch.zeros(T, B, dtype=torch.bool),
+            "state": self.state.clone(), "cost_state": self.cost_state.clone(),
+        }
+        for t in range(T):
+            humans, mask, robot = _tensors(self.obs)
+            starts = torch.from_numpy(self.starts)
+            buf["humans"][t], buf["mask"][t], buf["robot"][t], buf["starts"][t] = humans, mask, robot, starts
+            with torch.no_grad():
+                mean, value, state = self.policy(humans[None], mask[None], robot[None], self.state, starts[None])
+                _, cost_value, cost_state = self.cost_critic(humans[None], mask[None], robot[None], self.cost_state,
+                                                             starts[None])
+                dist = self.policy.distribution(mean[0])
+                action = dist.sample()
+                buf["logprobs"][t] = dist.log_prob(action).sum(-1)
+            buf["actions"][t], buf["values"][t], buf["cost_values"][t] = action, value[0], cost_value[0]
+            obs, reward, terminated, truncated, info = env.step(action.numpy())
+            reward = torch.from_numpy(np.asarray(reward, dtype=np.float32)).clone()
+            cost = torch.from_numpy(np.asarray(info["cost"], dtype=np.float32)).clone()
+            if truncated.any():  # bootstrap the time limit with both critics' values of the last observation
+                rows = np.flatnonzero(truncated)
+                last = {k: v[rows] for k, v in info["final_obs"].items()}
+                h, m, r = _tensors(last)
+                no_start = torch.zeros(1, len(rows), dtype=torch.bool)
+                with torch.no_grad():
+                    _, v_last, _ = self.policy(h[None], m[None], r[None], state[rows], no_start)
+                    _, c_last, _ = self.cost_critic(h[None], m[None], r[None], cost_state[rows], no_start)
+                reward[rows] += c.gamma * v_last[0]
+                cost[rows] += c.cost_gamma * c_last[0]
+            done = terminated | truncated
+            buf["rewards"][t], buf["costs"][t], buf["dones"][t] = reward, cost, torch.from_numpy(done)
+            if done.any():
+                self.stats.add(info["episode"], done)
+            self.obs, self.starts, self.state, self.cost_state = obs, done, state, cost_state
+        with torch.no_grad():
+            humans, mask, robot = _tensors(self.obs)
+            starts = torch.from_numpy(self.starts)[None]
+            _, last_value, _ = self.policy(humans[None], mask[None], robot[None], self.state, starts)
+            _, last_cost_value, _ = self.cost_critic(humans[None], mask[None], robot[None], self.cost_state, starts)
+        buf["last_value"], buf["last_cost_value"] = last_value[0], last_cost_value[0]
+        self.global_step += T * B
+        return buf
+
+    # ------------------------------------------------------------------ update
+    def update(self, buf: dict[str, torch.Tensor]) -> dict[str, float]:
+        c = self.config
+        adv_r, ret_r = gae(buf["rewards"], buf["values"], buf["dones"], buf["last_value"], c.gamma, c.gae_lambda)
+        adv_c, ret_c = gae(buf["costs"], buf["cost_values"], buf["dones"], buf["last_cost_value"], c.cost_gamma,
+                           c.cost_gae_lambda)
+        adv_r = (adv_r - adv_r.mean()) / (adv_r.std() + 1e-8)
+        adv_c = adv_c - adv_c.mean()
+        # lambda moves first, from the costs of the episodes that just finished, then the policy follows it
+        if c.lagrangian:
+            self.multiplier = lagrange_step(self.multiplier, self.stats.mean_cost(), c.cost_limit, c.lambda_lr)
+        advantages = combined_advantage(adv_r, adv_c, self.multiplier)
+        if c.anneal_lr:
+            frac = 1.0 - self.iteration / c.iterations
+            for group in self.optimizer.param_groups:
+                group["lr"] = frac * c.lr
+            for group in self.cost_optimizer.param_groups:
+                group["lr"] = frac * c.cost_lr
+
+        B = c.num_envs
+        per_batch = B // c.minibatches
+        sums = collections.defaultdict(float)
+        count = 0
+        for _ in range(c.epochs):
+            order = torch.randperm(B)
+            for start in range(0, B, per_batch):
+                envs = order[start:start + per_batch]
+                seq = {k: buf[k][:, envs] for k in ("humans", "mask", "robot", "starts")}
+                mean, value, _ = self.policy(seq["humans"], seq["mask"], seq["robot"], buf["state"][envs],
+                                             seq["starts"])
+                dist = self.policy.distribution(mean)
+                logprob = dist.log_prob(buf["actions"][:, envs]).sum(-1)
+                log_ratio = logprob - buf["logprobs"][:, envs]
+                ratio = log_ratio.exp()
+                adv = advantages[:, envs]
+                policy_loss = -torch.min(ratio * adv, ratio.clamp(1 - c.clip, 1 + c.clip) * adv).mean()
+                old_value = buf["values"][:, envs]
+                clipped = old_value + (value - old_value).clamp(-c.clip, c.clip)
+                value_loss = 0.5 * torch.max((value - ret_r[:, envs]) ** 2, (clipped - ret_r[:, envs]) ** 2).mean()
+                entropy = dist.entropy().sum(-1).mean()
+                if self.iteration < c.critic_warmup:  # the critic learns the warm-started actor's values first
+                    loss = c.value_coef * value_loss
+                else:
+                    loss = policy_loss + c.value_coef * value_loss - c.entropy_coef * entropy
+                self.optimizer.zero_grad()
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(self.policy.parameters(), c.max_grad_norm)
+                self.optimizer.step()
+
+                _, cost_value, _ = self.cost_critic(seq["humans"], seq["mask"], seq["robot"],
+                                                    buf["cost_state"][envs], seq["starts"])
+                cost_loss = 0.5 * ((cost_value - ret_c[:, envs]) ** 2).mean()
+                self.cost_optimizer.zero_grad()
+                cost_loss.backward()
+                torch.nn.utils.clip_grad_norm_(self.cost_critic.parameters(), c.max_grad_norm)
+                self.cost_optimizer.step()
+
+                with torch.no_grad():
+                    approx_kl = ((ratio - 1) - log_ratio).mean().item()
+                    sums["clipfrac"] += ((ratio - 1).abs() > c.clip).float().mean().item()
+                sums["policy_loss"] += policy_loss.item()
+                sums["value_loss"] += value_loss.item()
+                sums["cost_value_loss"] += cost_loss.item()
+                sums["entropy"] += entropy.item()
+                sums["approx_kl"] += approx_kl
+                count += 1
+            if c.target_kl is not None and approx_kl > c.target_kl:
+                break
+        out = {k: v / max(count, 1) for k, v in sums.items()}
+        var = ret_r.var()
+        out["explained_variance"] = float(1 - (ret_r - buf["values"]).var() / var) if var > 0 else float("nan")
+        return out
+
+    # ------------------------------------------------------------------ loop
+    def run(self, progress: Callable[[int, int, dict], None] | None = None, stop: Callable[[], bool] = lambda: False,
+            writer=None) -> list[dict]:
+        """Train until ``total_steps``; returns the per-iteration history (also in ``history.jsonl``)."""
+        c = self.config
+        if c.bc.rounds and not self.bc_history and self.iteration == 0:
+            self.warm_start()
+        last_checkpoint = time.monotonic()
+        while self.iteration < c.iterations:
+            if stop():
+                self.save()
+                raise KeyboardInterrupt
+            started = time.perf_counter()
+            buf = self.rollout()
+            rollout_time = time.perf_counter() - started
+            losses = self.update(buf)
+            self.iteration += 1
+            step_time = time.perf_counter() - started
+            self.elapsed += step_time
+            row = self._log_row(buf, losses, rollout_time, step_time)
+            if c.eval_every and (self.iteration % c.eval_every == 0 or self.iteration == c.iterations):
+                row.update(evaluate_policy(self.policy, c.env, c.eval_episodes, seed=10_000 + c.seed,
+                                           predictor=self.env.predictor))
+            self.history.append(row)
+            if writer is not None:
+                for key, value in row.items():
+                    if key not in ("iteration", "step") and isinstance(value, float) and math.isfinite(value):
+                        writer.add_scalar(key, value, self.global_step)
+            if progress is not None:
+                progress(self.global_step, c.iterations * c.batch_size, row)
+            if time.monotonic() - last_checkpoint > 60 * c.checkpoint_minutes:
+                self.save()
+                last_checkpoint = time.monotonic()
+        self.save()
+        return self.history
+
+    def warm_start(self) -> None:
+        """Behaviour cloning from the MPC (:mod:`rl.bc`), then fresh episodes for PPO; checkpointed."""
+        c = self.config
+        started = time.perf_counter()
+        self.bc_history = clone(self.policy, self.env, c.bc, c.num_steps, seed=c.seed, log=self.log)
+        self.elapsed += time.perf_counter() - started
+        self.obs, _ = self.env.reset(seed=c.seed)
+        self.starts[:] = True
+        self.state = self.policy.initial_state(c.num_envs)
+        self.cost_state = self.cost_critic.initial_state(c.num_envs)
+        self.save()
+
+    def _log_row(self, buf: dict, losses: dict, rollout_time: float, step_time: float) -> dict:
+        c = self.config
+        episodes = self.stats.take_recent()
+        row = {"iteration": self.iteration, "step": self.global_step, "lambda": float(self.multiplier),
+               "cost_limit": float(c.cost_limit), "sps": c.batch_size / step_time,
+               "rollout_sps": c.batch_size / rollout_time, "episodes": float(len(episodes)), **losses}
+        if episodes:
+            outcomes = np.array([e["outcome"] for e in episodes])
+            row.update({
+                "episode_return": float(np.mean([e["return"] for e in episodes])),
+                "episode_cost": float(np.mean([e["cost"] for e in episodes])),
+                "episode_length": float(np.mean([e["length"] for e in episodes])),
+                "success_rate": float(np.mean(outcomes == 1)), "collision_rate": float(np.mean(outcomes == 2)),
+                "timeout_rate": float(np.mean(outcomes == 3)),
+            })
+        return row
+
+    # ------------------------------------------------------------------ checkpoints
+    def state_dict(self) -> dict:
+        return {
+            "config": config_to_dict(self.config), "iteration": self.iteration, "global_step": self.global_step,
+            "elapsed": self.elapsed, "multiplier": self.multiplier, "policy": self.policy.state_dict(),
+            "cost_critic": self.cost_critic.state_dict(), "optimizer": self.optimizer.state_dict(),
+            "cost_optimizer": self.cost_optimizer.state_dict(), "env": self.env.state_dict(), "obs": self.obs,
+            "starts": self.starts, "state": self.state, "cost_state": self.cost_state,
+            "episode_costs": list(self.stats.costs), "torch_rng": torch.get_rng_state(), "history": self.history,
+            "bc_history": self.bc_history,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.iteration, self.global_step = state["iteration"], state["global_step"]
+        self.elapsed, self.multiplier = state["elapsed"], state["multiplier"]
+        self.policy.load_state_dict(state["policy"])
+        self.cost_critic.load_state_dict(state["cost_critic"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.cost_optimizer.load_state_dict(state["cost_optimizer"])
+        self.env.load_state_dict(state["env"])
+        self.obs, self.starts = state["obs"], state["starts"]
+        self.state, self.cost_state = state["state"], state["cost_state"]
+        self.stats.costs.clear()
+        self.stats.costs.extend(state["episode_costs"])
+        torch.set_rng_state(state["torch_rng"])
+        self.history = list(state["history"])
+        self.bc_history = list(state.get("bc_history", []))
+
+    def save(self) -> Path:
+        """Write ``checkpoint.pt`` (resumable), ``policy.pt`` (weights to evaluate) and ``history.jsonl``."""
+        path = self.out / "checkpoint.pt"
+        with atomic_output(path) as tmp:
+            torch.save(self.state_dict(), tmp)
+        export_policy(self.policy, self.config, self.out / "policy.pt", self.global_step, self.elapsed)
+        write_atomic(self.out / "history.jsonl", "".join(json.dumps(_finite(r)) + "\n" for r in self.history))
+        return path
+
+    @classmethod
+    def resume(cls, out_dir: str | Path, predictor=None, log: Callable[[str], None] = print) -> Trainer:
+        """The run saved in ``out_dir``, continuing where its checkpoint left off."""
+        path = Path(out_dir) / "checkpoint.pt"
+        if not path.is_file():
+            raise FileNotFoundError(f"no checkpoint to resume at {str(path)!r}")
+        state = torch.load(path, map_location="cpu", weights_only=False)
+        trainer = cls(config_from_dict(state["config"]), out_dir, predictor=predictor, log=log)
+        trainer.load_state_dict(state)
+        return trainer
+
+
+def _finite(row: dict) -> dict:
+    return {k: (v if not isinstance(v, float) or math.isfinite(v) else None) for k, v in row.items()}
+
+
+# ---------------------------------------------------------------------------------------------- policies
+def config_to_dict(config: TrainConfig) -> dict:
+    return dataclasses.asdict(config)
+
+
+def config_from_dict(data: dict) -> TrainConfig:
+    """The inverse of :func:`config_to_dict` (tuples restored, nested configs rebuilt)."""
+    from sim.scenario import apply_overrides
+
+    return apply_overrides(TrainConfig(), data)
+
+
+def export_policy(policy: CrowdNavNet, config: TrainConfig, path: Path, steps: int, seconds: float) -> None:
+    """The weights and what is needed to rebuild and run them: a small file ``rl.policy`` loads."""
+    payload = {"state_dict": policy.state_dict(), "network": dataclasses.asdict(policy.config),
+               "config": config_to_dict(config), "steps": int(steps), "seconds": float(seconds)}
+    with atomic_output(path) as tmp:
+        torch.save(payload, tmp)
+
+
+def evaluate_policy(policy: CrowdNavNet, env_config: EnvConfig, episodes: int, seed: int, predictor=None,
+                    num_envs: int = 32) -> dict[str, float]:
+    """SR, CR, TR and mean episode cost of the deterministic policy (action = mean) over ``episodes``."""
+    env = SafeCrowdVectorEnv(env_config, min(num_envs, episodes), predictor=predictor)
+    obs, _ = env.reset(seed=seed)
+    B = env.num_envs
+    state = policy.initial_state(B)
+    starts = torch.ones(B, dtype=torch.bool)
+    results: list[tuple[int, float]] = []
+    started = np.zeros(B, dtype=np.int64) + 1
+    counted = np.ones(B, dtype=bool)
+    while len(results) < episodes:
+        humans, mask, robot = _tensors(obs)
+        with torch.no_grad():
+            mean, _, state = policy(humans[None], mask[None], robot[None], state, starts[None])
+        obs, _, terminated, truncated, info = env.step(mean[0].numpy())
+        done = terminated | truncated
+        for b in np.flatnonzero(done & counted):
+            results.append((int(info["episode"]["outcome"][b]), float(info["episode"]["cost"][b])))
+        # each slot runs episodes until the total is reached; slots started beyond it are not counted
+        started += done
+        counted = started <= (episodes - np.arange(B) + B - 1) // B
+        starts = torch.from_numpy(done)
+    results = results[:episodes]
+    outcomes = np.array([r[0] for r in results])
+    return {"eval_success_rate": float(np.mean(outcomes == 1)), "eval_collision_rate": float(np.mean(outcomes == 2)),
+            "eval_timeout_rate": float(np.mean(outcomes == 3)), "eval_cost": float(np.mean([r[1] for r in results]))}

@@ -1,0 +1,245 @@
+"""The learner: tokens, reward and cost against hand computations, PPO-Lagrangian pieces, GRU masking,
+truncation bootstrapping, checkpoint/resume equality and a short training run."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from conformal import ConstantVelocityPredictor, UncertaintyPipeline
+from rl.env import EnvConfig, RLConfigError, SafeCrowdVectorEnv
+from rl.features import FAR, human_tokens, robot_token
+from rl.network import PRESETS, CrowdNavNet
+from rl.ppo_lag import TrainConfig, Trainer, combined_advantage, gae, lagrange_step
+from rl.signals import crowdnavpp_reward, intrusion_cost
+from sim.world import COLLISION, RUNNING, SUCCESS, StepResult
+
+
+# ------------------------------------------------------------------ cost and reward
+def test_intrusion_cost_against_hand_computed_disks():
+    robot = np.array([[0.0, 0.0], [0.0, 0.0]])
+    # env 0: one human 1.0 m away, radius 0.4: personal-space disk 0.3 + 0.4 + 0.25 = 0.95 < 1.0 -> no intrusion;
+    # its first prediction at 0.8 m with radius 0.3: disk 0.3 + 0.4 + 0.3 = 1.0 -> intrusion 0.2 m
+    # env 1: a human 0.8 m away -> personal space 0.95 - 0.8 = 0.15; its step-3 prediction on top of the
+    # robot is beyond K' = 2 and does not count; an unobserved human on top of the robot neither
+    pos = np.array([[[1.0, 0.0], [0.0, 0.0]], [[0.0, 0.8], [0.0, 0.0]]])
+    radius = np.array([[0.4, 0.5], [0.4, 0.5]])
+    mask = np.array([[True, False], [True, False]])
+    pred = np.full((2, 2, 5, 2), 50.0)
+    pred[0, 0, 0] = [0.8, 0.0]
+    pred[1, 0, 2] = [0.0, 0.0]
+    radii = np.full((2, 2, 5), 0.3)
+    cost = intrusion_cost(robot, 0.3, pos, radius, mask, pred, radii)
+    np.testing.assert_allclose(cost, [2.5 * 0.2, 2.5 * 0.15])
+    # radii above the 1 m clip count as 1 m: a prediction 1.5 m away with radius 5 -> 0.3 + 0.4 + 1 - 1.5 = 0.2
+    pred2 = np.full((1, 1, 5, 2), 50.0)
+    pred2[0, 0, 1] = [1.5, 0.0]
+    cost2 = intrusion_cost(robot[:1], 0.3, np.array([[[9.0, 0.0]]]), np.array([[0.4]]), np.array([[True]]), pred2,
+                           np.full((1, 1, 5), 5.0))
+    np.testing.assert_allclose(cost2, [2.5 * 0.2])
+
+
+def test_crowdnavpp_reward_discomfort_and_prediction_penalty():
+    result = StepResult(outcome=np.array([RUNNING, RUNNING, SUCCESS]), done=np.array([False, False, True]),
+                        progress=np.array([0.2, 0.2, 0.1]))
+    robot = np.zeros((3, 2))
+    # env 0: human boundary 0.1 m away (centre 0.8, radii 0.3 + 0.4): 2.5 * (0.1 - 0.25) replaces progress
+    # env 1: free, but the step-2 prediction is 0.5 m away (< 0.6): -20 / 2^3 = -2.5 on top of 2 * 0.2
+    # env 2: success: +10, no penalty
+    pos = np.array([[[0.8, 0.0]], [[3.0, 0.0]], [[0.5, 0.0]]])
+    radius = np.full((3, 1), 0.4)
+    mask = np.ones((3, 1), bool)
+    pred = np.full((3, 1, 5, 2), 40.0)
+    pred[1, 0, 1] = [0.5, 0.0]
+    pred[2, 0, 0] = [0.0, 0.0]
+    reward = crowdnavpp_reward(result, robot, 0.3, pos, radius, mask, pred)
+    np.testing.assert_allclose(reward, [2.5 * (0.1 - 0.25), 0.4 - 2.5, 10.0])
+
+
+# ------------------------------------------------------------------ tokens
+def test_human_tokens_sorted_masked_and_filled():
+    robot = np.array([[1.0, 1.0]])
+    pos = np.array([[[4.0, 1.0], [0.0, 0.0], [1.0, 2.0]]])  # distances 3, unobserved, 1
+    mask = np.array([[True, False, True]])
+    pred = pos[:, :, None, :] + np.arange(1, 6)[None, None, :, None] * np.array([0.1, 0.0])
+    radii = np.array([[[0.1, 0.2, 0.3, 0.4, 2.0]] * 3])
+    tokens, attend = human_tokens(robot, pos, mask, pred, radii)
+    assert tokens.shape == (1, 3, 17) and tokens.dtype == np.float32
+    np.testing.assert_allclose(tokens[0, 0, :2], [0.0, 1.0])  # nearest first, relative to the robot
+    np.testing.assert_allclose(tokens[0, 0, 2:4], [0.1, 1.0], atol=1e-6)  # its first prediction
+    np.testing.assert_allclose(tokens[0, 1, :2], [3.0, 0.0])
+    np.testing.assert_allclose(tokens[0, 0, 12:], [0.1, 0.2, 0.3, 0.4, 1.0], atol=1e-6)  # radii clipped to 1 m
+    np.testing.assert_allclose(tokens[0, 2, :12], FAR)
+    np.testing.assert_allclose(tokens[0, 2, 12:], 0.0)
+    assert attend.tolist() == [[True, True, False]]
+    no_radii, _ = human_tokens(robot, pos, mask, pred, radii, use_radii=False)
+    assert no_radii.shape == (1, 3, 12)
+    # nobody observed: the first slot stays attendable (attention needs one key)
+    _, attend_none = human_tokens(robot, pos, np.zeros_like(mask), pred, radii)
+    assert attend_none.tolist() == [[True, False, False]]
+
+
+def test_robot_token_layout():
+    token = robot_token(np.array([[1.0, 2.0]]), np.array([[0.5, -0.5]]), np.array([[4.0, 6.0]]), 0.3, 1.0,
+                        np.array([0.25]))
+    np.testing.assert_allclose(token[0], [0.5, -0.5, 1.0, 2.0, 0.3, 3.0, 4.0, 1.0, 0.25])
+
+
+# ------------------------------------------------------------------ env
+def test_env_steps_all_envs_and_resets_in_the_same_step():
+    env = SafeCrowdVectorEnv(EnvConfig(), num_envs=4)
+    obs, _ = env.reset(seed=3)
+    assert obs["humans"].shape == (4, 20, 17) and obs["robot"].shape == (4, 9)
+    assert env.observation_space.contains({k: v for k, v in obs.items()} | {"human_mask": obs["human_mask"].astype(np.int8)})
+    ended_any = False
+    for _ in range(200):
+        obs, reward, terminated, truncated, info = env.step(np.tile([1.0, 0.0], (4, 1)))
+        assert info["cost"].shape == (4,) and (info["cost"] >= 0).all()
+        if (terminated | truncated).any():
+            ended_any = True
+            b = int(np.flatnonzero(terminated | truncated)[0])
+            assert info["_final_obs"][b] and info["episode"]["outcome"][b] != RUNNING
+            assert env.world.step_count[b] == 0  # the returned observation starts the next episode
+            break
+    assert ended_any
+
+
+def test_env_is_deterministic_for_a_seed():
+    def run():
+        env = SafeCrowdVectorEnv(EnvConfig(), num_envs=3)
+        obs, _ = env.reset(seed=5)
+        rng = np.random.default_rng(0)
+        total = []
+        for _ in range(60):
+            obs, reward, *_, info = env.step(rng.uniform(-1, 1, (3, 2)))
+            total.append((obs["humans"].copy(), reward.copy(), info["cost"].copy()))
+        return total
+
+    for a, b in zip(run(), run()):
+        for x, y in zip(a, b):
+            np.testing.assert_array_equal(x, y)
+
+
+def test_pipeline_update_of_a_subset_equals_separate_pipelines():
+    rng = np.random.default_rng(1)
+    full = UncertaintyPipeline(3, 4, ConstantVelocityPredictor(), 0.25)
+    alone = [UncertaintyPipeline(1, 4, ConstantVelocityPredictor(), 0.25) for _ in range(3)]
+    pos = rng.uniform(-3, 3, (3, 4, 2))
+    ids = np.tile(np.arange(4), (3, 1))
+    for step in range(12):
+        pos = pos + rng.normal(0, 0.1, pos.shape)
+        mask = rng.random((3, 4)) > 0.2
+        envs = np.array([0, 2]) if step % 3 == 1 else np.arange(3)
+        est = full.update(pos[envs], ids[envs], mask[envs], envs)
+        for row, b in enumerate(envs):
+            ref = alone[b].update(pos[b:b + 1], ids[b:b + 1], mask[b:b + 1])
+            np.testing.assert_allclose(est.predictions[row], ref.predictions[0])
+            np.testing.assert_allclose(est.radii[row], ref.radii[0])
+
+
+def test_bad_env_config_names_the_value():
+    with pytest.raises(RLConfigError, match="env.predictor"):
+        EnvConfig(predictor="lstm")
+    with pytest.raises(RLConfigError, match="env.radius_clip"):
+        EnvConfig(radius_clip=float("inf"))
+    with pytest.raises(RLConfigError, match="minibatches"):
+        TrainConfig(num_envs=10, minibatches=3)
+
+
+# ------------------------------------------------------------------ PPO-Lagrangian pieces
+def test_combined_advantage():
+    a_r, a_c = torch.tensor([1.0, -2.0]), torch.tensor([0.5, 1.0])
+    torch.testing.assert_close(combined_advantage(a_r, a_c, 0.0), a_r)
+    torch.testing.assert_close(combined_advantage(a_r, a_c, 3.0), torch.tensor([(1 - 1.5) / 4, (-2 - 3) / 4]))
+
+
+def test_lagrange_step_moves_with_the_cost_and_stays_non_negative():
+    assert lagrange_step(1.0, 1.4, limit=0.4, lr=0.5) == pytest.approx(1.5)  # over the limit: up
+    assert lagrange_step(1.0, 0.2, limit=0.4, lr=0.5) == pytest.approx(0.9)  # under: down
+    assert lagrange_step(0.05, 0.0, limit=0.4, lr=0.5) == 0.0  # projected onto lambda >= 0
+    assert lagrange_step(0.7, None, limit=0.4, lr=0.5) == 0.7  # no finished episode: unchanged
+    assert lagrange_step(0.7, float("nan"), limit=0.4, lr=0.5) == 0.7
+
+
+def test_gae_against_a_hand_computation():
+    # two steps, one env; the episode ends at step 0 (done), so step 0 does not look past it
+    rewards = torch.tensor([[1.0], [2.0]])
+    values = torch.tensor([[0.5], [1.0]])
+    dones = torch.tensor([[True], [False]])
+    adv, ret = gae(rewards, values, dones, torch.tensor([3.0]), gamma=0.9, lam=0.8)
+    delta1 = 2.0 + 0.9 * 3.0 - 1.0
+    delta0 = 1.0 - 0.5
+    torch.testing.assert_close(adv, torch.tensor([[delta0], [delta1]]))
+    torch.testing.assert_close(ret, adv + values)
+
+
+def test_gru_restart_inside_a_sequence_equals_a_fresh_start():
+    torch.manual_seed(0)
+    net = CrowdNavNet(17, 9, PRESETS["cpu"])
+    T, B, H = 8, 3, 5
+    humans, robot = torch.randn(T, B, H, 17), torch.randn(T, B, 9)
+    mask = torch.rand(T, B, H) > 0.3
+    mask[..., 0] = True
+    starts = torch.zeros(T, B, dtype=torch.bool)
+    starts[5, 1] = True  # env 1 starts a new episode at step 5
+    state = torch.randn(B, net.config.gru_hidden)
+    mean, value, _ = net(humans, mask, robot, state, starts)
+    fresh_mean, fresh_value, _ = net(humans[5:, 1:2], mask[5:, 1:2], robot[5:, 1:2], net.initial_state(1),
+                                     torch.zeros(T - 5, 1, dtype=torch.bool))
+    torch.testing.assert_close(mean[5:, 1:2], fresh_mean)
+    torch.testing.assert_close(value[5:, 1:2], fresh_value)
+    # the other envs did carry their state through (the restart is local)
+    carried, *_ = net(humans[5:, 0:1], mask[5:, 0:1], robot[5:, 0:1], net.initial_state(1),
+                      torch.zeros(T - 5, 1, dtype=torch.bool))
+    assert not torch.allclose(mean[5:, 0:1], carried)
+    # masked human slots do not change the output
+    humans2 = humans.clone()
+    humans2[~mask] = 123.0
+    mean2, *_ = net(humans2, mask, robot, state, starts)
+    torch.testing.assert_close(mean, mean2)
+
+
+def _tiny_config(**changes) -> TrainConfig:
+    base = TrainConfig(num_envs=8, num_steps=16, minibatches=2, epochs=2, total_steps=8 * 16 * 4, eval_every=0,
+                       torch_threads=1, checkpoint_minutes=1e6, seed=3)
+    return dataclasses.replace(base, **changes)
+
+
+def test_truncated_episodes_are_bootstrapped_with_the_critics(tmp_path, monkeypatch):
+    from sim.scenario import get_scenario
+
+    scenario = get_scenario("default")
+    short = dataclasses.replace(scenario, config=dataclasses.replace(scenario.config, time_limit=2.0))  # 8 moves
+    monkeypatch.setattr("rl.env.get_scenario", lambda name: short)
+    trainer = Trainer(_tiny_config(lagrangian=False), tmp_path)
+    with torch.no_grad():  # a critic that says 100 everywhere makes the bootstrap visible
+        trainer.policy.value.bias.fill_(100.0)
+        trainer.policy.value.weight.zero_()
+        trainer.cost_critic.value.bias.fill_(7.0)
+        trainer.cost_critic.value.weight.zero_()
+    buf = trainer.rollout()
+    truncated = buf["dones"] & (buf["rewards"] > 50)
+    assert truncated.any(), "episodes of 8 moves must be cut inside a 16-step rollout"
+    # reward of a truncated step = its own reward (|r| <= 2 here) + gamma * 100; cost + gamma * 7
+    assert torch.all((buf["rewards"][truncated] - 99.0).abs() < 2.5)
+    assert torch.all((buf["costs"][truncated] - 0.99 * 7.0) > -1e-4)
+    assert torch.all(buf["rewards"][~buf["dones"]].abs() < 3.0)
+
+
+def test_checkpoint_and_resume_continue_the_same_run(tmp_path):
+    config = _tiny_config(total_steps=8 * 16 * 4)
+    straight = Trainer(config, tmp_path / "a")
+    straight.run()
+    half = Trainer(dataclasses.replace(config, total_steps=8 * 16 * 2), tmp_path / "b")
+    half.run()
+    resumed = Trainer.resume(tmp_path / "b")
+    resumed.config = config
+    resumed.run()
+    for (name, p), q in zip(straight.policy.state_dict().items(), resumed.policy.state_dict().values()):
+        torch.testing.assert_close(p, q, msg=name)
+    assert resumed.multiplier == straight.multiplier
+    assert [r["episode_cost"] for r in resumed.history if "episode_cost" in r] == \
+        [r["episode_cost"] for r in straight.history if "episode_cost" in r]
