@@ -23,7 +23,8 @@ class ORCAPlanner:
     avoidance), which humans that cannot see the robot do not honour: the baseline's known weakness.
     """
 
-    orca: ORCAConfig = field(default_factory=ORCAConfig)
+    orca: ORCAConfig = field(default_factory=lambda: ORCAConfig(neighbor_dist=10.0))
+    """The robot's ORCA parameters (a fixed neighbour distance, CrowdNav's 10 m; a range means its upper end)."""
     dt: float = 0.25
     """Time step ORCA resolves overlaps within (s); set from the episode at ``reset``."""
     future_steps: int = 0
@@ -53,6 +54,6 @@ class ORCAPlanner:
         max_speed = np.zeros((B, H + 1))
         max_speed[:, robot] = observation.robot_v_max
         out = run_orca(pos, vel, radius + self.orca.padding, pref, max_speed, present, compute,
-                       self.orca.neighbor_dist, self.orca.max_neighbors, self.orca.time_horizon, self.dt,
+                       self.orca.neighbor_dist_range[1], self.orca.max_neighbors, self.orca.time_horizon, self.dt,
                        self.orca.precision)
         return out[:, robot]
