@@ -35,22 +35,32 @@ SUMMARIES = ("mean", "sample", "max")
 @numba.njit(cache=True)
 def _update_stream(experts, weights, scores, valid, s, gammas, alpha, sigma, eta, under_cost, over_cost):
     """In-place DtACI step of stream s at every horizon with a valid score (see the module docstring).
+
+    The weight step runs in the log domain, shifted by the smallest loss, so the weights sum to one for
+    any finite score (a plain ``exp(-eta loss)`` underflows to zero for scores of a few hundred metres).
     No scratch arrays: an allocation per stream would cost more than the update."""
     K, M = experts.shape[1], experts.shape[2]
     for k in range(K):
         score = scores[s, k]
         if not valid[s, k] or not math.isfinite(score):
             continue
-        total = 0.0
+        least = math.inf
         for m in range(M):
             d = experts[s, k, m]
             loss = under_cost * (score - d) if score > d else over_cost * (d - score)
-            tilted = weights[s, k, m] * math.exp(-eta * loss)  # uses the weights and expert before the score
+            least = min(least, loss)
+        total = 0.0
+        for m in range(M):
+            d = experts[s, k, m]  # the expert and weight in force before the score
+            loss = under_cost * (score - d) if score > d else over_cost * (d - score)
+            tilted = weights[s, k, m] * math.exp(-eta * (loss - least))
             weights[s, k, m] = tilted
             total += tilted
             experts[s, k, m] = d - gammas[m] * (alpha - (1.0 if d < score else 0.0))
         for m in range(M):
-            weights[s, k, m] = (1.0 - sigma) * weights[s, k, m] / total + sigma / M
+            # total is 0 only with sigma = 0 after the best expert's weight died out: start over, uniform
+            share = weights[s, k, m] / total if total > 0.0 else 1.0 / M
+            weights[s, k, m] = (1.0 - sigma) * share + sigma / M
 
 
 def _costs(alpha, quantile):

@@ -152,3 +152,23 @@ def test_serial_and_parallel_updates_agree():
         for _ in range(5):
             kernel(experts, weights, scores, valid, gammas, 0.1, 1e-3, 2.72, 0.9, 0.1)
     assert np.array_equal(states[0][0], states[1][0]) and np.array_equal(states[0][1], states[1][1])
+
+
+@pytest.mark.parametrize("sigma", [1e-3, 0.0])
+def test_weights_sum_to_one_for_huge_and_mixed_scores(sigma):
+    # a plain exp(-eta * loss) underflows: the weights summed to 0.99998 at 300 m and divided by zero at 400 m
+    d = DtACI(4, 5, sigma=sigma)
+    rng = np.random.default_rng(0)
+    for scores in (np.full((4, 5), 400.0), np.full((4, 5), 1e6), rng.uniform(0, 1e5, (4, 5)),
+                   np.array([[1e300, 0.0, 3.0, 1e-9, 250.0]] * 4), rng.uniform(0, 1, (4, 5))):
+        experts, weights = d.experts.copy(), d.weights.copy()
+        d.update(scores)
+        np.testing.assert_allclose(d.weights.sum(axis=-1), 1.0, rtol=1e-12)
+        assert np.isfinite(d.weights).all() and np.isfinite(d.experts).all() and (d.weights >= 0).all()
+        # against the weight step done in log space with numpy (the relative weights must survive)
+        s = scores[..., None]
+        loss = np.where(s > experts, 0.9 * (s - experts), 0.1 * (experts - s))
+        log_w = np.log(weights) - 2.72 * loss
+        w = np.exp(log_w - log_w.max(axis=-1, keepdims=True))
+        expected = (1 - sigma) * w / w.sum(axis=-1, keepdims=True) + sigma / 3
+        np.testing.assert_allclose(d.weights, expected, rtol=1e-9, atol=1e-300)
