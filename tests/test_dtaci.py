@@ -168,7 +168,7 @@ def test_weights_sum_to_one_for_huge_and_mixed_scores(sigma):
         # against the weight step done in log space with numpy (the relative weights must survive)
         s = scores[..., None]
         loss = np.where(s > experts, 0.9 * (s - experts), 0.1 * (experts - s))
-        log_w = np.log(weights) - 2.72 * loss
+        log_w = np.log(weights) - 2.72 * (loss - loss.min(axis=-1, keepdims=True))
         w = np.exp(log_w - log_w.max(axis=-1, keepdims=True))
         expected = (1 - sigma) * w / w.sum(axis=-1, keepdims=True) + sigma / 3
         np.testing.assert_allclose(d.weights, expected, rtol=1e-9, atol=1e-300)
