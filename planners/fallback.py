@@ -10,7 +10,7 @@ from sim.observation import Observation
 
 from .base import EpisodeInfo, Planner
 from .mpc import ConformalMPC
-from .mpc.problem import clip_speed, disk_violation
+from .mpc.problem import INSIDE_TOLERANCE, clip_speed, disk_violation
 
 
 @dataclass
@@ -20,8 +20,10 @@ class SafetyFallback:
     (predicted position, human radius, DtACI radius and margin; plus the personal-space disk around
     each current position), the MPC's action is used instead.
 
-    The MPC's uncertainty pipeline is updated every step, so its radii stay current whoever drives.
-    ``interventions`` counts the steps the MPC took over.
+    The MPC's uncertainty pipeline is updated every step, so its radii stay current whoever drives; its
+    last plan is dropped whenever the policy drives, so a failed solve while it intervenes replays only a
+    plan made during the current intervention (else the robot brakes). ``interventions`` counts the steps
+    the MPC took over.
     """
 
     policy: Planner
@@ -52,6 +54,7 @@ class SafetyFallback:
         self.steps += 1
         if not self.unsafe(proposed, data):
             self.last_intervened = False
+            self.mpc.forget_plan()  # the policy drives: an MPC plan from before is no longer where the robot is
             return proposed
         self.interventions += 1
         self.last_intervened = True
@@ -64,7 +67,7 @@ class SafetyFallback:
         n = min(self.check_steps, data.reference.shape[0])
         held = data.position + np.arange(1, data.reference.shape[0] + 1)[:, None] * data.dt * action
         checked = data.steps <= n
-        return bool((disk_violation(held, data)[:, checked] > 0).any())
+        return bool((disk_violation(held, data)[:, checked] > INSIDE_TOLERANCE).any())
 
     @property
     def intervention_rate(self) -> float:

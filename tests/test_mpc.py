@@ -3,6 +3,8 @@ safe actions, bad options, and the safety fallback."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -19,6 +21,9 @@ CONFIG = MPCConfig()
 SOLVERS = [("osqp", MPCConfig(time_limit=30.0)), ("casadi", MPCConfig(time_limit=30.0)),
            ("casadi", MPCConfig(nlp_solver="fatrop", time_limit=30.0))]
 SOLVER_IDS = ["osqp", "casadi-ipopt", "casadi-fatrop"]
+# every disk priced in full (the default decays the price of far steps, which makes them advisory): the
+# constructed scenes below check the model's disks at every step
+HARD = [(backend, dataclasses.replace(config, slack_decay=1.0)) for backend, config in SOLVERS]
 
 
 def scene(rng, n_humans=20, active=None, spread=3.0):
@@ -65,7 +70,7 @@ def test_qp_matches_an_independent_cvxpy_solve():
 
 
 @pytest.mark.parametrize("backend, config", SOLVERS, ids=SOLVER_IDS)
-def test_plan_respects_speed_and_disks_when_feasible(backend, config):
+def test_plan_respects_speed_and_keeps_out_of_disks_the_solver_kept_slack_free(backend, config):
     rng = np.random.default_rng(1)
     solver = make_solver(backend, config, 6, 0.25, 1.0)
     checked = 0
@@ -76,10 +81,201 @@ def test_plan_respects_speed_and_disks_when_feasible(backend, config):
         assert np.linalg.norm(result.action) <= 1.0 + 1e-9
         assert np.all(np.linalg.norm(result.controls, axis=1) <= 1.0 + 2e-3)  # within solver tolerance
         np.testing.assert_allclose(result.positions, data.position + np.cumsum(result.controls, 0) * 0.25)
-        if result.slacks.max() < 1e-6:  # the solver found the disks avoidable: they must then hold
-            checked += 1
-            assert disk_violation(result.positions, data).max() < 1e-3
-    assert checked >= 5
+        np.testing.assert_allclose(result.violation, disk_violation(result.positions, data))
+        # the solver's own slacks (not recomputed from the plan): where it kept one at zero, the exact disk
+        # holds (for OSQP: the linearised half-plane is a tangent, outside the disk)
+        free = result.slacks < 1e-6
+        checked += int(free.sum())
+        assert np.all(result.violation[free] < 2e-3), result.violation[free].max()
+    assert checked >= 40
+
+
+def standing_scene(humans, radii, deltas, goal=(6.0, 0.0), config=CONFIG):
+    """The robot at the origin heading for ``goal``; humans standing at ``humans`` with radii ``radii`` and
+    every DtACI radius ``deltas`` (one per human): disks of the exact clearance, by hand."""
+    N = config.horizon
+    humans = np.asarray(humans, float)
+    radii = np.asarray(radii, float)[:, None]
+    deltas = np.asarray(deltas, float)[:, None]
+    centers = np.repeat(humans[:, None], N + 1, axis=1)
+    clearance = np.concatenate([np.full((len(humans), 1), 0.3) + radii + config.personal_space,
+                                np.repeat(0.3 + radii + deltas + config.margin, N, axis=1)], axis=1)
+    return StepData(position=np.zeros(2), velocity=np.zeros(2),
+                    reference=reference_path(np.zeros(2), np.asarray(goal, float), 1.0, 0.25, N), centers=centers,
+                    clearance=clearance, steps=disk_steps(config), active=np.ones(len(humans), bool), dt=0.25,
+                    v_max=1.0)
+
+
+@pytest.mark.parametrize("backend, config", HARD, ids=SOLVER_IDS)
+def test_plan_passes_one_person_at_the_exact_clearance(backend, config):
+    # a person 2 m ahead, 5 cm left of the straight path: r_robot 0.3 + r_h 0.4 + delta 0.2 + margin 0.05
+    data = standing_scene([[2.0, 0.05]], [0.4], [0.2], config=config)
+    result = make_solver(backend, config, 1, 0.25, 1.0).solve(data)
+    assert result.ok, result.status
+    distance = np.linalg.norm(result.positions - [2.0, 0.05], axis=1)
+    assert distance.min() >= 0.95 - 2e-3, distance.min()  # never inside the disk
+    assert distance.min() <= 1.15  # and not absurdly far: the disk is what it avoids
+    assert result.slacks.max() < 1e-4 and result.violation.max() < 2e-3
+    assert result.positions[:, 1].min() < -0.3  # it goes round, on the side away from the person
+    assert result.positions[-1, 0] > 1.0  # still making progress
+
+
+@pytest.mark.parametrize("backend, config", HARD, ids=SOLVER_IDS)
+def test_plan_takes_a_gap_wide_enough_and_only_then(backend, config):
+    # two people 2 m ahead, r_h 0.3, delta 0.1: clearance 0.3 + 0.3 + 0.1 + 0.05 = 0.75 from each centre
+    solver = make_solver(backend, config, 2, 0.25, 1.0)
+    wide = solver.solve(standing_scene([[2.0, 0.8], [2.0, -0.8]], [0.3, 0.3], [0.1, 0.1], config=config))  # 0.8 >= 0.75
+    assert wide.ok and wide.violation.max() < 2e-3
+    assert np.abs(wide.positions[:, 1]).max() < 0.06  # straight through the middle
+    assert wide.positions[-1, 0] > 1.7  # at speed (smoothness slows the start from rest)
+    solver.reset()
+    narrow = solver.solve(standing_scene([[2.0, 0.7], [2.0, -0.7]], [0.3, 0.3], [0.1, 0.1], config=config))
+    assert narrow.ok and narrow.violation.max() < 2e-3
+    # every point on the line between them is within 0.7 m of one of them: no plan gets through the gap
+    through = (narrow.positions[:, 0] >= 2.0) & (np.abs(narrow.positions[:, 1]) < 0.7)
+    assert not through.any()
+    # (this symmetric scene is a local minimum: the plan stops at the gap's mouth, 0.75 m from both)
+    assert np.linalg.norm(narrow.positions[-1] - [2.0, 0.7]) == pytest.approx(0.75, abs=0.03) or \
+        np.abs(narrow.positions[:, 1]).max() > 0.3
+
+
+@pytest.mark.parametrize("backend, config", HARD, ids=SOLVER_IDS)
+def test_plan_moves_away_as_the_radii_grow(backend, config):
+    closest = []
+    for delta in (0.0, 0.2, 0.5):
+        solver = make_solver(backend, config, 1, 0.25, 1.0)
+        result = solver.solve(standing_scene([[1.8, 0.05]], [0.35], [delta], config=config))
+        assert result.ok
+        d = np.linalg.norm(result.positions - [1.8, 0.05], axis=1).min()
+        assert d >= 0.3 + 0.35 + delta + 0.05 - 2e-3, (delta, d)
+        closest.append(d)
+    assert closest[0] < closest[1] - 0.1 and closest[1] < closest[2] - 0.2
+
+
+@pytest.mark.parametrize("backend, config", SOLVERS, ids=SOLVER_IDS)
+def test_default_prices_keep_the_near_future_out_of_the_disks(backend, config):
+    # with the decaying prices the first restart_steps steps hold (the rest is replanned every step)
+    data = standing_scene([[1.2, 0.05]], [0.4], [0.2], config=config)
+    result = make_solver(backend, config, 1, 0.25, 1.0).solve(data)
+    assert result.ok
+    near = data.steps <= config.restart_steps
+    assert result.violation[:, near].max() < 2e-3
+
+
+def test_step_data_clearances_by_hand():
+    """The disks ConformalMPC builds: r_robot + r_h + personal space now, r_robot + r_h + delta_k + margin
+    at the predicted steps, the radius growing by its last increment beyond the predictor's horizon."""
+    from conformal import UncertaintyEstimate
+
+    mpc = ConformalMPC(config=MPCConfig(horizon=7, margin=0.05, personal_space=0.25))
+    mpc.reset(0, INFO)
+    obs = observations(steps=1)[0]
+    H = obs.human_mask.shape[0]
+    radii = np.tile([0.1, 0.2, 0.25, 0.35, 0.4], (H, 1))
+    predictions = obs.human_pos[:, None] + np.arange(1, 6)[None, :, None] * np.array([0.2, 0.0])
+    estimate = UncertaintyEstimate(predictions=predictions[None], radii=radii[None], mask=obs.human_mask[None],
+                                   scores=np.zeros((1, H, 5)), score_valid=np.zeros((1, H, 5), bool),
+                                   radii_before=radii[None], radii_at_pred=radii[None],
+                                   covered_prob=np.zeros((1, H, 5)))
+    data = mpc.step_data(obs, estimate)
+    r = 0.3 + obs.human_radius
+    np.testing.assert_allclose(data.clearance[:, 0], r + 0.25)
+    for k, delta in enumerate([0.1, 0.2, 0.25, 0.35, 0.4, 0.45, 0.5], start=1):
+        np.testing.assert_allclose(data.clearance[:, k], r + delta + 0.05)
+    np.testing.assert_allclose(data.centers[:, 0], obs.human_pos)
+    np.testing.assert_allclose(data.centers[:, 7], obs.human_pos + [1.4, 0.0])
+    assert data.active.tolist() == obs.human_mask.tolist()
+
+
+def _full(P):
+    import scipy.sparse as sp
+
+    return (P + sp.triu(P, k=1).T).toarray()
+
+
+def test_osqp_objective_plus_its_constant_is_plan_cost():
+    """The QP's P and q are the MPC objective (``plan_cost``, the one source) for plans with zero slacks."""
+    rng = np.random.default_rng(3)
+    solver = make_solver("osqp", CONFIG, 4, 0.25, 1.0)
+    w = np.repeat(__import__("planners.mpc.problem", fromlist=["step_weights"]).step_weights(CONFIG), 2)
+    for trial in range(10):
+        data = scene(rng, n_humans=4, spread=20.0, active=np.array([True, False, True, False]))
+        controls = rng.uniform(-0.7, 0.7, (CONFIG.horizon, 2))
+        qp = solver.qp(data, data.reference)
+        z = np.concatenate([controls.ravel(), np.zeros(solver.ns)])
+        p0 = np.tile(data.position, CONFIG.horizon)
+        constant = float(w @ (p0 - data.reference.ravel()) ** 2) + CONFIG.w_smooth * float(data.velocity @ data.velocity)
+        value = 0.5 * z @ _full(qp["P"]) @ z + qp["q"] @ z + constant
+        violation = disk_violation(plan_positions_of(data, controls), data)
+        if violation.max() == 0:
+            assert value == pytest.approx(plan_cost(CONFIG, data, controls), rel=1e-9, abs=1e-9)
+        # slack terms: a slack s on disk j of human h costs price_j (l1 s + l2 s^2), as plan_cost prices it
+        s = np.zeros(solver.ns)
+        s[1] = 0.3
+        z_s = np.concatenate([controls.ravel(), s])
+        extra = 0.5 * z_s @ _full(qp["P"]) @ z_s + qp["q"] @ z_s + constant - value
+        price = CONFIG.slack_decay ** 0  # disk 1 (the first predicted step) of human 0 constrains step 1
+        assert extra == pytest.approx(price * (CONFIG.w_slack_l1 * 0.3 + CONFIG.w_slack_l2 * 0.09))
+
+
+def plan_positions_of(data, controls):
+    return data.position + np.cumsum(controls, axis=0) * data.dt
+
+
+def test_osqp_disk_rows_are_the_tangent_half_planes():
+    """Row (h, j) of A times z, against its bound, is n . (p_k - c) + s - clearance with n the unit normal
+    from the disk centre to the linearisation point: the disk's tangent half-plane."""
+    rng = np.random.default_rng(8)
+    solver = make_solver("osqp", CONFIG, 5, 0.25, 1.0)
+    for _ in range(5):
+        data = scene(rng, n_humans=5, spread=3.0)
+        around = data.reference + rng.normal(0, 0.3, data.reference.shape)
+        qp = solver.qp(data, around)
+        A = solver.constraint_matrix(qp).toarray()
+        controls = rng.uniform(-0.7, 0.7, (CONFIG.horizon, 2))
+        slacks = rng.uniform(0, 0.2, solver.ns)
+        z = np.concatenate([controls.ravel(), slacks])
+        positions = plan_positions_of(data, controls)
+        D = len(data.steps)
+        for h in range(5):
+            for j, k in enumerate(data.steps):
+                row = h * D + j
+                normal = around[k - 1] - data.centers[h, j]
+                normal /= np.linalg.norm(normal)
+                expected = normal @ (positions[k - 1] - data.centers[h, j]) + slacks[row] - data.clearance[h, j]
+                assert A[row] @ z - qp["l"][row] == pytest.approx(expected, abs=1e-9)
+                assert qp["u"][row] == np.inf
+
+
+@pytest.mark.parametrize("nlp_solver", ["ipopt", "fatrop"])
+def test_casadi_objective_is_plan_cost(nlp_solver):
+    """The NLP's cost, evaluated at a plan with its slacks set to the plan's violations, is ``plan_cost``."""
+    import casadi as ca
+
+    from planners.mpc.casadi_backend import build_nlp, build_staged_nlp, flat_layout, step_parameters
+
+    rng = np.random.default_rng(6)
+    H = 4
+    config = MPCConfig(nlp_solver=nlp_solver)
+    if nlp_solver == "fatrop":
+        x, params, cost, *_, layout = build_staged_nlp(config, H, 0.25, 1.0)
+    else:
+        x, params, cost, *_ = build_nlp(config, H, 0.25, 1.0)
+        layout = flat_layout(config.horizon, H, config.horizon + 1)
+    f = ca.Function("f", [x, params], [cost])
+    for _ in range(6):
+        data = scene(rng, n_humans=H, spread=1.5)
+        controls = rng.uniform(-0.7, 0.7, (config.horizon, 2))
+        violation = disk_violation(plan_positions_of(data, controls), data)
+        z = np.zeros(x.shape[0])
+        z[layout.controls] = controls
+        z[layout.slacks] = violation
+        if layout.states is not None:
+            positions = np.vstack([data.position, plan_positions_of(data, controls)])
+            z[layout.states] = np.hstack([positions, np.vstack([data.velocity, controls])])
+        value = float(f(z, step_parameters(data)))
+        assert value == pytest.approx(plan_cost(config, data, controls), rel=1e-9)
+        assert violation.max() > 0  # the slack terms took part
 
 
 def test_qpsolvers_route_gives_the_osqp_plan():

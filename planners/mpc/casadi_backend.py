@@ -79,14 +79,18 @@ def build_nlp(config: MPCConfig, num_humans: int, dt: float, v_max: float):
 
 @dataclass(frozen=True)
 class Layout:
-    """Where the controls (N, 2) and, in the staged form, the states (N + 1, 4) sit in the decision vector."""
+    """Where the controls (N, 2), the slacks (H, D) and, in the staged form, the states (N + 1, 4) sit in
+    the decision vector."""
 
     controls: np.ndarray
+    slacks: np.ndarray
     states: np.ndarray | None = None
 
 
-def flat_layout(N: int) -> Layout:
-    return Layout(controls=np.arange(2 * N).reshape(N, 2))
+def flat_layout(N: int, H: int, D: int) -> Layout:
+    """The condensed form: vec(U) then vec(S), column-major as ``ca.vec`` orders them."""
+    return Layout(controls=np.arange(2 * N).reshape(N, 2),
+                  slacks=2 * N + np.arange(H * D).reshape(D, H).T)
 
 
 def _symbolic_parameters(N: int, H: int, D: int):
@@ -129,14 +133,16 @@ def build_staged_nlp(config: MPCConfig, num_humans: int, dt: float, v_max: float
         lbg += [0.0] * (U[k].shape[0] - 2)
         ubg += [ca.inf] * (U[k].shape[0] - 2)
     x = ca.vertcat(*[v for k in range(N) for v in (X[k], U[k])], X[N])
-    controls, states, offset = [], [], 0
+    controls, states, slacks, offset = [], [], np.zeros((H, D), dtype=np.int64), 0
     for k in range(N + 1):
         states.append(offset + np.arange(4))
         offset += 4
         if k < N:
             controls.append(offset + np.arange(2))
+            for a, j in enumerate(disks_at[k]):
+                slacks[:, j] = offset + 2 + a * H + np.arange(H)
             offset += U[k].shape[0]
-    layout = Layout(controls=np.array(controls), states=np.array(states))
+    layout = Layout(controls=np.array(controls), slacks=slacks, states=np.array(states))
     free = np.full(offset, np.inf)
     return (x, params, cost, ca.vertcat(*g), np.array(lbg, float), np.array(ubg, float), -free, free, layout)
 
@@ -166,7 +172,7 @@ class CasadiMPC:
                        "fatrop.tol": 1e-4, "fatrop.mu_init": 1e-1}
         else:
             x, params, cost, g, self.lbg, self.ubg, self.lbx, self.ubx = build_nlp(config, self.H, self.dt, self.v_max)
-            self.layout = flat_layout(self.N)
+            self.layout = flat_layout(self.N, self.H, self.D)
             options = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": max_iter,
                        "ipopt.tol": 1e-5, "ipopt.acceptable_tol": 1e-3, "ipopt.warm_start_init_point": "yes",
                        "ipopt.mu_init": 1e-2}
@@ -188,13 +194,14 @@ class CasadiMPC:
         still fits in the time limit), and the plan of least exact cost is kept."""
         start = time.perf_counter()
         params = step_parameters(data)
-        best, best_cost, best_duals, status, iterations, slowest = None, np.inf, None, "unsolved", 0, 0.0
+        best, best_slacks, best_cost, best_duals = None, None, np.inf, None
+        status, iterations, slowest = "unsolved", 0, 0.0
         for i, path in enumerate(start_plans(self.config, data, guess)):
             elapsed = time.perf_counter() - start
             if i > 0 and (best is not None and not cuts_near_disk(self.config, data, plan_positions(data, best))
                           or self.config.realtime and elapsed + 2 * slowest > self.config.time_limit):
                 break  # the plan is clear, or another (cold, so slower) start would likely make the step late
-            run_status, its, controls, duals = self._solve_from(path, params, data, warm_duals=i == 0)
+            run_status, its, controls, slacks, duals = self._solve_from(path, params, data, warm_duals=i == 0)
             slowest = max(slowest, time.perf_counter() - start - elapsed)
             iterations += its
             status = run_status if best is None else status
@@ -202,7 +209,7 @@ class CasadiMPC:
                 continue
             cost = plan_cost(self.config, data, controls)
             if cost < best_cost:
-                best, best_cost, best_duals, status = controls, cost, duals, run_status
+                best, best_slacks, best_cost, best_duals, status = controls, slacks, cost, duals, run_status
         elapsed = time.perf_counter() - start
         if best is None:
             return failed_result(status, iterations, elapsed, self.N, self.H)
@@ -210,13 +217,14 @@ class CasadiMPC:
             return failed_result(f"late ({elapsed * 1e3:.1f} ms)", iterations, elapsed, self.N, self.H)
         self._lam_g = best_duals
         positions = plan_positions(data, best)
-        return MPCResult(action=clip_speed(best[0], self.v_max), controls=best, positions=positions,
-                         slacks=disk_violation(positions, data), status=status, ok=True, iterations=iterations,
+        slacks = np.where(data.active[:, None], np.maximum(best_slacks, 0.0), 0.0)
+        return MPCResult(action=clip_speed(best[0], self.v_max), controls=best, positions=positions, slacks=slacks,
+                         violation=disk_violation(positions, data), status=status, ok=True, iterations=iterations,
                          solve_time=elapsed)
 
     def _solve_from(self, path: np.ndarray, params: np.ndarray, data: StepData, warm_duals: bool):
         """One NLP solve started from the controls that follow ``path``: (status, iterations,
-        controls (N, 2) or None, constraint multipliers)."""
+        controls (N, 2) or None, slacks (H, D), constraint multipliers)."""
         controls0 = np.diff(np.vstack([data.position, path]), axis=0) / self.dt
         speed = np.linalg.norm(controls0, axis=1, keepdims=True)
         controls0 = controls0 * np.minimum(1.0, self.v_max / np.maximum(speed, 1e-12))
@@ -231,11 +239,12 @@ class CasadiMPC:
         try:
             solution = self.solver(**kwargs)
         except RuntimeError as err:  # the solver raising inside CasADi: report, never crash an episode
-            return f"error: {err}", 0, None, None
+            return f"error: {err}", 0, None, None, None
         stats = self.solver.stats()
         status = str(stats.get("return_status", "unknown"))
         iterations = int(stats.get("iter_count", 0))
         z = np.asarray(solution["x"]).ravel()
         if status not in ACCEPTED and not stats.get("success", False) or not np.all(np.isfinite(z)):
-            return status, iterations, None, None
-        return status, iterations, z[self.layout.controls], np.asarray(solution["lam_g"]).ravel()
+            return status, iterations, None, None, None
+        return (status, iterations, z[self.layout.controls], z[self.layout.slacks],
+                np.asarray(solution["lam_g"]).ravel())

@@ -54,7 +54,6 @@ class OSQPMPC:
         self._build_constraints()
         self._solver = None
         self.reset()
-        self.last_qp: dict | None = None
 
     def reset(self) -> None:
         """Set the QP up afresh, forgetting the warm start (iterates, adapted step size): an episode
@@ -173,7 +172,7 @@ class OSQPMPC:
         cuts into a disk; the plan of least exact cost wins."""
         start = time.perf_counter()
         starts = start_plans(self.config, data, guess)
-        best, best_cost, status, iterations, best_start = None, np.inf, "unsolved", 0, 0
+        best, best_slacks, best_cost, status, iterations, best_start = None, None, np.inf, "unsolved", 0, 0
         for i, around in enumerate(starts):
             if i > 0 and best is not None and not cuts_near_disk(self.config, data, plan_positions(data, best)):
                 break  # the first plan keeps clear of the near future: keep it
@@ -186,7 +185,7 @@ class OSQPMPC:
             controls = z[: self.nu].reshape(self.N, 2)
             cost = plan_cost(self.config, data, controls)
             if cost < best_cost:
-                best, best_cost, status, best_start = controls, cost, run_status, i
+                best, best_slacks, best_cost, status, best_start = controls, z[self.nu:], cost, run_status, i
         if best is not None and best_start > 0 and self.config.sqp_iterations > 1:
             around = plan_positions(data, best)
             run_status, z, its = self._sqp(data, around, passes=self.config.sqp_iterations - 1)
@@ -194,7 +193,7 @@ class OSQPMPC:
             if run_status in ACCEPTED and z is not None and np.all(np.isfinite(z)):
                 refined = z[: self.nu].reshape(self.N, 2)
                 if plan_cost(self.config, data, refined) < best_cost:
-                    best = refined
+                    best, best_slacks = refined, z[self.nu:]
         elapsed = time.perf_counter() - start
         if best is None:
             return failed_result(status, iterations, elapsed, self.N, self.H)
@@ -203,8 +202,9 @@ class OSQPMPC:
         if self.config.realtime and elapsed > self.config.time_limit:
             return failed_result(f"late ({elapsed * 1e3:.1f} ms)", iterations, elapsed, self.N, self.H)
         action = clip_speed(controls[0], self.v_max)
-        return MPCResult(action=action, controls=controls, positions=positions,
-                         slacks=np.maximum(disk_violation(positions, data), 0.0), status=status, ok=True,
+        slacks = np.where(data.active[:, None], np.maximum(best_slacks.reshape(self.H, self.D), 0.0), 0.0)
+        return MPCResult(action=action, controls=controls, positions=positions, slacks=slacks,
+                         violation=disk_violation(positions, data), status=status, ok=True,
                          iterations=iterations, solve_time=elapsed)
 
     def _sqp(self, data: StepData, around: np.ndarray, passes: int | None = None) -> tuple[str, np.ndarray | None, int]:
@@ -212,7 +212,6 @@ class OSQPMPC:
         z, z_guess, status, iterations = None, None, "unsolved", 0
         for _ in range(passes or self.config.sqp_iterations):
             qp = self.qp(data, around)
-            self.last_qp = qp
             status, z, its = self._solve_qp(qp, z_guess)
             iterations += its
             if status not in ACCEPTED:
@@ -236,5 +235,8 @@ class OSQPMPC:
         G = sp.vstack([A[upper], -A[lower]], format="csc")
         h = np.concatenate([qp["u"][upper], -qp["l"][lower]])
         P = qp["P"] + sp.triu(qp["P"], k=1).T
-        x = qpsolvers.solve_qp(P.tocsc(), qp["q"], G, h, solver=self.config.solver)
+        try:
+            x = qpsolvers.solve_qp(P.tocsc(), qp["q"], G, h, solver=self.config.solver)
+        except qpsolvers.SolverError as err:  # the solver's own failure; anything else is our bug and raises
+            return f"solver error: {err}", None, 0
         return ("solved", x, 0) if x is not None else ("failed", None, 0)

@@ -12,12 +12,12 @@ from sim.observation import Observation
 from ..base import EpisodeInfo
 from .problem import (
     BACKENDS,
+    INSIDE_TOLERANCE,
     MPCConfig,
     MPCResult,
     StepData,
     disk_steps,
     extend_predictions,
-    failed_result,
     reference_path,
 )
 
@@ -45,9 +45,10 @@ class ConformalMPC:
 
     Every step it feeds the observation to its :class:`~conformal.UncertaintyPipeline` (predictions and
     radii for the observed humans), builds the problem of :mod:`planners.mpc.problem` and solves it with
-    the chosen back end, warm-started from the shifted previous plan. A failed, non-converged or late
-    solve never raises: the rest of the previous plan is followed if there is one, otherwise the robot
-    brakes, and :attr:`diagnostics` says so. It sees only the robot's observation.
+    the chosen back end, warm-started from the shifted previous plan. A solve the solver itself fails
+    (no convergence, numerical error, late) never raises: the rest of the previous plan is followed while
+    it is still within its horizon, otherwise the robot brakes, and :attr:`diagnostics` says so. An error
+    of any other kind (a bug, bad input) raises. It sees only the robot's observation.
     """
 
     backend: str = "osqp"
@@ -66,7 +67,8 @@ class ConformalMPC:
         self.last: MPCResult | None = None
         self._plan: np.ndarray | None = None  # positions of the last good plan
         self._plan_controls: np.ndarray | None = None
-        self._plan_age = 0
+        self._plan_step = 0  # the step it was made at
+        self._step = 0  # steps observed this episode
         self._stats = _fresh_stats()
         self._seed = 0
         self.info: EpisodeInfo | None = None
@@ -74,8 +76,8 @@ class ConformalMPC:
     # ------------------------------------------------------------------ Planner
     def reset(self, seed: int, info: EpisodeInfo) -> None:
         self.info = info
-        self._plan = self._plan_controls = None
-        self._plan_age = 0
+        self.forget_plan()
+        self._step = 0
         self.last = None
         self.estimate = None
         self._stats = _fresh_stats()
@@ -96,9 +98,17 @@ class ConformalMPC:
                                                 seed=self._seed)
             self._key = key
 
+    def forget_plan(self) -> None:
+        """Drop the last plan (the safety fallback calls this while the wrapped policy drives: a plan made
+        where the robot no longer is must not be replayed)."""
+        self._plan = self._plan_controls = None
+        self._plan_step = 0
+
     def observe(self, observation: Observation) -> UncertaintyEstimate:
-        """Update the uncertainty pipeline with this step's observation (done by :meth:`act`)."""
+        """Update the uncertainty pipeline with this step's observation (done by :meth:`act`); this is
+        what advances the planner's step count."""
         self._ensure(observation.human_mask.shape[0])
+        self._step += 1
         self.estimate = self.pipeline.update(observation.human_pos[None], observation.human_id[None],
                                              observation.human_mask[None])
         return self.estimate
@@ -123,15 +133,14 @@ class ConformalMPC:
         """Solve for this step (the pipeline must already have seen ``observation``)."""
         data = self.step_data(observation, estimate)
         guess = None
-        if self._plan is not None:
-            guess = np.vstack([self._plan[1:], self._plan[-1:] + (self._plan[-1] - self._plan[-2])])
-        try:
-            result = self._solver.solve(data, guess)
-        except Exception as err:  # a solver bug must not end the episode; report it
-            result = failed_result(f"exception: {type(err).__name__}: {err}", 0, 0.0, self.config.horizon,
-                                   data.clearance.shape[0])
+        age = self._step - self._plan_step
+        if self._plan is not None and age < self.config.horizon:
+            # the plan made `age` steps ago, shifted to start now and extended at its last velocity
+            tail = self._plan[-1] + np.arange(1, age + 1)[:, None] * (self._plan[-1] - self._plan[-2])
+            guess = np.vstack([self._plan[age:], tail])
+        result = self._solver.solve(data, guess)  # the back ends turn their solvers' failures into results
         if result.ok:
-            self._plan, self._plan_controls, self._plan_age = result.positions, result.controls, 0
+            self._plan, self._plan_controls, self._plan_step = result.positions, result.controls, self._step
         else:
             result = self._safe(result)
         self._record(result)
@@ -139,12 +148,14 @@ class ConformalMPC:
         return result
 
     def _safe(self, result: MPCResult) -> MPCResult:
-        """Follow the rest of the last good plan, else brake."""
-        self._plan_age += 1
-        if self._plan_controls is not None and self._plan_age < self.config.horizon:
-            action = self._plan_controls[self._plan_age]
-            return MPCResult(action=action, controls=result.controls, positions=result.positions,
-                             slacks=result.slacks, status=result.status, ok=False, iterations=result.iterations,
+        """The control the last good plan has for now, if it was made within the horizon; else brake."""
+        age = self._step - self._plan_step
+        if self._plan_controls is not None and 0 < age < self.config.horizon:
+            unknown = np.full((age, 2), np.nan)  # the rest of the old plan, padded to N rows
+            return MPCResult(action=self._plan_controls[age], controls=np.vstack([self._plan_controls[age:], unknown]),
+                             positions=np.vstack([self._plan[age:], unknown]), slacks=result.slacks,
+                             violation=result.violation,
+                             status=result.status, ok=False, iterations=result.iterations,
                              solve_time=result.solve_time, safe_action="previous plan")
         return result
 
@@ -154,18 +165,20 @@ class ConformalMPC:
         s["failures"] += int(not result.ok)
         s["solve_time"] += result.solve_time
         s["max_solve_time"] = max(s["max_solve_time"], result.solve_time)
-        s["slack_steps"] += int(result.ok and float(result.slacks.max(initial=0.0)) > 1e-3)
+        s["slack_steps"] += int(result.ok and float(result.violation.max(initial=0.0)) > INSIDE_TOLERANCE)
         s["late_steps"] += int(result.solve_time > self.config.time_limit)
 
     # ------------------------------------------------------------------ reporting
     @property
     def diagnostics(self) -> dict:
-        """The last decision: status, safe action used, iterations, solve time, largest slack."""
+        """The last decision: status, safe action used, iterations, solve time, largest solver slack and
+        largest measured disk violation (m)."""
         r = self.last
         if r is None:
             return {}
         return {"status": r.status, "ok": r.ok, "safe_action": r.safe_action, "iterations": r.iterations,
-                "solve_time": r.solve_time, "max_slack": float(r.slacks.max(initial=0.0))}
+                "solve_time": r.solve_time, "max_slack": float(r.slacks.max(initial=0.0)),
+                "max_violation": float(r.violation.max(initial=0.0))}
 
     def episode_diagnostics(self) -> dict:
         """Per-episode summary for ``episodes.jsonl``."""

@@ -17,12 +17,26 @@ instance feasible; their heavy price keeps them at zero whenever the disks can b
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
 BACKENDS = ("osqp", "casadi")
 NLP_SOLVERS = ("ipopt", "fatrop")
+
+INSIDE_TOLERANCE = 1e-3
+"""A plan is inside a disk when it lies more than this (m) within it: the solvers' own accuracy."""
+
+
+def qp_solver_names() -> list[str]:
+    """QP solvers the OSQP back end can use here: ``osqp`` and whatever qpsolvers finds installed."""
+    try:
+        import qpsolvers
+    except ImportError:
+        return ["osqp"]
+    return sorted(set(qpsolvers.available_solvers) | {"osqp"})
 
 
 @dataclass(frozen=True)
@@ -40,14 +54,19 @@ class MPCConfig:
     w_terminal: float = 1.0
     """Extra weight of the last step's distance to the reference."""
     w_effort: float = 0.05
+    """Weight of the control effort |u_k|^2."""
     w_smooth: float = 0.3
+    """Weight of the control change |u_k - u_{k-1}|^2 (u_{-1} is the current velocity)."""
     w_slack_l1: float = 200.0
+    """Price per metre of disk violation (exact penalty: large enough, the disks hold whenever they can)."""
     w_slack_l2: float = 200.0
+    """Price per square metre of disk violation (keeps the QP strictly convex)."""
     slack_decay: float = 0.4
     """The price of violating a disk at step k is scaled by ``max(slack_decay ** (k - 1), slack_floor)``:
     the near future is (almost) hard, the far future, where predictions and radii are least certain,
     advisory."""
     slack_floor: float = 0.0
+    """Smallest multiplier of a disk's slack price, however far ahead (0: the decay alone)."""
     polygon_sides: int = 16
     """The OSQP back end bounds the speed by this regular polygon inscribed in the speed circle."""
     sqp_iterations: int = 2
@@ -57,8 +76,9 @@ class MPCConfig:
     steps, also start from the straight reference and from standing still, and keep the plan of least
     exact cost (the disks are non-convex: which side to pass a person on is decided by the start)."""
     restart_steps: int = 3
+    """A plan that enters a disk within this many steps triggers the restarts."""
     time_limit: float = 0.1
-    """A solve slower than this (s) counts as late."""
+    """Solve deadline (s), not the episode's time limit: a solve slower than this counts as late."""
     realtime: bool = True
     """Act on the wall clock, as on a robot: a late solve is replaced by the safe action, the solvers stop
     at ``time_limit`` and a restart that would not fit is skipped. ``False`` (what ``evaluate`` uses) makes
@@ -74,29 +94,44 @@ class MPCConfig:
     solved by the structure-exploiting interior-point solver)."""
 
     def __post_init__(self) -> None:
-        if not isinstance(self.horizon, (int, np.integer)) or self.horizon < 1:
-            raise ValueError(f"horizon must be a positive integer, got {self.horizon!r}")
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, float) and not math.isfinite(value):
+                raise ValueError(f"mpc.{f.name} must be finite, got {value!r}")
+        for name in ("horizon", "polygon_sides", "sqp_iterations", "restart_steps", "max_iter"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, np.integer)) or isinstance(value, bool):
+                raise ValueError(f"mpc.{name} must be an integer, got {value!r}")
+        if self.horizon < 2:
+            raise ValueError(f"mpc.horizon must be >= 2 (the plan is shifted by one step), got {self.horizon!r}")
         if self.margin < 0:
-            raise ValueError(f"margin must be >= 0, got {self.margin!r}")
+            raise ValueError(f"mpc.margin must be >= 0, got {self.margin!r}")
         if self.personal_space < 0:
-            raise ValueError(f"personal_space must be >= 0, got {self.personal_space!r}")
+            raise ValueError(f"mpc.personal_space must be >= 0, got {self.personal_space!r}")
         for name in ("w_track", "w_terminal", "w_effort", "w_smooth", "w_slack_l1", "w_slack_l2"):
             if getattr(self, name) < 0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+                raise ValueError(f"mpc.{name} must be >= 0, got {getattr(self, name)!r}")
         if self.w_slack_l2 <= 0:
-            raise ValueError(f"w_slack_l2 must be > 0 (keeps the QP strictly convex), got {self.w_slack_l2!r}")
+            raise ValueError(f"mpc.w_slack_l2 must be > 0 (keeps the QP strictly convex), got {self.w_slack_l2!r}")
         if not 0 < self.slack_decay <= 1:
-            raise ValueError(f"slack_decay must lie in (0, 1], got {self.slack_decay!r}")
+            raise ValueError(f"mpc.slack_decay must lie in (0, 1], got {self.slack_decay!r}")
+        if not 0 <= self.slack_floor <= 1:
+            raise ValueError(f"mpc.slack_floor must lie in [0, 1], got {self.slack_floor!r}")
         if self.polygon_sides < 4:
-            raise ValueError(f"polygon_sides must be >= 4, got {self.polygon_sides!r}")
+            raise ValueError(f"mpc.polygon_sides must be >= 4, got {self.polygon_sides!r}")
         if self.sqp_iterations < 1:
-            raise ValueError(f"sqp_iterations must be >= 1, got {self.sqp_iterations!r}")
+            raise ValueError(f"mpc.sqp_iterations must be >= 1, got {self.sqp_iterations!r}")
+        if not 1 <= self.restart_steps <= self.horizon:
+            raise ValueError(f"mpc.restart_steps must lie in [1, horizon = {self.horizon}], got {self.restart_steps!r}")
+        if self.max_iter < 1:
+            raise ValueError(f"mpc.max_iter must be >= 1, got {self.max_iter!r}")
         if self.time_limit <= 0:
-            raise ValueError(f"time_limit must be > 0, got {self.time_limit!r}")
+            raise ValueError(f"mpc.time_limit must be > 0, got {self.time_limit!r}")
         if self.nlp_solver not in NLP_SOLVERS:
-            raise ValueError(f"nlp_solver must be one of {NLP_SOLVERS}, got {self.nlp_solver!r}")
-        if not isinstance(self.solver, str) or not self.solver:
-            raise ValueError(f"solver must be a QP solver name, got {self.solver!r}")
+            raise ValueError(f"mpc.nlp_solver must be one of {NLP_SOLVERS}, got {self.nlp_solver!r}")
+        if not isinstance(self.solver, str) or self.solver not in qp_solver_names():
+            raise ValueError(f"mpc.solver {self.solver!r} is not an installed QP solver; installed: "
+                             f"{', '.join(qp_solver_names())} (qpsolvers lists more it can use once installed)")
 
 
 def disk_steps(config: MPCConfig) -> np.ndarray:
@@ -135,9 +170,12 @@ class MPCResult:
     controls: np.ndarray
     """(N, 2) planned velocities."""
     positions: np.ndarray
-    """(N, 2) planned positions p_1..p_N."""
+    """(N, 2) planned positions p_1..p_N (NaN when no plan was found)."""
     slacks: np.ndarray
-    """(H, D) disk violations the plan accepts (m)."""
+    """(H, D) the solver's own slack variables (m): how far it chose to let each disk be violated. For the
+    OSQP back end they are slacks of the linearised disks."""
+    violation: np.ndarray
+    """(H, D) how far the plan actually lies inside each exact disk (m), measured afterwards."""
     status: str
     """Solver status, or why the safe action was used."""
     ok: bool
@@ -206,14 +244,15 @@ def start_plans(config: MPCConfig, data: StepData, guess: np.ndarray | None) -> 
 def cuts_near_disk(config: MPCConfig, data: StepData, positions: np.ndarray) -> bool:
     """Whether a plan enters a disk within the first ``restart_steps`` steps (the cue for a restart)."""
     near = data.steps <= config.restart_steps
-    return bool((disk_violation(positions, data)[:, near] > 1e-3).any())
+    return bool((disk_violation(positions, data)[:, near] > INSIDE_TOLERANCE).any())
 
 
 def failed_result(status: str, iterations: int, elapsed: float, horizon: int, num_humans: int) -> MPCResult:
-    """A result that carries no plan: the planner substitutes its safe action."""
-    return MPCResult(action=np.zeros(2), controls=np.zeros((horizon, 2)), positions=np.zeros((horizon, 2)),
-                     slacks=np.zeros((num_humans, horizon + 1)), status=status, ok=False, iterations=iterations,
-                     solve_time=elapsed, safe_action="brake")
+    """A result that carries no plan (NaN plan, zero command): the planner substitutes its safe action."""
+    nan = np.full((horizon, 2), np.nan)
+    return MPCResult(action=np.zeros(2), controls=nan, positions=nan.copy(),
+                     slacks=np.zeros((num_humans, horizon + 1)), violation=np.zeros((num_humans, horizon + 1)),
+                     status=status, ok=False, iterations=iterations, solve_time=elapsed, safe_action="brake")
 
 
 def clip_speed(u: np.ndarray, v_max: float) -> np.ndarray:
