@@ -408,36 +408,149 @@ def test_without_realtime_a_slow_solve_is_counted_not_replaced():
     assert planner.episode_diagnostics()["mpc_late_rate"] == 1.0
 
 
-def test_fallback_intervenes_only_when_the_policy_heads_into_a_disk():
-    class Straight:
-        name = "straight"
+class Straight:
+    """A policy that always commands the same velocity."""
 
-        def __init__(self, direction):
-            self.direction = np.asarray(direction, float)
+    name = "straight"
 
-        def reset(self, seed, info):
-            pass
+    def __init__(self, direction):
+        self.direction = np.asarray(direction, float)
 
-        def act(self, observation):
-            return self.direction
+    def reset(self, seed, info):
+        pass
 
-    obs = observations(steps=3)[-1]
-    import dataclasses
+    def act(self, observation):
+        return self.direction
 
-    ahead = obs.robot_pos + np.array([0.6, 0.0])
-    blocked = dataclasses.replace(obs, human_pos=np.where(np.arange(20)[:, None] == 0, ahead, obs.human_pos + 50),
-                                  human_mask=np.arange(20) == 0, human_vel=np.zeros((20, 2)),
-                                  human_id=np.arange(20), human_radius=np.full(20, 0.3))
-    into = SafetyFallback(Straight([1.0, 0.0]))
-    into.reset(0, INFO)
-    action = into.act(blocked)
-    assert into.last_intervened and into.interventions == 1
-    assert not np.allclose(action, [1.0, 0.0])
-    away = SafetyFallback(Straight([-1.0, 0.0]))
-    away.reset(0, INFO)
-    np.testing.assert_allclose(away.act(blocked), [-1.0, 0.0])
-    assert not away.last_intervened and away.intervention_rate == 0.0
+
+def one_person(robot, person, t, goal=(8.0, 0.0), radius=0.3, person_id=7):
+    """The robot's observation of a world with one standing person (slot 0); 19 empty slots."""
+    from sim.observation import Observation
+
+    H = 20
+    human_pos = np.zeros((H, 2))
+    human_pos[0] = person
+    mask = np.arange(H) == 0
+    return Observation(robot_pos=np.asarray(robot, float), robot_vel=np.zeros(2), robot_goal=np.asarray(goal, float),
+                       robot_radius=np.float64(0.3), robot_v_max=np.float64(1.0), human_pos=human_pos,
+                       human_vel=np.zeros((H, 2)), human_radius=np.where(mask, radius, 0.0),
+                       human_id=np.where(mask, person_id, -1), human_mask=mask, time=np.float64(t * 0.25))
+
+
+def drive(fallback, person, steps, start=(0.0, 0.0)):
+    """Let ``fallback`` drive a point robot past a standing person; (positions, intervened) per step."""
+    fallback.reset(0, INFO)
+    robot = np.asarray(start, float)
+    positions, intervened = [], []
+    for t in range(steps):
+        action = fallback.act(one_person(robot, person, t))
+        robot = robot + 0.25 * np.asarray(action)
+        positions.append(robot.copy())
+        intervened.append(fallback.last_intervened)
+    return np.array(positions), np.array(intervened)
+
+
+def test_fallback_overrides_a_policy_heading_into_a_person_in_time_and_gives_the_wheel_back():
+    person = np.array([3.0, 0.1])
+    fallback = SafetyFallback(Straight([1.0, 0.0]), mpc=ConformalMPC(config=MPCConfig(time_limit=30.0)))
+    positions, intervened = drive(fallback, person, steps=40)
+    distance = np.linalg.norm(positions - person, axis=1)
+    assert not intervened[:3].any()  # far away: the policy drives
+    assert intervened.any()  # then the MPC takes over ...
+    assert distance.min() >= 0.3 + 0.3 + 0.25 - 0.02  # ... in time: never inside the personal-space disk
+    assert positions[-1, 0] > person[0] + 2.0  # the robot got past
+    assert not intervened[-5:].any()  # and the policy drives again once the person is behind
+    assert 0 < fallback.intervention_rate < 0.5
+    unguarded = positions[0] + 0.25 * np.arange(40)[:, None] * np.array([1.0, 0.0])
+    assert np.linalg.norm(unguarded - person, axis=1).min() < 0.2  # (without the fallback: a collision)
+
+
+def test_fallback_check_steps_boundary():
+    # holding 1 m/s, the robot centre is 0.25 m further each step; the personal-space disk (radius
+    # 0.3 + 0.3 + 0.25 = 0.85) and the predicted disks (0.3 + 0.3 + delta + 0.05) around a person standing
+    # at x = 1.95: step 3 reaches x = 0.75 (1.2 m away: outside all), step 4 x = 1.0 (0.95 m: inside the
+    # disks of radius 0.65 + delta >= 0.95 only for delta >= 0.3, i.e. horizon >= 3)
+    person = np.array([1.95, 0.0])
+    for check_steps, expected in ((3, False), (4, True)):
+        fallback = SafetyFallback(Straight([1.0, 0.0]), mpc=ConformalMPC(config=MPCConfig(time_limit=30.0)),
+                                  check_steps=check_steps)
+        fallback.reset(0, INFO)
+        fallback.act(one_person([0.0, 0.0], person, 0))
+        assert fallback.last_intervened == expected, check_steps
+
+
+def test_fallback_mpc_failure_replays_only_a_fresh_plan():
+    from planners.mpc.problem import failed_result
+
+    person = np.array([1.6, 0.05])
+    mpc = ConformalMPC(config=MPCConfig(time_limit=30.0))
+    fallback = SafetyFallback(Straight([1.0, 0.0]), mpc=mpc)
+    fallback.reset(0, INFO)
+    robot = np.zeros(2)
+    action = fallback.act(one_person(robot, person, 0))
+    assert fallback.last_intervened and mpc.last.ok
+    plan = mpc.last.controls.copy()
+    robot = robot + 0.25 * action
+    real_solve = mpc._solver.solve
+    mpc._solver.solve = lambda data, guess=None: failed_result("injected", 0, 0.0, mpc.config.horizon, 20)
+    action = fallback.act(one_person(robot, person, 1))  # intervening again, the solver fails
+    assert fallback.last_intervened and mpc.last.safe_action == "previous plan"
+    np.testing.assert_allclose(action, plan[1])  # the plan made one step ago, at the step it planned for now
+    # one step of the policy driving drops the plan: a failed intervention right after brakes
+    mpc._solver.solve = real_solve
+    fallback.act(one_person(robot, person + [0.0, 40.0], 2, person_id=9))
+    assert not fallback.last_intervened
+    mpc._solver.solve = lambda data, guess=None: failed_result("injected", 0, 0.0, mpc.config.horizon, 20)
+    action = fallback.act(one_person(robot, person, 3, person_id=10))
+    assert fallback.last_intervened and mpc.last.safe_action == "brake"
+    np.testing.assert_array_equal(action, [0.0, 0.0])
+    # the policy drives for many steps (the person far away), then a failed intervention: brake, no stale plan
+    mpc._solver.solve = real_solve
+    for t in range(4, 30):
+        fallback.act(one_person([-20.0, 0.0], person + [0.0, 40.0], t))
+        assert not fallback.last_intervened
+    mpc._solver.solve = lambda data, guess=None: failed_result("injected", 0, 0.0, mpc.config.horizon, 20)
+    action = fallback.act(one_person([0.0, 0.0], person, 30, person_id=8))  # someone new, close ahead
+    assert fallback.last_intervened and mpc.last.safe_action == "brake"
+    np.testing.assert_array_equal(action, [0.0, 0.0])
+
+
+def test_fallback_passes_a_policy_heading_away_untouched():
+    person = np.array([1.5, 0.0])
+    away = SafetyFallback(Straight([-1.0, 0.0]), mpc=ConformalMPC(config=MPCConfig(time_limit=30.0)))
+    positions, intervened = drive(away, person, steps=10)
+    assert not intervened.any() and away.intervention_rate == 0.0
+    np.testing.assert_allclose(positions[-1], [-2.5, 0.0])
     wrapped = SafetyFallback(ORCAPlanner())
     assert wrapped.name == "orca+fallback"
     with pytest.raises(ValueError, match="check_steps"):
         SafetyFallback(ORCAPlanner(), check_steps=0)
+
+
+def test_an_error_in_our_code_raises_instead_of_braking():
+    planner = ConformalMPC(config=MPCConfig(time_limit=30.0))
+    planner.reset(0, INFO)
+    obs = observations(steps=2)
+    planner.act(obs[0])
+
+    def broken(data, guess=None):
+        raise TypeError("a bug")
+
+    planner._solver.solve = broken
+    with pytest.raises(TypeError, match="a bug"):
+        planner.act(obs[1])
+
+
+def test_unknown_or_missing_qp_solver_is_rejected_when_the_config_is_made():
+    with pytest.raises(ValueError, match="installed: .*osqp"):
+        MPCConfig(solver="clarabl")
+    with pytest.raises(ValueError, match="proxqp"):
+        MPCConfig(solver="proxqp")
+    with pytest.raises(ValueError, match="horizon must be >= 2"):
+        MPCConfig(horizon=1)
+    with pytest.raises(ValueError, match="time_limit must be finite"):
+        MPCConfig(time_limit=float("inf"))
+    with pytest.raises(ValueError, match="restart_steps"):
+        MPCConfig(restart_steps=-3)
+    with pytest.raises(ValueError, match="max_iter"):
+        MPCConfig(max_iter=0)
