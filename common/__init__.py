@@ -3,6 +3,7 @@
 It imports nothing of ours, so ``sim``, ``conformal`` and the rest can all depend on it.
 """
 
+from .extras import MissingExtraError, require
 from .files import atomic_output, write_atomic
 
-__all__ = ["atomic_output", "write_atomic"]
+__all__ = ["MissingExtraError", "atomic_output", "require", "write_atomic"]

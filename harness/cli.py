@@ -7,9 +7,13 @@ Example::
 
 Files in ``--out``: ``run.json`` (what was asked, scenario configs, version), ``episodes.jsonl`` (one line
 per finished episode, appended as they finish), ``summary.json``, ``summary.csv`` and ``summary.md`` (written
-at the end), ``trajectories/*.npz`` (``--save-trajectories``) and ``renders/*.{png,gif,mp4}`` (``--render K``).
-Bad input prints one line on stderr and exits with status 2 before anything is written. An interrupted
-run keeps every finished episode; rerun the same command with ``--resume`` to continue.
+at the end; fixed by the seeds alone, whatever ``--workers``), ``timing.json`` (solve times, which depend on
+the machine), ``trajectories/*.npz`` (``--save-trajectories``) and ``renders/*.{png,gif,mp4}`` (``--render K``).
+
+Exit status: 0 done; 2 bad input (one line on stderr, before anything is written); 3 done, but a method's
+MPC failed to solve on more than ``--max-failure-rate`` of its steps (a warning names it); 1 a worker
+crashed; 130 interrupted. An interrupted run keeps every finished episode; rerun the same command with
+``--resume`` to continue.
 """
 
 from __future__ import annotations
@@ -34,14 +38,16 @@ from .records import (
     SUMMARY_CSV,
     SUMMARY_JSON,
     SUMMARY_MD,
+    TIMING_JSON,
     EpisodeLog,
     episode_key,
     write_atomic,
 )
-from .results import summarize, summary_csv, summary_json, summary_markdown, tables
+from .results import failure_rates, summarize, summary_csv, summary_json, summary_markdown, tables, timing
 from .runner import Job, Outputs, WorkerError, run_jobs
 
 EXIT_USAGE = 2
+EXIT_SOLVER_FAILURES = 3
 
 
 class UsageError(Exception):
@@ -72,6 +78,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--save-trajectories", action="store_true", help="write one .npz per episode")
     p.add_argument("--render", type=int, default=0, metavar="K",
                    help="render the first K episodes of each seed (PNG, GIF, MP4)")
+    p.add_argument("--max-failure-rate", type=float, default=0.01, metavar="RATE",
+                   help="warn and exit with status 3 when a method's MPC fails to solve on more than this share "
+                        "of its steps (default 0.01)")
     p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--list", action="store_true", help="list methods and scenarios, then exit")
@@ -115,6 +124,11 @@ def _validate(args) -> tuple[list[str], list[Scenario]]:
         raise UsageError(f"--batch-size must be positive, got {args.batch_size}")
     if args.render < 0:
         raise UsageError(f"--render must be >= 0, got {args.render}")
+    negative = [seed for seed in args.seeds if seed < 0]
+    if negative:
+        raise UsageError(f"--seeds must be >= 0, got {' '.join(map(str, negative))}")
+    if not 0 <= args.max_failure_rate <= 1:
+        raise UsageError(f"--max-failure-rate must lie in [0, 1], got {args.max_failure_rate}")
     if len(set(args.seeds)) != len(args.seeds):
         raise UsageError(f"--seeds lists a seed twice: {' '.join(map(str, args.seeds))}")
     scenarios = []
@@ -249,12 +263,18 @@ def _main(argv: list[str] | None) -> int:
         return status
     summary = summarize(records)
     write_atomic(out / SUMMARY_JSON, summary_json(summary))
+    write_atomic(out / TIMING_JSON, json.dumps(timing(records), indent=2, sort_keys=True) + "\n")
     write_atomic(out / SUMMARY_CSV, summary_csv(summary))
     write_atomic(out / SUMMARY_MD, summary_markdown(summary, [s.name for s in scenarios], methods))
     for table in tables(summary, [s.name for s in scenarios], methods):
         console.print(table)
     console.print(f"results: {out / SUMMARY_JSON}, {out / SUMMARY_CSV}, {out / SUMMARY_MD}, {out / EPISODES_FILE}")
-    return 0
+    failing = {key: rate for key, rate in failure_rates(summary).items() if rate > args.max_failure_rate}
+    for (method, scenario), rate in sorted(failing.items()):
+        print(f"evaluate: warning: {method} in {scenario}: the MPC failed to solve on {100 * rate:.2f} % of its "
+              f"steps (threshold {100 * args.max_failure_rate:.2f} %, --max-failure-rate); its results are not "
+              "those of a working MPC", file=sys.stderr)
+    return EXIT_SOLVER_FAILURES if failing else 0
 
 
 def _subdir(out: Path, name: str) -> Path:

@@ -14,6 +14,7 @@ EPISODES_FILE = "episodes.jsonl"
 SUMMARY_JSON = "summary.json"
 SUMMARY_CSV = "summary.csv"
 SUMMARY_MD = "summary.md"
+TIMING_JSON = "timing.json"
 RUN_FILE = "run.json"
 
 

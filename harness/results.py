@@ -15,6 +15,9 @@ from sim.metrics import METRIC_KEYS, EpisodeMetrics, aggregate
 from .records import episode_key, json_safe
 
 RATE_KEYS = ("sr", "cr", "tr")
+WALL_CLOCK_KEYS = ("mpc_mean_solve_ms", "mpc_max_solve_ms", "mpc_late_rate")
+"""Diagnostics that depend on the machine's speed and load: kept out of ``summary.json`` (which the seeds
+alone decide, byte for byte, whatever ``--workers``) and written to ``timing.json``."""
 HEADERS = {"sr": "SR %", "cr": "CR %", "tr": "TR %", "nt": "NT s", "pl": "PL m", "itr": "ITR %", "sd": "SD m"}
 
 
@@ -62,7 +65,7 @@ def summarize(records: list[dict]) -> dict:
 def _extra_means(by_seed: dict[int, list[dict]]) -> dict[str, float]:
     """Means of numeric planner diagnostics carried in the records (e.g. an intervention rate)."""
     known = {"method", "scenario", "seed", "episode", "outcome", "steps", "time", "path_length",
-             "danger_steps", "itr", "danger_distances"}
+             "danger_steps", "itr", "danger_distances", *WALL_CLOCK_KEYS}
     values: dict[str, list[float]] = defaultdict(list)
     for recs in by_seed.values():
         for r in recs:
@@ -70,6 +73,29 @@ def _extra_means(by_seed: dict[int, list[dict]]) -> dict[str, float]:
                 if k not in known and isinstance(v, (int, float)) and not isinstance(v, bool) and v is not None:
                     values[k].append(float(v))
     return {k: float(np.mean(v)) for k, v in sorted(values.items())}
+
+
+def timing(records: list[dict]) -> dict:
+    """``method -> scenario -> {key: mean}`` of the wall-clock diagnostics (:data:`WALL_CLOCK_KEYS`)."""
+    values: dict = defaultdict(lambda: defaultdict(lambda: defaultdict(list)))
+    for r in records:
+        for key in WALL_CLOCK_KEYS:
+            if isinstance(r.get(key), (int, float)):
+                values[r["method"]][r["scenario"]][key].append(float(r[key]))
+    out: dict = {}
+    for method, by_scenario in values.items():
+        for scenario, by_key in by_scenario.items():
+            means = {k: float(np.mean(v)) for k, v in by_key.items()}
+            if "mpc_max_solve_ms" in by_key:
+                means["mpc_max_solve_ms"] = float(np.max(by_key["mpc_max_solve_ms"]))
+            out.setdefault(method, {})[scenario] = means
+    return out
+
+
+def failure_rates(summary: dict) -> dict[tuple[str, str], float]:
+    """(method, scenario) -> mean share of steps whose MPC solve failed (methods with an MPC only)."""
+    return {(m, s): e["diagnostics"]["mpc_failure_rate"] for m, by in summary.items() for s, e in by.items()
+            if "mpc_failure_rate" in e.get("diagnostics", {})}
 
 
 def summary_json(summary: dict) -> str:

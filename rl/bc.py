@@ -12,7 +12,6 @@ whoever drives, so its radii and plans stay current (as under the safety fallbac
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -20,23 +19,9 @@ import torch
 from planners import EpisodeInfo
 from planners.mpc import ConformalMPC, MPCConfig
 
+from .config import CloneConfig
 from .env import SafeCrowdVectorEnv
 from .network import CrowdNavNet
-
-
-@dataclass(frozen=True)
-class CloneConfig:
-    """DAgger rounds and the fit."""
-
-    rounds: int = 0
-    """Collection rounds (0: no warm start); each is ``num_steps`` steps of every environment."""
-    beta_decay: float = 0.9
-    """The MPC drives an episode with probability ``beta_decay ** round``."""
-    epochs: int = 4
-    """Passes over all data collected so far after each round."""
-    lr: float = 1e-3
-    minibatch: int = 64
-    """Sequences per gradient step."""
 
 
 def _tensors(obs: dict[str, np.ndarray]):

@@ -21,9 +21,11 @@ from pathlib import Path
 
 import yaml
 
+from common import MissingExtraError, require
+
+from .config import PRESETS_TRAIN, TrainConfig
 from .env import RLConfigError
 from .methods import METHOD_PRESETS
-from .ppo_lag import PRESETS_TRAIN, TrainConfig, Trainer, config_to_dict
 
 EXIT_BAD_INPUT = 2
 
@@ -104,6 +106,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-progress", action="store_true", help="no progress bar (log lines only)")
     args = parser.parse_args(argv)
     try:
+        require("rl", "train")
+    except MissingExtraError as err:
+        print(f"train: error: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    try:
         if args.resume is not None:
             if not (Path(args.resume) / "checkpoint.pt").is_file():
                 raise RLConfigError(f"--resume {args.resume!r}: no checkpoint.pt there")
@@ -113,10 +120,12 @@ def main(argv: list[str] | None = None) -> int:
             if args.out is None:
                 raise RLConfigError("--out is required (or --resume DIR)")
             config = build_config(args.method, args.preset, args.config, args.set)
+            if config.bc.rounds:
+                require("mpc", "train with bc.rounds > 0 (the MPC is the warm start's teacher)")
             out = Path(args.out)
             if (out / "checkpoint.pt").exists():
                 raise RLConfigError(f"{str(out)!r} already holds a run; use --resume {str(out)!r} or another --out")
-    except RLConfigError as err:
+    except (RLConfigError, MissingExtraError) as err:
         print(f"train: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
     return _train(config, out)
@@ -124,6 +133,8 @@ def main(argv: list[str] | None = None) -> int:
 
 def _train(config: TrainConfig | None, out: Path) -> int:
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    from .ppo_lag import Trainer, config_to_dict
 
     out.mkdir(parents=True, exist_ok=True)
     log_file = (out / "train.log").open("a")

@@ -16,61 +16,11 @@ outputs as a fresh start.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import torch
 from torch import nn
 
-
-@dataclass(frozen=True)
-class NetworkConfig:
-    """Widths of the network. ``PRESETS["paper"]`` holds the authors' sizes, ``"cpu"`` (default) a
-    narrower version that trains several times faster on a CPU."""
-
-    human_embed: tuple[int, int] = (32, 32)
-    """Widths of the per-human MLP before self-attention (paper: 128, 512)."""
-    qkv_projection: bool = False
-    """Extra Q, K, V Linear layers before the attention's own projections (the authors' code has them)."""
-    attention_heads: int = 2
-    """Heads of the human-human self-attention (paper: 8)."""
-    human_feature: int = 32
-    """Width of each human's feature after self-attention (paper: 256)."""
-    robot_feature: int = 64
-    """Width of the robot's feature (paper: 256)."""
-    hr_attention: int = 32
-    """Width of the robot-human attention's query and keys (paper: 64)."""
-    gru_input: int = 64
-    """Width of the GRU input, half from the robot, half from the attended humans (paper: 128)."""
-    gru_hidden: int = 64
-    """GRU state size (paper: 128)."""
-    head: int = 64
-    """Width of the actor and critic MLPs (two tanh layers each; paper: 256)."""
-    log_std_init: float = 0.0
-    """Initial log standard deviation of the Gaussian policy (state independent)."""
-    learn_std: bool = True
-    """Learn the standard deviation (CrowdNav++); the authors' code keeps it at exp(log_std_init) = 1."""
-
-    def __post_init__(self) -> None:
-        for name in ("attention_heads", "human_feature", "robot_feature", "hr_attention", "gru_input",
-                     "gru_hidden", "head"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or value < 1:
-                raise ValueError(f"network.{name} must be a positive integer, got {value!r}")
-        if len(self.human_embed) != 2 or min(self.human_embed) < 1:
-            raise ValueError(f"network.human_embed must be two positive widths, got {self.human_embed!r}")
-        if self.human_embed[1] % self.attention_heads:
-            raise ValueError(f"network.attention_heads ({self.attention_heads}) must divide "
-                             f"network.human_embed[1] ({self.human_embed[1]})")
-        if self.gru_input % 2:
-            raise ValueError(f"network.gru_input must be even, got {self.gru_input!r}")
-
-
-PRESETS = {
-    "cpu": NetworkConfig(),
-    "paper": NetworkConfig(human_embed=(128, 512), qkv_projection=True, attention_heads=8, human_feature=256,
-                           robot_feature=256, hr_attention=64, gru_input=128, gru_hidden=128, head=256,
-                           learn_std=False),
-}
+from .config import NetworkConfig
 
 
 def _init(layer: nn.Linear, gain: float = math.sqrt(2.0)) -> nn.Linear:

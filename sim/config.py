@@ -10,8 +10,8 @@ files hold them).
 
 from __future__ import annotations
 
-import math
 import dataclasses
+import math
 from dataclasses import dataclass, field
 
 

@@ -48,7 +48,8 @@ class ORCAHumans:
                 "radius": np.zeros((n_envs, n_agents), dtype), "pref": np.zeros((n_envs, n_agents, 2), dtype),
                 "vmax": np.zeros((n_envs, n_agents), dtype), "out": np.zeros((n_envs, n_agents, 2), dtype),
                 "present": np.zeros((n_envs, n_agents), bool), "compute": np.zeros((n_envs, n_agents), bool),
-                "group": np.full((n_envs, n_agents), -1, np.int64), "neighbor_dist": np.zeros((n_envs, n_agents), dtype),
+                "group": np.full((n_envs, n_agents), -1, np.int64),
+                "neighbor_dist": np.zeros((n_envs, n_agents), dtype),
             }
         return self._buffers
 

@@ -11,7 +11,14 @@ import pytest
 from planners import EpisodeInfo, ORCAPlanner
 from planners.fallback import SafetyFallback
 from planners.mpc import ConformalMPC, MPCConfig, StepData, make_solver
-from planners.mpc.problem import disk_steps, disk_violation, extend_predictions, plan_cost, reference_path
+from planners.mpc.problem import (
+    disk_steps,
+    disk_violation,
+    extend_predictions,
+    plan_cost,
+    reference_path,
+    step_weights,
+)
 from sim.config import WorldConfig
 from sim.world import CrowdWorld, episode_seed
 
@@ -197,14 +204,15 @@ def test_osqp_objective_plus_its_constant_is_plan_cost():
     """The QP's P and q are the MPC objective (``plan_cost``, the one source) for plans with zero slacks."""
     rng = np.random.default_rng(3)
     solver = make_solver("osqp", CONFIG, 4, 0.25, 1.0)
-    w = np.repeat(__import__("planners.mpc.problem", fromlist=["step_weights"]).step_weights(CONFIG), 2)
+    w = np.repeat(step_weights(CONFIG), 2)
     for trial in range(10):
         data = scene(rng, n_humans=4, spread=20.0, active=np.array([True, False, True, False]))
         controls = rng.uniform(-0.7, 0.7, (CONFIG.horizon, 2))
         qp = solver.qp(data, data.reference)
         z = np.concatenate([controls.ravel(), np.zeros(solver.ns)])
         p0 = np.tile(data.position, CONFIG.horizon)
-        constant = float(w @ (p0 - data.reference.ravel()) ** 2) + CONFIG.w_smooth * float(data.velocity @ data.velocity)
+        tracking0 = float(w @ (p0 - data.reference.ravel()) ** 2)
+        constant = tracking0 + CONFIG.w_smooth * float(data.velocity @ data.velocity)
         value = 0.5 * z @ _full(qp["P"]) @ z + qp["q"] @ z + constant
         violation = disk_violation(plan_positions_of(data, controls), data)
         if violation.max() == 0:

@@ -10,12 +10,13 @@ import pytest
 import torch
 
 from conformal import ConstantVelocityPredictor, UncertaintyPipeline
+from rl.config import PRESETS, TrainConfig
 from rl.env import EnvConfig, RLConfigError, SafeCrowdVectorEnv
 from rl.features import FAR, human_tokens, robot_token
-from rl.network import PRESETS, CrowdNavNet
-from rl.ppo_lag import TrainConfig, Trainer, combined_advantage, gae, lagrange_step
+from rl.network import CrowdNavNet
+from rl.ppo_lag import Trainer, combined_advantage, gae, lagrange_step
 from rl.signals import crowdnavpp_reward, intrusion_cost
-from sim.world import COLLISION, RUNNING, SUCCESS, StepResult
+from sim.world import RUNNING, SUCCESS, StepResult
 
 
 # ------------------------------------------------------------------ cost and reward
@@ -93,7 +94,7 @@ def test_env_steps_all_envs_and_resets_in_the_same_step():
     env = SafeCrowdVectorEnv(EnvConfig(), num_envs=4)
     obs, _ = env.reset(seed=3)
     assert obs["humans"].shape == (4, 20, 17) and obs["robot"].shape == (4, 9)
-    assert env.observation_space.contains({k: v for k, v in obs.items()} | {"human_mask": obs["human_mask"].astype(np.int8)})
+    assert env.observation_space.contains({**obs, "human_mask": obs["human_mask"].astype(np.int8)})
     ended_any = False
     for _ in range(200):
         obs, reward, terminated, truncated, info = env.step(np.tile([1.0, 0.0], (4, 1)))

@@ -1,0 +1,183 @@
+"""Configuration of the learner: network widths, behaviour cloning and training, as frozen dataclasses.
+
+Kept apart from the modules that need torch, so a config can be read, checked and printed without it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from .env import EnvConfig, RLConfigError
+
+
+@dataclass(frozen=True)
+class NetworkConfig:
+    """Widths of the network. ``PRESETS["paper"]`` holds the authors' sizes, ``"cpu"`` (default) a
+    narrower version that trains several times faster on a CPU."""
+
+    human_embed: tuple[int, int] = (32, 32)
+    """Widths of the per-human MLP before self-attention (paper: 128, 512)."""
+    qkv_projection: bool = False
+    """Extra Q, K, V Linear layers before the attention's own projections (the authors' code has them)."""
+    attention_heads: int = 2
+    """Heads of the human-human self-attention (paper: 8)."""
+    human_feature: int = 32
+    """Width of each human's feature after self-attention (paper: 256)."""
+    robot_feature: int = 64
+    """Width of the robot's feature (paper: 256)."""
+    hr_attention: int = 32
+    """Width of the robot-human attention's query and keys (paper: 64)."""
+    gru_input: int = 64
+    """Width of the GRU input, half from the robot, half from the attended humans (paper: 128)."""
+    gru_hidden: int = 64
+    """GRU state size (paper: 128)."""
+    head: int = 64
+    """Width of the actor and critic MLPs (two tanh layers each; paper: 256)."""
+    log_std_init: float = 0.0
+    """Initial log standard deviation of the Gaussian policy (state independent)."""
+    learn_std: bool = True
+    """Learn the standard deviation (CrowdNav++); the authors' code keeps it at exp(log_std_init) = 1."""
+
+    def __post_init__(self) -> None:
+        for name in ("attention_heads", "human_feature", "robot_feature", "hr_attention", "gru_input",
+                     "gru_hidden", "head"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"network.{name} must be a positive integer, got {value!r}")
+        if len(self.human_embed) != 2 or min(self.human_embed) < 1:
+            raise ValueError(f"network.human_embed must be two positive widths, got {self.human_embed!r}")
+        if self.human_embed[1] % self.attention_heads:
+            raise ValueError(f"network.attention_heads ({self.attention_heads}) must divide "
+                             f"network.human_embed[1] ({self.human_embed[1]})")
+        if self.gru_input % 2:
+            raise ValueError(f"network.gru_input must be even, got {self.gru_input!r}")
+
+
+PRESETS = {
+    "cpu": NetworkConfig(),
+    "paper": NetworkConfig(human_embed=(128, 512), qkv_projection=True, attention_heads=8, human_feature=256,
+                           robot_feature=256, hr_attention=64, gru_input=128, gru_hidden=128, head=256,
+                           learn_std=False),
+}
+
+
+@dataclass(frozen=True)
+class CloneConfig:
+    """DAgger rounds and the fit."""
+
+    rounds: int = 0
+    """Collection rounds (0: no warm start); each is ``num_steps`` steps of every environment."""
+    beta_decay: float = 0.9
+    """The MPC drives an episode with probability ``beta_decay ** round``."""
+    epochs: int = 4
+    """Passes over all data collected so far after each round."""
+    lr: float = 1e-3
+    minibatch: int = 64
+    """Sequences per gradient step."""
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Every hyperparameter of a training run. ``PRESETS_TRAIN["paper"]`` holds the authors' values."""
+
+    method: str = "ours-cv"
+    """Name of the policy (recorded with the run)."""
+    env: EnvConfig = field(default_factory=EnvConfig)
+    network: str = "cpu"
+    """Network preset (``rl.network.PRESETS``): ``"cpu"`` or ``"paper"``."""
+    log_std_init: float | None = None
+    """Initial log standard deviation of the policy (None: the preset's, 0)."""
+    bc: CloneConfig = field(default_factory=CloneConfig)
+    """Behaviour-cloning warm start from the conformal MPC (``bc.rounds`` 0: train from scratch)."""
+    critic_warmup: int = 0
+    """First PPO iterations that train only the critics (the actor keeps its warm start meanwhile)."""
+    seed: int = 0
+    total_steps: int = 10_000_000
+    """Environment steps (all environments together) to train for."""
+    num_envs: int = 128
+    num_steps: int = 30
+    """Steps per environment in one rollout (also the recurrent sequence length)."""
+    epochs: int = 5
+    minibatches: int = 4
+    """Minibatches per epoch; each is ``num_envs / minibatches`` whole sequences (paper: 32)."""
+    lr: float = 3e-4
+    """Adam learning rate of the actor-critic (paper: 3e-5)."""
+    cost_lr: float = 1.5e-4
+    """Adam learning rate of the cost critic (paper: 1.5e-5)."""
+    anneal_lr: bool = False
+    """Decay both learning rates linearly to 0 over the run."""
+    clip: float = 0.2
+    """PPO ratio clip, also used to clip the value updates (paper: 0.08)."""
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    cost_gamma: float = 0.99
+    cost_gae_lambda: float = 0.95
+    value_coef: float = 0.5
+    entropy_coef: float = 0.0
+    max_grad_norm: float = 0.5
+    target_kl: float | None = None
+    """Stop an update's epochs early once the approximate KL exceeds this (None: never)."""
+    lagrangian: bool = True
+    """Constrain the episode cost with the Lagrange multiplier; False is plain PPO on the reward."""
+    cost_limit: float = 0.4
+    """Target mean episode cost."""
+    lambda_init: float = 0.0
+    lambda_lr: float = 0.05
+    """Step size of the multiplier per unit of cost above the limit (projected gradient ascent)."""
+    lambda_window: int = 100
+    """Finished episodes whose mean cost drives the multiplier."""
+    torch_threads: int = 2
+    checkpoint_minutes: float = 5.0
+    eval_every: int = 50
+    """Iterations between deterministic evaluations (0: never)."""
+    eval_episodes: int = 64
+    log_every: int = 1
+
+    def __post_init__(self) -> None:
+        if self.network not in PRESETS:
+            raise RLConfigError(f"network must be one of {sorted(PRESETS)}, got {self.network!r}")
+        if not isinstance(self.critic_warmup, int) or self.critic_warmup < 0:
+            raise RLConfigError(f"critic_warmup must be an integer >= 0, got {self.critic_warmup!r}")
+        if self.log_std_init is not None and not -10 < self.log_std_init < 10:
+            raise RLConfigError(f"log_std_init must lie in (-10, 10) or be null, got {self.log_std_init!r}")
+        for name in ("total_steps", "num_envs", "num_steps", "epochs", "minibatches", "torch_threads",
+                     "lambda_window", "log_every"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise RLConfigError(f"{name} must be a positive integer, got {value!r}")
+        if self.num_envs % self.minibatches:
+            raise RLConfigError(f"minibatches ({self.minibatches}) must divide num_envs ({self.num_envs})")
+        for name in ("lr", "cost_lr", "clip", "max_grad_norm", "checkpoint_minutes"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and 0 < value < math.inf):
+                raise RLConfigError(f"{name} must be a finite number > 0, got {value!r}")
+        for name in ("gamma", "gae_lambda", "cost_gamma", "cost_gae_lambda"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and 0 <= value <= 1):
+                raise RLConfigError(f"{name} must lie in [0, 1], got {value!r}")
+        for name in ("value_coef", "entropy_coef", "cost_limit", "lambda_init", "lambda_lr"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and 0 <= value < math.inf):
+                raise RLConfigError(f"{name} must be a finite number >= 0, got {value!r}")
+        if self.target_kl is not None and not 0 < self.target_kl < math.inf:
+            raise RLConfigError(f"target_kl must be a finite number > 0 or null, got {self.target_kl!r}")
+        if not isinstance(self.eval_every, int) or self.eval_every < 0 or self.eval_episodes < 1:
+            raise RLConfigError(f"eval_every must be >= 0 and eval_episodes >= 1, got {self.eval_every!r}, "
+                                f"{self.eval_episodes!r}")
+
+    @property
+    def batch_size(self) -> int:
+        return self.num_envs * self.num_steps
+
+    @property
+    def iterations(self) -> int:
+        return max(1, self.total_steps // self.batch_size)
+
+
+PRESETS_TRAIN = {
+    "cpu": {},
+    "paper": {"network": "paper", "num_envs": 128, "num_steps": 30, "epochs": 5, "minibatches": 32, "clip": 0.08,
+              "lr": 3e-5, "cost_lr": 1.5e-5, "total_steps": 20_000_000},
+}
+"""Overrides of :class:`TrainConfig` per preset."""
