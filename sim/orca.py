@@ -344,11 +344,12 @@ def orca_velocities(pos, vel, radius, pref_vel, max_speed, present, compute, nei
     Shapes: pos, vel, pref_vel, out (B, N, 2); radius, max_speed, neighbour_dist (B, N); present,
     compute (B, N) bool; group (B, N) int. Each agent considers the others within its own
     ``neighbour_dist`` (centre to centre), as RVO2 agents do. The float arrays share one dtype (float32
-    reproduces RVO2's arithmetic, float64 is more accurate). ``radius`` is the radius ORCA uses (padding included). ``max_neighbours < 0``
-    means all. Two agents of the same group (``group >= 0``) use a combined radius smaller by
-    ``same_group_shrink``, so members walk closer together than strangers; with all groups -1 this is
-    plain RVO2. Batches of at least ``PARALLEL_MIN_ENVS`` environments are spread over numba's threads;
-    each is computed independently, so the result does not depend on the thread count or on the batch.
+    reproduces RVO2's arithmetic, float64 is more accurate). ``radius`` is the radius ORCA uses (padding
+    included). ``max_neighbours < 0`` means all. Two agents of the same group (``group >= 0``) use a
+    combined radius smaller by ``same_group_shrink``, so members walk closer together than strangers;
+    with all groups -1 this is plain RVO2. Batches of at least ``PARALLEL_MIN_ENVS`` environments are
+    spread over numba's threads; each is computed independently, so the result does not depend on the
+    thread count or on the batch.
     """
     kernel = _orca_parallel if pos.shape[0] >= PARALLEL_MIN_ENVS else _orca_serial
     return kernel(pos, vel, radius, pref_vel, max_speed, present, compute, neighbour_dist, max_neighbours,
