@@ -31,7 +31,7 @@ from pathlib import Path
 from sim.config import ConfigError
 from sim.scenario import Scenario, builtin_scenarios, get_scenario
 
-from .methods import METHODS, UnknownMethodError, check_method
+from .methods import FALLBACK_SUFFIX, METHODS, UnknownMethodError, check_method, required_extras
 from .records import (
     EPISODES_FILE,
     RUN_FILE,
@@ -73,6 +73,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--visible", action="store_true", help="make the robot visible to humans in every scenario")
     p.add_argument("--predictor", choices=["cv", "gst"], default=None,
                    help="trajectory predictor of every MPC (and safety fallback); default: the method's own")
+    p.add_argument("--checkpoint", type=Path, default=None, metavar="PATH",
+                   help="policy.pt or checkpoint.pt written by train, for --method rl (and rl+fallback)")
     p.add_argument("--mpc-option", nargs="+", default=[], metavar="KEY=VALUE",
                    help="MPC settings (planners.mpc.MPCConfig fields), e.g. horizon=10 margin=0.1 solver=clarabel")
     p.add_argument("--save-trajectories", action="store_true", help="write one .npz per episode")
@@ -140,7 +142,25 @@ def _validate(args) -> tuple[list[str], list[Scenario]]:
     names = [s.name for s in scenarios]
     if len(set(names)) != len(names):
         raise UsageError(f"two scenarios share a name: {' '.join(names)}")
-    return args.method, scenarios, _method_options(args)
+    options = _method_options(args)
+    from common import MissingExtraError, require
+
+    for name in args.method:
+        for extra in required_extras(name, options):
+            try:
+                require(extra, f"method {name}")
+            except MissingExtraError as err:
+                raise UsageError(str(err)) from None
+    uses_checkpoint = any(m.removesuffix(FALLBACK_SUFFIX) == "rl" for m in args.method)
+    if uses_checkpoint and args.checkpoint is None:
+        raise UsageError("--method rl needs --checkpoint PATH (a policy.pt or checkpoint.pt written by train)")
+    if args.checkpoint is not None:
+        if not uses_checkpoint:
+            raise UsageError("--checkpoint is only for --method rl (the named learned methods use shipped weights)")
+        if not args.checkpoint.is_file():
+            raise UsageError(f"--checkpoint {str(args.checkpoint)!r} does not exist")
+        options["checkpoint"] = str(args.checkpoint.resolve())
+    return args.method, scenarios, options
 
 
 def _method_options(args) -> dict:
@@ -165,8 +185,11 @@ def _method_options(args) -> dict:
         raise UsageError(f"--mpc-option: {err}") from None
     if args.predictor == "gst":
         try:
+            from common import require
+
             from .predictors import make_predictor
 
+            require("rl", "--predictor gst")
             make_predictor("gst")
         except (ImportError, FileNotFoundError) as err:
             raise UsageError(f"--predictor gst is unavailable: {err}") from None

@@ -21,6 +21,8 @@ class MethodSpec:
     name: str
     description: str
     factory: Callable[[dict], Planner]
+    extras: tuple[str, ...] = ()
+    """Package extras the method needs (checked before a run starts)."""
 
 
 def _mpc(backend: str, predictor: str, name: str, **defaults) -> Callable[[dict], Planner]:
@@ -38,6 +40,45 @@ def _mpc(backend: str, predictor: str, name: str, **defaults) -> Callable[[dict]
     return factory
 
 
+def _learned(method: str) -> Callable[[dict], Planner]:
+    """Factory of a shipped learned policy (``rl/policies/<method>``)."""
+
+    def factory(options: dict) -> Planner:
+        from rl.policy import LoadedPolicy, RLPlanner, shipped_policy
+
+        return RLPlanner(_loaded(LoadedPolicy, shipped_policy(method)), name=method)
+
+    return factory
+
+
+def _checkpoint(options: dict) -> Planner:
+    from rl.policy import LoadedPolicy, RLPlanner
+
+    path = options.get("checkpoint")
+    if not path:
+        raise ValueError("method rl needs --checkpoint PATH (a policy.pt or checkpoint.pt written by train)")
+    return RLPlanner(_loaded(LoadedPolicy, path), name="rl")
+
+
+_policies: dict = {}
+
+
+def _loaded(loader, path):
+    """Policies are read once per process and shared: a planner keeps its own state, the weights are fixed."""
+    key = str(path)
+    if key not in _policies:
+        _policies[key] = loader.load(path)
+    return _policies[key]
+
+
+LEARNED = {
+    "ours-cv": "the paper's method: PPO-Lagrangian policy with predictions and DtACI radii (CV predictor)",
+    "ours-gst": "the paper's method with the GST predictor",
+    "rl-aci": "ablation: radii in the observation, no Lagrangian (plain PPO)",
+    "rl-noaci": "ablation: neither radii nor Lagrangian",
+    "crowdnavpp": "CrowdNav++: predictions without radii, its prediction-intrusion reward (plain PPO)",
+}
+
 METHODS: dict[str, MethodSpec] = {
     spec.name: spec
     for spec in (
@@ -52,13 +93,16 @@ METHODS: dict[str, MethodSpec] = {
                    "constant-velocity positions 1-5 steps ahead as extra agents",
                    lambda options: SocialForcePlanner(future_steps=5, name="sf-paper")),
         MethodSpec("mpc", "conformal MPC, OSQP back end (linearised disks, SQP), constant-velocity predictor",
-                   _mpc("osqp", "cv", "mpc")),
+                   _mpc("osqp", "cv", "mpc"), ("mpc",)),
         MethodSpec("mpc-casadi", "conformal MPC, CasADi/IPOPT back end (exact disks), constant-velocity predictor",
-                   _mpc("casadi", "cv", "mpc-casadi")),
+                   _mpc("casadi", "cv", "mpc-casadi"), ("mpc",)),
         MethodSpec("mpc-fatrop", "conformal MPC, CasADi back end solved by fatrop (staged form, exact disks), "
-                   "constant-velocity predictor", _mpc("casadi", "cv", "mpc-fatrop", nlp_solver="fatrop")),
+                   "constant-velocity predictor", _mpc("casadi", "cv", "mpc-fatrop", nlp_solver="fatrop"), ("mpc",)),
         MethodSpec("mpc-gst", "conformal MPC, OSQP back end, GST predictor (shipped weights)",
-                   _mpc("osqp", "gst", "mpc-gst")),
+                   _mpc("osqp", "gst", "mpc-gst"), ("mpc", "rl")),
+        *(MethodSpec(name, text + " (shipped weights)", _learned(name), ("rl",)) for name, text in LEARNED.items()),
+        MethodSpec("rl", "any learned policy: --checkpoint PATH (policy.pt or checkpoint.pt from train)",
+                   _checkpoint, ("rl",)),
     )
 }
 
@@ -72,6 +116,17 @@ def check_method(name: str) -> None:
     if base not in METHODS:
         known = ", ".join(sorted(METHODS))
         raise UnknownMethodError(f"unknown method {name!r}; available: {known} (each also as NAME{FALLBACK_SUFFIX})")
+
+
+def required_extras(name: str, options: dict | None = None) -> list[str]:
+    """The extras method ``name`` needs with these options (a fallback needs the MPC's; GST needs torch)."""
+    check_method(name)
+    fallback = name.endswith(FALLBACK_SUFFIX)
+    base = name[: -len(FALLBACK_SUFFIX)] if fallback else name
+    extras = set(METHODS[base].extras) | ({"mpc"} if fallback else set())
+    if (options or {}).get("predictor") == "gst" and (fallback or "mpc" in extras):
+        extras.add("rl")
+    return sorted(extras)
 
 
 def make_planner(name: str, options: dict | None = None) -> Planner:

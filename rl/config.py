@@ -5,6 +5,7 @@ Kept apart from the modules that need torch, so a config can be read, checked an
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -181,3 +182,11 @@ PRESETS_TRAIN = {
               "lr": 3e-5, "cost_lr": 1.5e-5, "total_steps": 20_000_000},
 }
 """Overrides of :class:`TrainConfig` per preset."""
+
+
+def network_config(config: TrainConfig) -> NetworkConfig:
+    """The network a training configuration builds: its preset, with ``log_std_init`` applied."""
+    net = PRESETS[config.network]
+    if config.log_std_init is not None:
+        net = dataclasses.replace(net, log_std_init=config.log_std_init)
+    return net

@@ -34,7 +34,7 @@ import torch
 from common import atomic_output, write_atomic
 
 from .bc import clone
-from .config import PRESETS, NetworkConfig, TrainConfig
+from .config import TrainConfig, network_config
 from .env import EnvConfig, SafeCrowdVectorEnv
 from .network import CrowdNavNet
 
@@ -80,9 +80,7 @@ def _tensors(obs: dict[str, np.ndarray]) -> tuple[torch.Tensor, torch.Tensor, to
 
 
 def make_networks(config: TrainConfig, env: SafeCrowdVectorEnv) -> tuple[CrowdNavNet, CrowdNavNet]:
-    net_cfg: NetworkConfig = PRESETS[config.network]
-    if config.log_std_init is not None:
-        net_cfg = dataclasses.replace(net_cfg, log_std_init=config.log_std_init)
+    net_cfg = network_config(config)
     F = env.single_observation_space["humans"].shape[-1]
     R = env.single_observation_space["robot"].shape[-1]
     return CrowdNavNet(F, R, net_cfg, with_actor=True), CrowdNavNet(F, R, net_cfg, with_actor=False)

@@ -244,3 +244,39 @@ def test_checkpoint_and_resume_continue_the_same_run(tmp_path):
     assert resumed.multiplier == straight.multiplier
     assert [r["episode_cost"] for r in resumed.history if "episode_cost" in r] == \
         [r["episode_cost"] for r in straight.history if "episode_cost" in r]
+
+
+def test_rl_planner_sees_what_the_policy_saw_in_training(tmp_path):
+    """Evaluating a policy through the Planner protocol reproduces its training environment's actions."""
+    from planners import EpisodeInfo
+    from rl.policy import RLPlanner
+    from rl.ppo_lag import export_policy, make_networks
+    from sim.world import CrowdWorld
+
+    config = _tiny_config(num_envs=1, minibatches=1)
+    env = SafeCrowdVectorEnv(config.env, num_envs=1)
+    torch.manual_seed(1)
+    policy, _ = make_networks(config, env)
+    export_policy(policy, config, tmp_path / "policy.pt", 0, 0.0)
+    obs, _ = env.reset(seed=4)
+    state, start = policy.initial_state(1), torch.ones(1, 1, dtype=torch.bool)
+    trained_actions = []
+    for _ in range(40):
+        with torch.no_grad():
+            mean, _, state = policy(torch.from_numpy(obs["humans"])[None], torch.from_numpy(obs["human_mask"])[None],
+                                    torch.from_numpy(obs["robot"])[None], state, start)
+        start = torch.zeros(1, 1, dtype=torch.bool)
+        trained_actions.append(mean[0, 0].numpy().astype(np.float64))
+        obs, _, terminated, truncated, _ = env.step(mean[0].numpy())
+        if terminated[0] or truncated[0]:
+            break
+    cfg = env.world.config
+    world = CrowdWorld(cfg, 1)
+    world.reset([np.random.SeedSequence(4, spawn_key=(0, 0))])  # the env's first episode of slot 0
+    planner = RLPlanner.from_file(tmp_path / "policy.pt")
+    planner.reset(0, EpisodeInfo("default", cfg.dt, cfg.time_limit, cfg.robot.radius, cfg.robot.v_max))
+    for expected in trained_actions:
+        action = planner.act(world.observe()[0])
+        np.testing.assert_allclose(action, expected, rtol=1e-6, atol=1e-7)
+        world.step(action[None])
+    assert len(trained_actions) >= 10
