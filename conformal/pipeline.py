@@ -11,28 +11,53 @@ the initial radii). Streams are (environment, slot) x horizon.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from .dtaci import DtACI
+from .dtaci import LOSSES, SUMMARIES, DtACI
 from .predictors import History, Predictor
 
 
 @dataclass(frozen=True)
 class DtACIConfig:
-    """DtACI constants (DESIGN section 4)."""
+    """DtACI constants (DESIGN section 4), validated on construction (:class:`DtACI` checks the same)."""
 
     alpha: float = 0.1
+    """Target miscoverage: radii aim to cover 1 - alpha of the errors."""
     gammas: tuple[float, ...] = (0.05, 0.1, 0.2)
+    """The experts' learning rates (m per step); one expert each."""
     init: tuple[float, ...] = (0.1, 0.2, 0.3, 0.4, 0.5)
     """Initial radius (m) of horizons 1..K."""
     sigma: float = 1e-3
+    """Weight-sharing rate: how fast the mixture can switch experts."""
     eta: float = 2.72
+    """Learning rate of the experts' weights."""
     loss: str = "quantile"
     """``"quantile"`` ((1 - alpha)-quantile pinball) or ``"paper"`` (eq. 4 as printed)."""
     summary: str = "mean"
     """Radius handed out: ``"mean"``, ``"sample"`` or ``"max"`` of the experts."""
+
+    def __post_init__(self) -> None:
+        numbers = (self.alpha, self.sigma, self.eta, *self.gammas, *self.init)
+        if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in numbers):
+            raise ValueError(f"dtaci: every number must be finite, got alpha={self.alpha!r}, sigma={self.sigma!r}, "
+                             f"eta={self.eta!r}, gammas={self.gammas!r}, init={self.init!r}")
+        if not 0 < self.alpha < 1:
+            raise ValueError(f"dtaci.alpha must lie in (0, 1), got {self.alpha!r}")
+        if not self.gammas or min(self.gammas) <= 0:
+            raise ValueError(f"dtaci.gammas must be one or more positive learning rates, got {self.gammas!r}")
+        if not self.init or min(self.init) < 0:
+            raise ValueError(f"dtaci.init must be one or more radii >= 0, got {self.init!r}")
+        if not 0 <= self.sigma <= 1:
+            raise ValueError(f"dtaci.sigma must lie in [0, 1], got {self.sigma!r}")
+        if not self.eta > 0:
+            raise ValueError(f"dtaci.eta must be > 0, got {self.eta!r}")
+        if self.loss not in LOSSES:
+            raise ValueError(f"dtaci.loss must be one of {LOSSES}, got {self.loss!r}")
+        if self.summary not in SUMMARIES:
+            raise ValueError(f"dtaci.summary must be one of {SUMMARIES}, got {self.summary!r}")
 
 
 @dataclass(frozen=True)
@@ -88,8 +113,11 @@ class UncertaintyPipeline:
         self.past_radii = np.zeros((B, H, K, K))
         self.radii = np.broadcast_to(np.asarray(dtaci.init), (B, H, K)).copy()
 
-    def reset(self, env_indices=None) -> None:
-        """Forget every track of the given environments (new episodes)."""
+    def reset(self, env_indices=None, seed: int | None = None) -> None:
+        """Forget every track of the given environments (new episodes); ``seed`` restarts the generator
+        behind ``summary="sample"``, so an episode does not depend on the episodes before it."""
+        if seed is not None:
+            self.rng = np.random.default_rng(seed)
         envs = slice(None) if env_indices is None else np.asarray(env_indices, dtype=np.int64)
         self.hist_valid[envs] = False
         self.track_id[envs] = -1

@@ -8,6 +8,7 @@ records for any ``--workers``.
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 import queue as queue_module
 import signal
 import sys
@@ -169,16 +170,21 @@ _single_threaded = False
 """True in worker processes: the workers already use every core, so each computes on one thread."""
 
 
-def _worker(jobs: list[Job], outputs: Outputs, batch_size: int, queue) -> None:
+def _worker(jobs: list[Job], outputs: Outputs, batch_size: int, queue, parent: int) -> None:
     global _single_threaded
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when to stop its workers
     _single_threaded = True
     numba.set_num_threads(1)
+    orphaned = lambda: os.getppid() != parent  # noqa: E731  the parent was killed: stop, do not hang on
     try:
         for job in jobs:
-            for record in run_job(job, outputs, batch_size):
+            for record in run_job(job, outputs, batch_size, stop=orphaned):
                 queue.put(("record", record))
         queue.put(("done", None))
+    except KeyboardInterrupt:
+        if orphaned():
+            os._exit(1)
+        queue.put(("error", traceback.format_exc()))
     except BaseException:  # report, never hang the parent
         queue.put(("error", traceback.format_exc()))
 
@@ -212,7 +218,8 @@ def run_jobs(jobs: list[Job], outputs: Outputs, workers: int = 1, batch_size: in
     ctx = mp.get_context("spawn")
     queue = ctx.Queue()
     parts = split_jobs(jobs, workers)
-    procs = [ctx.Process(target=_worker, args=(part, outputs, batch_size, queue), daemon=True) for part in parts]
+    procs = [ctx.Process(target=_worker, args=(part, outputs, batch_size, queue, os.getpid()), daemon=True)
+             for part in parts]
     for p in procs:
         p.start()
     try:

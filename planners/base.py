@@ -26,6 +26,19 @@ class EpisodeInfo:
     v_max: float
     """Robot maximum speed (m/s)."""
 
+    def __post_init__(self) -> None:
+        for name in ("dt", "time_limit", "robot_radius", "v_max"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and 0 < value < float("inf")):
+                raise ValueError(f"EpisodeInfo.{name} must be a finite number > 0, got {value!r}")
+
+    @classmethod
+    def from_scenario(cls, scenario) -> EpisodeInfo:
+        """What a planner may know of a :class:`~sim.scenario.Scenario`'s episodes."""
+        c = scenario.config
+        return cls(scenario=scenario.name, dt=c.dt, time_limit=c.time_limit, robot_radius=c.robot.radius,
+                   v_max=c.robot.v_max)
+
 
 @runtime_checkable
 class Planner(Protocol):

@@ -124,7 +124,7 @@ class TrainConfig:
     cost_limit: float = 0.4
     """Target mean episode cost."""
     lambda_init: float = 0.0
-    lambda_lr: float = 0.05
+    lambda_lr: float = 0.005
     """Step size of the multiplier per unit of cost above the limit (projected gradient ascent)."""
     lambda_window: int = 100
     """Finished episodes whose mean cost drives the multiplier."""

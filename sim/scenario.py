@@ -86,10 +86,11 @@ def load_scenario_file(path: str | Path) -> Scenario:
         text = path.read_text()
         data = tomllib.loads(text) if path.suffix.lower() == ".toml" else yaml.safe_load(text)
     except (yaml.YAMLError, tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
-        reason = str(err).splitlines()[0] if str(err) else type(err).__name__
-        raise ScenarioError(f"scenario file {str(path)!r} is not valid {path.suffix[1:].upper()}: {reason}") from None
-    if data is None:
-        data = {}
+        raise ScenarioError(f"scenario file {str(path)!r} is not valid {path.suffix[1:].upper()}: "
+                            f"{_parse_error(err)}") from None
+    if data is None or data == {}:
+        raise ScenarioError(f"scenario file {str(path)!r} is empty; it must hold at least a name or "
+                            "a config value (e.g. 'base: default')")
     if not isinstance(data, dict):
         raise ScenarioError(f"scenario file {str(path)!r} must hold a mapping, got {type(data).__name__}")
     data = dict(data)
@@ -109,6 +110,16 @@ def load_scenario_file(path: str | Path) -> Scenario:
     except ConfigError as err:
         raise ScenarioError(f"scenario file {str(path)!r}: {err}") from None
     return Scenario(name=name, description=str(description).strip(), config=config)
+
+
+def _parse_error(err: Exception) -> str:
+    """A parser's error in one line, with its line and column."""
+    mark = getattr(err, "problem_mark", None)
+    if mark is not None:  # YAML: marks count from 0
+        problem = getattr(err, "problem", None) or type(err).__name__
+        return f"{problem} at line {mark.line + 1}, column {mark.column + 1}"
+    text = " ".join(str(err).split())
+    return text or type(err).__name__
 
 
 def apply_overrides(config: Any, overrides: dict[str, Any], prefix: str = "") -> Any:

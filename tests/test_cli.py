@@ -77,6 +77,19 @@ def test_summary_is_identical_for_any_worker_count(tmp_path):
     (["--method"], "expected at least one argument"),
     ([], "--method is required"),
     (["--method", "orca", "--frobnicate"], "unrecognized arguments"),
+    (["--method", "orca", "--seeds", "-1"], "--seeds must be >= 0"),
+    (["--method", "mpc", "--mpc-option", "horizon=1"], "horizon must be >= 2"),
+    (["--method", "mpc", "--mpc-option", "horizon=0"], "horizon must be >= 2"),
+    (["--method", "mpc", "--mpc-option", "foo=1"], "unknown key 'mpc.foo'"),
+    (["--method", "mpc", "--mpc-option", "solver=clarabl"], "not an installed QP solver"),
+    (["--method", "mpc", "--mpc-option", "time_limit=.inf"], "time_limit must be finite"),
+    (["--method", "orca", "--batch-size", "0"], "--batch-size must be positive"),
+    (["--method", "orca", "--render", "-1"], "--render must be >= 0"),
+    (["--method", "orca", "orca"], "lists a method twice"),
+    (["--method", "orca", "--seeds", "1", "1"], "lists a seed twice"),
+    (["--method", "rl"], "--method rl needs --checkpoint"),
+    (["--method", "orca", "--checkpoint", "x.pt"], "--checkpoint is only for --method rl"),
+    (["--method", "orca", "--max-failure-rate", "2"], "--max-failure-rate must lie in [0, 1]"),
 ])
 def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, args, message):
     out = tmp_path / "never"
@@ -151,6 +164,42 @@ def test_killed_run_keeps_complete_lines_and_resumes(tmp_path):
     assert resumed.returncode == 0, resumed.stderr.decode()
     final = EpisodeLog.read(log)
     assert len(final) == 400 and len({(r["seed"], r["episode"]) for r in final}) == 400
+
+
+def _children(pid: int) -> list[int]:
+    kids = []
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            kids += [int(c) for c in (task / "children").read_text().split()]
+        except OSError:
+            pass
+    return kids
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="reads child processes from Linux's /proc")
+def test_workers_exit_when_the_parent_is_killed(tmp_path):
+    out = tmp_path / "orphans"
+    args = [sys.executable, "-m", "harness.cli", "--method", "orca", "--episodes", "4000", "--workers", "2",
+            "--quiet", "--out", str(out)]
+    proc = subprocess.Popen(args, cwd=Path(__file__).parents[1], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    log = out / "episodes.jsonl"
+    deadline = time.time() + 120
+    while time.time() < deadline and (not log.exists() or log.read_text().count("\n") < 4):
+        time.sleep(0.05)
+    workers = [c for c in _children(proc.pid) if "spawn_main" in Path(f"/proc/{c}/cmdline").read_text()]
+    assert len(workers) == 2
+    proc.kill()  # SIGKILL: no chance to stop them
+    proc.wait(timeout=30)
+    def running(pid: int) -> bool:
+        try:
+            return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
+        except OSError:
+            return False
+
+    deadline = time.time() + 30
+    while time.time() < deadline and any(running(w) for w in workers):
+        time.sleep(0.1)
+    assert not [w for w in workers if running(w)], "workers outlived their parent"
 
 
 def test_render_writes_png_gif_mp4(tmp_path):

@@ -83,7 +83,7 @@ class ConformalMPC:
         self._stats = _fresh_stats()
         self._seed = seed
         if self.pipeline is not None:
-            self.pipeline.reset()
+            self.pipeline.reset(seed=seed)
         if self._solver is not None:
             self._solver.reset()
 
