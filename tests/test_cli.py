@@ -216,3 +216,23 @@ def test_list_and_console_script(capsys):
     listed = capsys.readouterr().out
     assert "orca" in listed and "groups" in listed
     assert shutil.which("evaluate") is not None
+
+
+def test_missing_extras_are_one_line_before_anything_is_written(tmp_path, capsys, monkeypatch):
+    import common.extras
+    from harness import entry
+
+    monkeypatch.setitem(common.extras.EXTRAS, "rl", ("no_such_module_for_rl",))
+    monkeypatch.setitem(common.extras.EXTRAS, "mpc", ("no_such_module_for_mpc",))
+    for args, extra in ((["--method", "mpc"], "[mpc]"), (["--method", "orca+fallback"], "[mpc]"),
+                        (["--method", "ours-cv"], "[rl]"), (["--method", "orca", "--predictor", "gst"], "[rl]")):
+        out = tmp_path / "never"
+        code, captured = run_cli(args + ["--out", out], capsys)
+        lines = captured.err.strip().splitlines()
+        assert code == 2 and len(lines) == 1 and extra in lines[0] and "pip install" in lines[0], captured.err
+        assert not out.exists()
+    for command in (entry.gst_train, entry.gst_eval, entry.train):
+        monkeypatch.setattr(sys, "argv", ["x", "--help"])
+        assert command() == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "[rl] extra" in err[0]
