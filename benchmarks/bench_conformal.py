@@ -13,9 +13,11 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 import time
 
 import numpy as np
+from targets import Targets, add_check_flag  # benchmarks/ is the script's directory
 
 from conformal import ConstantVelocityPredictor, DtACI, UncertaintyPipeline
 from sim.config import WorldConfig
@@ -104,10 +106,11 @@ def bench_pipeline(predictor, steps: int) -> float:
     return (time.perf_counter() - start) / steps
 
 
-def main() -> None:
+def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--repeats", type=int, default=20)
     parser.add_argument("--steps", type=int, default=30)
+    add_check_flag(parser)
     args = parser.parse_args()
     vec, objs, loop = bench_dtaci(args.repeats)
     print(f"DtACI update, {ENVS} x {HUMANS} x {HORIZON} streams x 3 experts: vectorized {vec * 1e3:.3f} ms; "
@@ -122,7 +125,10 @@ def main() -> None:
         print(f"pipeline step (B={ENVS}, H={HUMANS}) with GST: {gst * 1e3:.2f} ms")
     except (ImportError, FileNotFoundError) as err:
         print(f"GST skipped: {err}")
+    targets = Targets()
+    targets.at_least("DtACI vectorized vs per-stream objects", objs / vec, 100, "x")
+    return targets.report(args.check)
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

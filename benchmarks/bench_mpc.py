@@ -16,15 +16,17 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import sys
 import time
 
 import casadi as ca
 import numpy as np
+from targets import Targets, add_check_flag  # benchmarks/ is the script's directory
 
 from conformal import ConstantVelocityPredictor, UncertaintyPipeline
 from planners import EpisodeInfo
 from planners.mpc import ConformalMPC, MPCConfig, StepData, make_solver
-from planners.mpc.problem import slack_weights, step_weights
+from planners.mpc.casadi_backend import build_nlp, step_parameters
 from sim.config import WorldConfig
 from sim.world import CrowdWorld, episode_seed
 
@@ -55,32 +57,15 @@ def record_states(count: int, seed: int = 0) -> list[tuple[StepData, int]]:
 
 
 def naive_solve(data: StepData, config: MPCConfig) -> float:
-    """Build the exact-disk NLP from scratch with casadi.Opti and solve it cold; returns seconds."""
+    """Build the exact-disk NLP from scratch (the back end's own symbolic problem, rebuilt and compiled
+    anew) and solve it cold; returns seconds."""
     start = time.perf_counter()
-    N, (H, D) = config.horizon, data.clearance.shape
-    opti = ca.Opti()
-    U = opti.variable(2, N)
-    S = opti.variable(H, D)
-    w, price = step_weights(config), slack_weights(config)
-    cost, p, u_prev, positions = 0, ca.DM(data.position), ca.DM(data.velocity), []
-    for k in range(N):
-        p = p + data.dt * U[:, k]
-        positions.append(p)
-        cost += w[k] * ca.sumsqr(p - data.reference[k]) + config.w_effort * ca.sumsqr(U[:, k])
-        cost += config.w_smooth * ca.sumsqr(U[:, k] - u_prev)
-        u_prev = U[:, k]
-        opti.subject_to(ca.sumsqr(U[:, k]) <= data.v_max**2)
-    for j, step in enumerate(data.steps):
-        for h in range(H):
-            if data.active[h]:
-                gap = ca.sqrt(ca.sumsqr(positions[step - 1] - data.centers[h, j]) + 1e-6)
-                opti.subject_to(gap + S[h, j] >= data.clearance[h, j])
-        cost += price[j] * (config.w_slack_l1 * ca.sum1(S[:, j]) + config.w_slack_l2 * ca.sumsqr(S[:, j]))
-    opti.subject_to(ca.vec(S) >= 0)
-    opti.minimize(cost)
-    opti.solver("ipopt", {"print_time": False}, {"print_level": 0, "sb": "yes", "max_iter": 200})
+    H = data.clearance.shape[0]
+    x, params, cost, g, lbg, ubg, lbx, ubx = build_nlp(config, H, data.dt, data.v_max)
+    solver = ca.nlpsol("naive", "ipopt", {"x": x, "p": params, "f": cost, "g": g},
+                       {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes", "ipopt.max_iter": 200})
     try:
-        opti.solve()
+        solver(x0=np.zeros(x.shape[0]), p=step_parameters(data), lbg=lbg, ubg=ubg, lbx=lbx, ubx=ubx)
     except RuntimeError:
         pass  # a failed naive solve still cost its time
     return time.perf_counter() - start
@@ -100,13 +85,14 @@ def replay(solver, states) -> np.ndarray:
     return np.array(times)
 
 
-def main() -> None:
+def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--states", type=int, default=300)
     parser.add_argument("--naive", type=int, default=60, help="states replayed through the naive version")
     parser.add_argument("--repeat", type=int, default=3,
                         help="replays per back end; the one with the lowest median is reported (shared machines "
                              "have noisy minutes)")
+    add_check_flag(parser)
     args = parser.parse_args()
     config = MPCConfig()
     states = record_states(args.states)
@@ -130,8 +116,13 @@ def main() -> None:
     print(f"ratio naive / osqp (median): {naive / np.median(results['osqp']):.0f}x (target >= 30); "
           f"naive / casadi (ipopt): {naive / np.median(results['casadi (ipopt)']):.1f}x; "
           f"naive / casadi (fatrop): {naive / np.median(results['casadi (fatrop)']):.1f}x")
-    print("targets: osqp median <= 2 ms, p99 <= 10 ms; casadi median <= 15 ms")
+    targets = Targets()
+    targets.at_most("osqp median solve", 1e3 * np.median(results["osqp"]), 2.0, " ms")
+    targets.at_most("osqp p99 solve", 1e3 * np.percentile(results["osqp"], 99), 10.0, " ms")
+    targets.at_most("casadi (ipopt) median solve", 1e3 * np.median(results["casadi (ipopt)"]), 15.0, " ms")
+    targets.at_least("naive rebuild / osqp (median)", naive / np.median(results["osqp"]), 30, "x")
+    return targets.report(args.check)
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

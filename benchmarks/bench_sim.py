@@ -15,9 +15,11 @@ and the ratios a/c, a/d, b/c. Run: ``python benchmarks/bench_sim.py [--envs 128]
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 
 import numpy as np
+from targets import Targets, add_check_flag  # benchmarks/ is the script's directory
 
 from sim.config import WorldConfig
 from sim.env import CrowdNavEnv
@@ -162,10 +164,11 @@ def bench_reference(cls, seconds: float) -> float:
     return timed(step, seconds, 1)
 
 
-def main() -> None:
+def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--envs", type=int, default=128)
     parser.add_argument("--seconds", type=float, default=3.0)
+    add_check_flag(parser)
     args = parser.parse_args()
     a = bench_batched(args.envs, args.seconds)
     b = bench_gym(args.seconds)
@@ -173,14 +176,17 @@ def main() -> None:
     print(f"(b) single gym env CrowdNav-v0:                {b:12,.0f} env-steps/s")
     if pyrvo is None:
         print("pyrvo is not installed: references (c) and (d) skipped (pip install pyrvo)")
-        return
+        return 1 if args.check else 0
     c = bench_reference(CrowdNavReference, args.seconds)
     d = bench_reference(SharedRVO2Reference, args.seconds)
     print(f"(c) CrowdNav-style, one RVO2 sim per human:     {c:12,.0f} env-steps/s")
     print(f"(d) one shared RVO2 sim per env:               {d:12,.0f} env-steps/s")
-    print(f"ratios: a/c = {a / c:,.1f}x (target >= 100), a/d = {a / d:,.1f}x (target >= 5), "
-          f"b/c = {b / c:,.1f}x (target >= 20)")
+    targets = Targets()
+    targets.at_least("a/c batched world vs CrowdNav-style", a / c, 100, "x")
+    targets.at_least("a/d batched world vs shared RVO2", a / d, 5, "x")
+    targets.at_least("b/c gym env vs CrowdNav-style", b / c, 20, "x")
+    return targets.report(args.check)
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

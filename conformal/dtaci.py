@@ -23,6 +23,7 @@ weighted mean, default), ``"sample"`` (one expert drawn by weight, as the author
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Sequence
 
 import numba
@@ -82,8 +83,10 @@ def _update_serial(experts, weights, scores, valid, gammas, alpha, sigma, eta, u
         _update_stream(experts, weights, scores, valid, s, gammas, alpha, sigma, eta, under_cost, over_cost)
 
 
-PARALLEL_MIN_STREAMS = 512
-"""Fewer streams than this are updated on one thread (threads would cost more than they save)."""
+PARALLEL_MIN_STREAMS = int(os.environ.get("CROWDNAV_DTACI_PARALLEL_MIN_STREAMS", "128"))
+"""Fewer streams (humans x environments) than this are updated on one thread. On 2 busy cores the
+threaded update won from 160 streams on (1.45x; ``benchmarks/bench_kernels.py``). Set the environment
+variable to change it; ``NUMBA_NUM_THREADS`` sets the thread count."""
 
 
 class DtACI:

@@ -19,6 +19,7 @@ others) and ``compute`` (its new velocity is wanted) masks.
 from __future__ import annotations
 
 import math
+import os
 
 import numba
 import numpy as np
@@ -333,8 +334,11 @@ def _orca_serial(pos, vel, radius, pref_vel, max_speed, present, compute, neighb
     return out
 
 
-PARALLEL_MIN_ENVS = 8
-"""Batches smaller than this run on one thread (thread start-up would cost more than it saves)."""
+PARALLEL_MIN_ENVS = int(os.environ.get("CROWDNAV_ORCA_PARALLEL_MIN_ENVS", "1024"))
+"""Batches smaller than this run on one thread. Measured on 2 busy cores (``benchmarks/bench_kernels.py``):
+the threaded build lost at every batch up to 512 environments (7.9 against 2.8 ms at 512), so it is
+kept for very large batches. Set the environment variable to change it; ``NUMBA_NUM_THREADS`` sets the
+thread count."""
 
 
 def orca_velocities(pos, vel, radius, pref_vel, max_speed, present, compute, neighbour_dist, max_neighbours,
