@@ -17,11 +17,12 @@ def _umask() -> int:
 
 @contextlib.contextmanager
 def atomic_output(path: str | Path) -> Iterator[Path]:
-    """Yield a temporary path beside ``path``; when the block ends without an error, the file written
-    there is flushed to disk and renamed onto ``path`` (with the permissions a plain ``open`` would give
-    it under the current umask). On an error the temporary file is removed and ``path`` is untouched."""
+    """Yield a temporary path beside ``path`` (same extension, so writers that go by it still work); when
+    the block ends without an error, the file written there is flushed to disk and renamed onto ``path``
+    (with the permissions a plain ``open`` would give it under the current umask). On an error the
+    temporary file is removed and ``path`` is untouched."""
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix or ".tmp")
     os.close(fd)
     tmp_path = Path(tmp)
     try:

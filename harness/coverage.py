@@ -27,15 +27,13 @@ from pathlib import Path
 import numpy as np
 
 from conformal.pipeline import DtACIConfig, UncertaintyPipeline
-from planners import EpisodeInfo
 from sim.config import ConfigError
 from sim.scenario import Scenario, get_scenario
-from sim.world import CrowdWorld, episode_seed
 
-from .methods import UnknownMethodError, act_all, check_method, make_planners
+from .methods import UnknownMethodError, check_method
 from .predictors import PREDICTORS, make_predictor
 from .records import json_safe, write_atomic
-from .runner import episode_int_seed
+from .runner import Job, Outputs, run_job
 
 
 @dataclass
@@ -80,39 +78,51 @@ class CoverageStats:
         }
 
 
+class _Coverage:
+    """Feeds every live slot's observation to an uncertainty pipeline and counts coverage (a
+    :class:`~harness.runner.StepObserver`); keeps the radius/error series of the first episode."""
+
+    def __init__(self, predictor, dtaci: DtACIConfig, seed: int, trace_task: tuple[int, int]):
+        self.predictor, self.dtaci, self.seed, self.trace_task = predictor, dtaci, seed, trace_task
+        self.stats = CoverageStats(predictor.horizon)
+        self.series: list = []  # (slot ids, scores, radii_before, valid) of the traced episode
+        self.traced_slot: int | None = None
+
+    def setup(self, world) -> None:
+        self.pipeline = UncertaintyPipeline(world.num_envs, world.num_humans, self.predictor, world.config.dt,
+                                            dtaci=self.dtaci, seed=self.seed)
+
+    def start(self, envs, tasks) -> None:
+        self.pipeline.reset(envs)
+        for b, task in zip(envs, tasks):
+            if task == self.trace_task:
+                self.traced_slot = b
+
+    def step(self, observation, active) -> None:
+        estimate = self.pipeline.update(observation.human_pos, observation.human_id,
+                                        observation.human_mask & active[:, None])
+        self.stats.add(estimate)
+        b = self.traced_slot
+        if b is not None:
+            self.series.append((observation.human_id[b].copy(), estimate.scores[b].copy(),
+                                estimate.radii_before[b].copy(), estimate.score_valid[b].copy()))
+
+    def finish(self, env, task, trajectory) -> None:
+        if env == self.traced_slot:
+            self.traced_slot = None
+
+
 def run_coverage(scenario: Scenario, predictor_name: str, episodes: int, seed: int = 0, method: str = "orca",
-                 dtaci: DtACIConfig = DtACIConfig(), batch_size: int = 32, trace_env: int = 0,
-                 progress=None) -> tuple[dict, dict]:
-    """Coverage statistics, and the radius/error trace of the longest-tracked person of one episode."""
+                 dtaci: DtACIConfig = DtACIConfig(), batch_size: int = 32, progress=None) -> tuple[dict, dict]:
+    """Coverage statistics, and the radius/error trace of the longest-tracked person of episode 0."""
     config = scenario.config
-    predictor = make_predictor(predictor_name, config.dt)
-    stats = CoverageStats(predictor.horizon)
-    info = EpisodeInfo(scenario.name, config.dt, config.time_limit, config.robot.radius, config.robot.v_max)
-    trace: dict = {}
-    for start in range(0, episodes, batch_size):
-        n = min(batch_size, episodes - start)
-        world = CrowdWorld(config, n)
-        world.reset([episode_seed(seed, e) for e in range(start, start + n)])
-        planners, batched = make_planners(method, n)
-        for b, p in enumerate(planners):
-            p.reset(episode_int_seed(seed, start + b), info)
-        pipeline = UncertaintyPipeline(n, world.num_humans, predictor, config.dt, dtaci=dtaci, seed=seed + start)
-        series = []  # (step, slot ids, scores, radii_before, valid) of env trace_env in the first batch
-        while not world.done.all():
-            obs = world.observe()
-            running = ~world.done
-            estimate = pipeline.update(obs.human_pos, obs.human_id, obs.human_mask & running[:, None])
-            stats.add(estimate)
-            if start == 0 and running[trace_env]:
-                series.append((obs.human_id[trace_env].copy(), estimate.scores[trace_env].copy(),
-                               estimate.radii_before[trace_env].copy(), estimate.score_valid[trace_env].copy()))
-            actions = act_all(planners, batched, obs)
-            world.step(np.where(running[:, None], actions, 0.0))
-        if start == 0 and series:
-            trace = _longest_track(series, config.dt)
+    observer = _Coverage(make_predictor(predictor_name, config.dt), dtaci, seed, (seed, 0))
+    job = Job(method, scenario, tuple((seed, e) for e in range(episodes)))
+    for _ in run_job(job, Outputs(), batch_size, observer=observer):
         if progress is not None:
-            progress(n)
-    return stats.summary(), trace
+            progress(1)
+    trace = _longest_track(observer.series, config.dt) if observer.series else {}
+    return observer.stats.summary(), trace
 
 
 def _longest_track(series, dt) -> dict:

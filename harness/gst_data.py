@@ -18,20 +18,17 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
-from planners import EpisodeInfo
+from common import atomic_output
 from sim.config import ConfigError
 from sim.scenario import Scenario, get_scenario
-from sim.world import CrowdWorld, episode_seed
 
-from .methods import UnknownMethodError, act_all, check_method, make_planners
-from .runner import episode_int_seed
+from .methods import UnknownMethodError, check_method
+from .runner import Job, Outputs, run_job
 
 
 def track_numbers(visible: np.ndarray, ids: np.ndarray) -> np.ndarray:
@@ -67,51 +64,44 @@ def windows(pos: np.ndarray, visible: np.ndarray, ids: np.ndarray, obs_len: int 
             "fut_pos": fut_pos[keep].astype(np.float32), "fut_valid": fut_valid[keep]}
 
 
+class _Windows:
+    """Collects every finished episode's scenes (a :class:`~harness.runner.StepObserver`)."""
+
+    def __init__(self, stride: int):
+        self.stride = stride
+        self.parts: dict[tuple[int, int], dict] = {}
+
+    def setup(self, world) -> None:
+        pass
+
+    def start(self, envs, tasks) -> None:
+        pass
+
+    def step(self, observation, active) -> None:
+        pass
+
+    def finish(self, env, task, trajectory) -> None:
+        self.parts[task] = windows(trajectory.human_pos, trajectory.human_visible, trajectory.human_id,
+                                   stride=self.stride)
+
+
 def collect(scenario: Scenario, episodes: int, seed: int, method: str = "orca", batch_size: int = 64,
             stride: int = 1, progress=None) -> dict[str, np.ndarray]:
-    """Run ``episodes`` episodes and return every scene's windows, concatenated."""
-    config = scenario.config
-    info = EpisodeInfo(scenario.name, config.dt, config.time_limit, config.robot.radius, config.robot.v_max)
-    parts: list[dict] = []
-    for start in range(0, episodes, batch_size):
-        n = min(batch_size, episodes - start)
-        world = CrowdWorld(config, n)
-        world.reset([episode_seed(seed, e) for e in range(start, start + n)])
-        planners, batched = make_planners(method, n)
-        for b, p in enumerate(planners):
-            p.reset(episode_int_seed(seed, start + b), info)
-        record_pos, record_vis, record_ids, length = [], [], [], np.zeros(n, dtype=np.int64)
-        while True:
-            running = ~world.done
-            record_pos.append(world.human_pos.copy())
-            record_vis.append(world.observed & running[:, None])
-            record_ids.append(world.human_id.copy())
-            length += running
-            if not running.any():
-                break
-            obs = world.observe()
-            actions = act_all(planners, batched, obs)
-            world.step(np.where(running[:, None], actions, 0.0))
-        pos, vis, ids = np.stack(record_pos), np.stack(record_vis), np.stack(record_ids)
-        for b in range(n):
-            L = length[b]
-            parts.append(windows(pos[:L, b], vis[:L, b], ids[:L, b], stride=stride))
+    """Run ``episodes`` episodes and return every scene's windows, in episode order."""
+    job = Job(method, scenario, tuple((seed, e) for e in range(episodes)))
+    observer = _Windows(stride)
+    for _ in run_job(job, Outputs(), batch_size, observer=observer):
         if progress is not None:
-            progress(n)
+            progress(1)
+    parts = [observer.parts[key] for key in sorted(observer.parts)]
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
 def save_npz(path: Path, arrays: dict[str, np.ndarray], meta: dict) -> None:
     """Write arrays and a JSON ``meta`` entry atomically."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez_compressed(f, meta=np.array(json.dumps(meta)), **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_output(path) as tmp, open(tmp, "wb") as f:
+        np.savez_compressed(f, meta=np.array(json.dumps(meta)), **arrays)
 
 
 def main(argv: list[str] | None = None) -> int:

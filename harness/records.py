@@ -5,10 +5,11 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
+
+from common import write_atomic  # noqa: F401  (re-exported: the harness's writers use it from here)
 
 EPISODES_FILE = "episodes.jsonl"
 SUMMARY_JSON = "summary.json"
@@ -21,20 +22,6 @@ RUN_FILE = "run.json"
 def episode_key(record: dict) -> tuple:
     """Sort key and identity of an episode record."""
     return (record["method"], record["scenario"], int(record["seed"]), int(record["episode"]))
-
-
-def write_atomic(path: Path, text: str) -> None:
-    """Write a text file so readers see the old or the new content, never a half-written one."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def json_safe(value: Any) -> Any:

@@ -17,6 +17,7 @@ from collections import deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Protocol
 
 import numba
 import numpy as np
@@ -95,11 +96,29 @@ def _never() -> bool:
     return False
 
 
-def run_job(job: Job, outputs: Outputs, batch_size: int = 32, stop: Callable[[], bool] = _never) -> Iterator[dict]:
+class StepObserver(Protocol):
+    """Sees every step of :func:`run_job`'s batched world (what ``coverage-report`` and ``gst-data`` use)."""
+
+    def setup(self, world: CrowdWorld) -> None:
+        """Called once, with the world of B slots."""
+
+    def start(self, envs: list[int], tasks: list[tuple[int, int]]) -> None:
+        """Slots ``envs`` begin the episodes ``tasks`` ((seed, episode) each)."""
+
+    def step(self, observation, active: np.ndarray) -> None:
+        """This step's batched observation, before the planners act; ``active`` (B,) marks live slots."""
+
+    def finish(self, env: int, task: tuple[int, int], trajectory: Trajectory) -> None:
+        """Slot ``env`` finished episode ``task``."""
+
+
+def run_job(job: Job, outputs: Outputs, batch_size: int = 32, stop: Callable[[], bool] = _never,
+            observer: StepObserver | None = None) -> Iterator[dict]:
     """Run a job's episodes in one batched world; yield each record as its episode finishes.
 
-    ``stop`` is polled between steps; when it returns True the job raises KeyboardInterrupt there (a
-    safe point: no file half-written, no kernel interrupted).
+    A slot that finishes takes the next pending episode, so the batch stays full. ``stop`` is polled
+    between steps; when it returns True the job raises KeyboardInterrupt there (a safe point: no file
+    half-written, no kernel interrupted). ``observer`` (optional) sees every step.
     """
     if not job.tasks:
         return
@@ -107,8 +126,9 @@ def run_job(job: Job, outputs: Outputs, batch_size: int = 32, stop: Callable[[],
     B = min(batch_size, len(job.tasks))
     world = CrowdWorld(config, B)
     recorder = TrajectoryRecorder(world)
-    info = EpisodeInfo(scenario=job.scenario.name, dt=config.dt, time_limit=config.time_limit,
-                       robot_radius=config.robot.radius, v_max=config.robot.v_max)
+    info = EpisodeInfo.from_scenario(job.scenario)
+    if observer is not None:
+        observer.setup(world)
     planners, batched = make_planners(job.method, B, job.method_options)
     if _single_threaded and "torch" in sys.modules:  # a GST planner: its threads would fight the other workers
         sys.modules["torch"].set_num_threads(1)
@@ -133,6 +153,8 @@ def run_job(job: Job, outputs: Outputs, batch_size: int = 32, stop: Callable[[],
             slot_task[b] = (s, e)
             step_records[b] = []
             planners[0 if batched else b].reset(episode_int_seed(s, e), info)
+        if observer is not None:
+            observer.start(assigned, tasks)
 
     start(list(range(B)))
     while any(t is not None for t in slot_task):
@@ -140,6 +162,8 @@ def run_job(job: Job, outputs: Outputs, batch_size: int = 32, stop: Callable[[],
             raise KeyboardInterrupt
         active = np.array([t is not None for t in slot_task])
         obs = world.observe()
+        if observer is not None:
+            observer.step(obs, active)
         if batched:
             actions = np.asarray(planners[0].act_batch(obs), dtype=np.float64)
         else:
@@ -161,6 +185,8 @@ def run_job(job: Job, outputs: Outputs, batch_size: int = 32, stop: Callable[[],
             if callable(planner_diag):
                 diagnostics = dict(planner_diag())
             _write_outputs(job, seed, episode, traj, outputs)
+            if observer is not None:
+                observer.finish(int(b), (seed, episode), traj)
             yield _record(job, seed, episode, traj, diagnostics)
         if len(finished):
             start(list(finished))

@@ -8,8 +8,7 @@
 
 from __future__ import annotations
 
-import os
-import tempfile
+import contextlib
 from collections.abc import Callable
 from pathlib import Path
 
@@ -19,6 +18,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.patches import Circle  # noqa: E402
+
+from common import atomic_output  # noqa: E402
 
 from .trajectory import Trajectory  # noqa: E402
 
@@ -77,14 +78,11 @@ def plot_trajectory(traj: Trajectory, path: str | Path, label: str = "") -> None
 
 
 def _save_figure(fig, path: Path) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix)
-    os.close(fd)
     try:
-        fig.savefig(tmp)
-        os.replace(tmp, path)
+        with atomic_output(path) as tmp:
+            fig.savefig(tmp)
     finally:
         plt.close(fig)
-        Path(tmp).unlink(missing_ok=True)
 
 
 def render_frames(traj: Trajectory, label: str = "", overlays: tuple[Overlay, ...] = (),
@@ -138,31 +136,19 @@ def animate_trajectory(traj: Trajectory, gif_path: str | Path | None = None, mp4
     targets = [Path(p) for p in (gif_path, mp4_path) if p is not None]
     if not targets:
         raise ValueError("animate_trajectory needs gif_path or mp4_path")
-    tmps = []
-    writers = []
-    try:
+    with contextlib.ExitStack() as stack:  # every file renamed into place only if all were written
+        writers = []
         for target in targets:
-            fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=target.suffix)
-            os.close(fd)
-            tmps.append(tmp)
+            tmp = stack.enter_context(atomic_output(target))
             if target.suffix.lower() == ".gif":
-                writers.append(imageio.get_writer(tmp, mode="I", duration=1.0 / fps, loop=0))
+                writer = imageio.get_writer(tmp, mode="I", duration=1.0 / fps, loop=0)
             else:
-                writers.append(imageio.get_writer(tmp, fps=fps, codec="libx264", macro_block_size=16,
-                                                  quality=7, ffmpeg_log_level="error"))
+                writer = imageio.get_writer(tmp, fps=fps, codec="libx264", macro_block_size=16, quality=7,
+                                            ffmpeg_log_level="error")
+            writers.append(stack.enter_context(contextlib.closing(writer)))
         for frame in render_frames(traj, label, overlays):
             for writer in writers:
                 writer.append_data(frame)
-        for writer in writers:
-            writer.close()
-        writers = []
-        for tmp, target in zip(tmps, targets):
-            os.replace(tmp, target)
-    finally:
-        for writer in writers:
-            writer.close()
-        for tmp in tmps:
-            Path(tmp).unlink(missing_ok=True)
 
 
 PLAN_COLOR = "#7ed321"

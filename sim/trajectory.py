@@ -19,12 +19,12 @@ under their own names.
 
 from __future__ import annotations
 
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from common import atomic_output
 
 from .world import OUTCOMES, CrowdWorld
 
@@ -57,14 +57,8 @@ class Trajectory:
         path = Path(path)
         arrays = {name: np.asarray(getattr(self, name)) for name in _CORE}
         arrays.update({f"extra_{k}": np.asarray(v) for k, v in self.extras.items()})
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                np.savez_compressed(f, **arrays)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        with atomic_output(path) as tmp, open(tmp, "wb") as f:
+            np.savez_compressed(f, **arrays)
 
     @classmethod
     def load(cls, path: str | Path) -> Trajectory:
