@@ -25,7 +25,8 @@ longer than ``v_max`` is scaled down to ``v_max`` keeping its direction (holonom
 
 ## Episode End
 Terminated on success (centre within the robot radius of the goal) or collision (centre distance
-below the sum of radii); truncated at the time limit (50 s, 200 steps, by default).
+below the sum of radii); truncated at the time limit (195 moves, 48.75 s, by default: the authors'
+cut-off; the paper's text says 50 s).
 
 ## Information
 ``info["outcome"]`` ("running", "success", "collision", "timeout"), ``info["progress"]`` and the full
@@ -133,14 +134,10 @@ class CrowdNavEnv(gym.Env):
     def step(self, action):
         result = self.world.step(np.asarray(action, dtype=np.float64).reshape(1, 2))
         obs = {k: v[0] for k, v in gym_observations(self.world).items()}
-        outcome, done, progress = int(result.outcome[0]), bool(result.done[0]), float(result.progress[0])
+        outcome, done = int(result.outcome[0]), bool(result.done[0])
         info = self._info()
-        info["progress"] = progress
-        reward = PROGRESS_FACTOR * progress
-        if done and outcome == SUCCESS:
-            reward = SUCCESS_REWARD
-        elif done and outcome == COLLISION:
-            reward = COLLISION_PENALTY
+        info["progress"] = float(result.progress[0])
+        reward = float(rewards(result)[0])
         return obs, reward, done and outcome in (SUCCESS, COLLISION), done and outcome == TIMEOUT, info
 
     def render(self):
