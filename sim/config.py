@@ -139,6 +139,33 @@ class GroupConfig:
                f"groups.member_safety_space must be >= 0, got {self.member_safety_space!r}")
 
 
+@dataclass(frozen=True)
+class StandingConfig:
+    """People who stand still (waiting, talking), alone or in small clusters, while the others walk."""
+
+    fraction: float = 0.7
+    """Share of the humans who stand (rounded); they never move, change goal or leave."""
+    cluster_size_range: tuple[int, int] = (1, 3)
+    """Smallest and largest number of people standing together."""
+    cluster_spread: float = 0.5
+    """Members of a cluster stand within this distance (m) of its centre."""
+    area_half_size: float = 5.0
+    """Clusters stand in ``[-a, a]^2`` (the robot's start and goal lie in ``[-6, 6]^2``)."""
+    gap: float = 1.2
+    """Free space (m) a cluster keeps, beyond the radii, from the robot's start and goal and from every
+    other standing person: wider than the robot (0.6 m), so a way through always remains."""
+
+    def __post_init__(self) -> None:
+        check_finite(self, "standing.")
+        _check(0 <= self.fraction <= 1, f"standing.fraction must be in [0, 1], got {self.fraction!r}")
+        lo, hi = self.cluster_size_range
+        _check(1 <= lo <= hi, f"standing.cluster_size_range must satisfy 1 <= low <= high, "
+                              f"got {self.cluster_size_range!r}")
+        _check(self.cluster_spread >= 0, f"standing.cluster_spread must be >= 0, got {self.cluster_spread!r}")
+        _check(self.area_half_size > 0, f"standing.area_half_size must be > 0, got {self.area_half_size!r}")
+        _check(self.gap >= 0, f"standing.gap must be >= 0, got {self.gap!r}")
+
+
 HUMAN_POLICIES = ("orca", "social_force")
 
 
@@ -178,6 +205,8 @@ class HumanConfig:
     """Preferred and maximum speed (m/s) of rushing humans."""
     groups: GroupConfig | None = None
     """Set to make humans come in cohesive groups."""
+    standing: StandingConfig | None = None
+    """Set to make some humans stand still (the freezing-robot test)."""
     max_spawn_tries: int = 1000
     """Rejection-sampling attempts before a spawn gives up the clearance rule (never loops forever)."""
 
@@ -203,6 +232,8 @@ class HumanConfig:
                f"humans.rushing_fraction must be in [0, 1], got {self.rushing_fraction!r}")
         _check(self.rushing_speed > 0, f"humans.rushing_speed must be > 0, got {self.rushing_speed!r}")
         _check(self.max_spawn_tries >= 1, f"humans.max_spawn_tries must be >= 1, got {self.max_spawn_tries!r}")
+        _check(self.groups is None or self.standing is None,
+               "humans.groups and humans.standing cannot be combined (choose one crowd structure)")
 
 
 @dataclass(frozen=True)

@@ -61,11 +61,9 @@ class ORCAHumans:
         shrink = 0.0
         if cfg.humans.groups is not None:
             shrink = max(0.0, 2.0 * (cfg.orca.safety_space - cfg.humans.groups.member_safety_space))
-        gather_agents(world.human_pos, world.human_vel, world.human_radius, world.preferred_velocities(),
-                      world.human_v_max, world.human_active, world.human_group, world.human_neighbor_dist,
-                      world.robot_pos, world.robot_vel, cfg.robot.radius, visible, cfg.orca.padding, a["pos"],
-                      a["vel"], a["radius"], a["pref"], a["vmax"], a["present"], a["compute"], a["group"],
-                      a["neighbor_dist"])
+        gather_agents(world.crowd, world.preferred_velocities(), world.robot_pos, world.robot_vel, cfg.robot.radius,
+                      visible, cfg.orca.padding, a["pos"], a["vel"], a["radius"], a["pref"], a["vmax"], a["present"],
+                      a["compute"], a["group"], a["neighbor_dist"])
         orca_velocities(a["pos"], a["vel"], a["radius"], a["pref"], a["vmax"], a["present"], a["compute"],
                         a["neighbor_dist"], cfg.orca.max_neighbors, cfg.orca.time_horizon, cfg.dt, a["out"],
                         a["group"], shrink)
@@ -80,10 +78,11 @@ class SocialForceHumans:
         pos, _, radius, present = world.agents_seen_by_humans()
         n_humans = world.num_humans
         sf = cfg.social_force
-        return social_force_velocities(
+        velocities = social_force_velocities(
             world.human_pos, world.human_vel, world.human_radius, world.preferred_velocities(social_force=True),
             world.human_v_max, pos, radius, present, cfg.dt, sf.A, sf.B, sf.KI, exclude_self=True,
         )[:, :n_humans]
+        return np.where(world.human_standing[..., None], 0.0, velocities)  # the standing stay put
 
 
 def make_human_policy(policy: str) -> HumanPolicy:

@@ -1,204 +1,304 @@
-"""Compiled random events of one environment: spawning humans and groups, changing goals.
+"""Compiled random events of one environment: spawning humans, groups and standing people, changing goals.
 
 Each kernel takes that environment's own ``numpy.random.Generator`` (numba draws from it exactly as
 numpy would), so an episode depends only on its seed, never on which other environments share the
 batch. Rejection sampling gives up the clearance rule after ``max_tries`` attempts rather than loop
-forever in an over-full scene.
+forever in an over-full scene. The world's arrays travel as two named groups, :class:`Crowd` and
+:class:`Robots`, and the rules as :class:`SpawnRules`, so no two arrays can be swapped by position.
 """
 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numba
 import numpy as np
 
 
+class Crowd(NamedTuple):
+    """Every human array of the world, (B, H, ...): the kernels read and write them in place."""
+
+    pos: np.ndarray
+    vel: np.ndarray
+    goal: np.ndarray
+    radius: np.ndarray
+    v_max: np.ndarray
+    """Maximum speed (the human's v_pref)."""
+    pref_speed: np.ndarray
+    """Magnitude of the preferred velocity ORCA aims for."""
+    rushing: np.ndarray
+    neighbor_dist: np.ndarray
+    id: np.ndarray
+    group: np.ndarray
+    """Group index, -1 for individuals."""
+    offset: np.ndarray
+    """Group members' slot in the formation (offset from the group centre)."""
+    active: np.ndarray
+    standing: np.ndarray
+    """Standing people (never move, never retarget, never replaced)."""
+    next_id: np.ndarray
+    """(B,) the identity the next new person gets."""
+    group_goal: np.ndarray
+    """(B, G, 2) each group's goal."""
+
+
+class Robots(NamedTuple):
+    """The robot arrays the spawn rules keep clear of, (B, 2)."""
+
+    pos: np.ndarray
+    goal: np.ndarray
+
+
+class SpawnRules(NamedTuple):
+    """The numbers of :class:`~sim.config.HumanConfig` the kernels need (m, m/s)."""
+
+    robot_radius: float
+    circle_radius: float
+    spawn_noise: float
+    margin: float
+    radius_lo: float
+    radius_hi: float
+    vpref_lo: float
+    vpref_hi: float
+    orca_pref_speed: float
+    """<= 0: aim for v_pref."""
+    rushing_fraction: float
+    rushing_speed: float
+    nd_lo: float
+    nd_hi: float
+    group_spread: float
+    goal_noise_scale: float
+    goal_change_prob: float
+    standing_spread: float
+    standing_area: float
+    standing_gap: float
+    max_tries: int
+
+
 @numba.njit(cache=True)
-def _clear_of_agents(b, x, y, r, skip_lo, skip_hi, hpos, hgoal, hrad, hactive, n_humans,
-                     rpos, rgoal, robot_radius, margin):
-    """True if (x, y) with radius r keeps ``margin`` from the robot's and every other human's
-    position and goal. Humans with index in [skip_lo, skip_hi) or not active are ignored."""
-    min_d = r + robot_radius + margin
-    for px, py in ((rpos[b, 0], rpos[b, 1]), (rgoal[b, 0], rgoal[b, 1])):
+def _clear_of_agents(b, x, y, r, skip_lo, skip_hi, crowd, robots, rules, margin):
+    """True if (x, y) with radius r keeps ``margin`` from the robot's and every other human's position
+    and goal. Humans with index in [skip_lo, skip_hi) or not active are ignored."""
+    min_d = r + rules.robot_radius + margin
+    for px, py in ((robots.pos[b, 0], robots.pos[b, 1]), (robots.goal[b, 0], robots.goal[b, 1])):
         if (x - px) ** 2 + (y - py) ** 2 < min_d * min_d:
             return False
-    for j in range(n_humans):
-        if (skip_lo <= j < skip_hi) or not hactive[b, j]:
+    for j in range(crowd.pos.shape[1]):
+        if (skip_lo <= j < skip_hi) or not crowd.active[b, j]:
             continue
-        min_d = r + hrad[b, j] + margin
-        if (x - hpos[b, j, 0]) ** 2 + (y - hpos[b, j, 1]) ** 2 < min_d * min_d:
+        min_d = r + crowd.radius[b, j] + margin
+        if (x - crowd.pos[b, j, 0]) ** 2 + (y - crowd.pos[b, j, 1]) ** 2 < min_d * min_d:
             return False
-        if (x - hgoal[b, j, 0]) ** 2 + (y - hgoal[b, j, 1]) ** 2 < min_d * min_d:
+        if (x - crowd.goal[b, j, 0]) ** 2 + (y - crowd.goal[b, j, 1]) ** 2 < min_d * min_d:
             return False
     return True
 
 
 @numba.njit(cache=True)
-def _draw_attributes(rng, b, h, hrad, hvmax, hpref, hrush, hnd, radius_lo, radius_hi, vpref_lo, vpref_hi,
-                     orca_pref_speed, rushing_fraction, rushing_speed, nd_lo, nd_hi):
-    hrad[b, h] = rng.uniform(radius_lo, radius_hi)
-    hnd[b, h] = rng.uniform(nd_lo, nd_hi)
-    v = rng.uniform(vpref_lo, vpref_hi)
-    rush = rng.random() < rushing_fraction
+def _draw_attributes(rng, b, h, crowd, rules):
+    crowd.radius[b, h] = rng.uniform(rules.radius_lo, rules.radius_hi)
+    crowd.neighbor_dist[b, h] = rng.uniform(rules.nd_lo, rules.nd_hi)
+    v = rng.uniform(rules.vpref_lo, rules.vpref_hi)
+    rush = rng.random() < rules.rushing_fraction
     if rush:
-        v = rushing_speed
-    hvmax[b, h] = v
-    hrush[b, h] = rush
+        v = rules.rushing_speed
+    crowd.v_max[b, h] = v
+    crowd.rushing[b, h] = rush
     # CrowdNav's ORCA aims for a unit-speed preferred velocity; rushers aim for their full speed.
-    hpref[b, h] = v if (orca_pref_speed <= 0.0 or rush) else orca_pref_speed
+    crowd.pref_speed[b, h] = v if (rules.orca_pref_speed <= 0.0 or rush) else rules.orca_pref_speed
 
 
 @numba.njit(cache=True)
-def spawn_individuals(rng, b, slots, hpos, hvel, hgoal, hrad, hvmax, hpref, hrush, hnd, hid, hgroup,
-                      hoffset, hactive, next_id, rpos, rgoal, robot_radius, circle_radius, spawn_noise,
-                      margin, radius_lo, radius_hi, vpref_lo, vpref_hi, orca_pref_speed,
-                      rushing_fraction, rushing_speed, nd_lo, nd_hi, max_tries):
+def _new_identity(b, h, crowd):
+    crowd.id[b, h] = crowd.next_id[b]
+    crowd.next_id[b] += 1
+
+
+@numba.njit(cache=True)
+def spawn_individuals(rng, b, slots, crowd, robots, rules):
     """Circle-crossing spawn of the humans in ``slots`` of env b (CrowdNav++'s rule).
 
     A human appears on the circle plus a one-sided ``U(0, spawn_noise)`` offset and heads for the
     opposite point. Returns how many spawns had to give up the clearance rule.
     """
-    n_humans = hpos.shape[1]
     relaxed = 0
     for h in slots:
-        hactive[b, h] = False
-        _draw_attributes(rng, b, h, hrad, hvmax, hpref, hrush, hnd, radius_lo, radius_hi, vpref_lo,
-                         vpref_hi, orca_pref_speed, rushing_fraction, rushing_speed, nd_lo, nd_hi)
+        crowd.active[b, h] = False
+        _draw_attributes(rng, b, h, crowd, rules)
         x = y = 0.0
-        for attempt in range(max_tries):
+        for attempt in range(rules.max_tries):
             angle = rng.random() * 2.0 * math.pi
-            x = circle_radius * math.cos(angle) + rng.uniform(0.0, 1.0) * spawn_noise
-            y = circle_radius * math.sin(angle) + rng.uniform(0.0, 1.0) * spawn_noise
-            if _clear_of_agents(b, x, y, hrad[b, h], h, h + 1, hpos, hgoal, hrad, hactive, n_humans,
-                                rpos, rgoal, robot_radius, margin):
+            x = rules.circle_radius * math.cos(angle) + rng.uniform(0.0, 1.0) * rules.spawn_noise
+            y = rules.circle_radius * math.sin(angle) + rng.uniform(0.0, 1.0) * rules.spawn_noise
+            if _clear_of_agents(b, x, y, crowd.radius[b, h], h, h + 1, crowd, robots, rules, rules.margin):
                 break
-            if attempt == max_tries - 1:
+            if attempt == rules.max_tries - 1:
                 relaxed += 1
-        hpos[b, h, 0], hpos[b, h, 1] = x, y
-        hgoal[b, h, 0], hgoal[b, h, 1] = -x, -y
-        hvel[b, h, 0] = hvel[b, h, 1] = 0.0
-        hid[b, h] = next_id[b]
-        next_id[b] += 1
-        hgroup[b, h] = -1
-        hoffset[b, h, 0] = hoffset[b, h, 1] = 0.0
-        hactive[b, h] = True
+        crowd.pos[b, h, 0], crowd.pos[b, h, 1] = x, y
+        crowd.goal[b, h, 0], crowd.goal[b, h, 1] = -x, -y
+        crowd.vel[b, h, 0] = crowd.vel[b, h, 1] = 0.0
+        _new_identity(b, h, crowd)
+        crowd.group[b, h] = -1
+        crowd.offset[b, h, 0] = crowd.offset[b, h, 1] = 0.0
+        crowd.standing[b, h] = False
+        crowd.active[b, h] = True
     return relaxed
 
 
 @numba.njit(cache=True)
-def spawn_group(rng, b, members, group, hpos, hvel, hgoal, hrad, hvmax, hpref, hrush, hnd, hid, hgroup,
-                hoffset, hactive, next_id, ggoal, rpos, rgoal, robot_radius, circle_radius,
-                spawn_noise, margin, spread, radius_lo, radius_hi, vpref_lo, vpref_hi,
-                orca_pref_speed, rushing_fraction, rushing_speed, nd_lo, nd_hi, max_tries):
-    """Spawn a whole group (slots ``members``) around a centre on the circle.
-
-    Members share one speed (so the group stays together) and one goal, the point opposite the
-    centre, each keeping its offset from the centre as its slot in the formation.
-    Returns how many placements had to give up the clearance rule.
-    """
-    n_humans = hpos.shape[1]
+def _place_members(rng, b, members, cx, cy, spread, gap, crowd, rules):
+    """Members of a cluster around (cx, cy), uniform in a disk of radius ``spread`` (widened slowly when
+    they do not fit), each at least ``gap`` beyond the radii from the members already placed.
+    Returns how many placements had to give up."""
     relaxed = 0
     for h in members:
-        hactive[b, h] = False
-    lo, hi = members.min(), members.max() + 1
-    _draw_attributes(rng, b, members[0], hrad, hvmax, hpref, hrush, hnd, radius_lo, radius_hi, vpref_lo,
-                     vpref_hi, orca_pref_speed, rushing_fraction, rushing_speed, nd_lo, nd_hi)
-    for h in members:
-        hvmax[b, h] = hvmax[b, members[0]]
-        hpref[b, h] = hpref[b, members[0]]
-        hrush[b, h] = hrush[b, members[0]]
-        hrad[b, h] = rng.uniform(radius_lo, radius_hi)
-        hnd[b, h] = rng.uniform(nd_lo, nd_hi)
-    cx = cy = 0.0
-    for attempt in range(max_tries):
-        angle = rng.random() * 2.0 * math.pi
-        cx = circle_radius * math.cos(angle) + rng.uniform(0.0, 1.0) * spawn_noise
-        cy = circle_radius * math.sin(angle) + rng.uniform(0.0, 1.0) * spawn_noise
-        if _clear_of_agents(b, cx, cy, spread + radius_hi, lo, hi, hpos, hgoal, hrad, hactive,
-                            n_humans, rpos, rgoal, robot_radius, 0.0):
-            break
-        if attempt == max_tries - 1:
-            relaxed += 1
-    ggoal[b, group, 0], ggoal[b, group, 1] = -cx, -cy
-    for h in members:
         x = y = 0.0
-        for attempt in range(max_tries):
-            # uniform in a disk around the centre, widened slowly when members do not fit
+        for attempt in range(rules.max_tries):
             rho = spread * (1.0 + attempt / 50.0) * math.sqrt(rng.random())
             phi = rng.random() * 2.0 * math.pi
             x = cx + rho * math.cos(phi)
             y = cy + rho * math.sin(phi)
             ok = True
             for j in members:
-                if not hactive[b, j]:
+                if not crowd.active[b, j]:
                     continue
-                d = hrad[b, h] + hrad[b, j]
-                if (x - hpos[b, j, 0]) ** 2 + (y - hpos[b, j, 1]) ** 2 < d * d:
+                d = crowd.radius[b, h] + crowd.radius[b, j] + gap
+                if (x - crowd.pos[b, j, 0]) ** 2 + (y - crowd.pos[b, j, 1]) ** 2 < d * d:
                     ok = False
                     break
             if ok:
                 break
-            if attempt == max_tries - 1:
+            if attempt == rules.max_tries - 1:
                 relaxed += 1
-        hpos[b, h, 0], hpos[b, h, 1] = x, y
-        hoffset[b, h, 0], hoffset[b, h, 1] = x - cx, y - cy
-        hgoal[b, h, 0] = -cx + (x - cx)
-        hgoal[b, h, 1] = -cy + (y - cy)
-        hvel[b, h, 0] = hvel[b, h, 1] = 0.0
-        hid[b, h] = next_id[b]
-        next_id[b] += 1
-        hgroup[b, h] = group
-        hactive[b, h] = True
+        crowd.pos[b, h, 0], crowd.pos[b, h, 1] = x, y
+        crowd.offset[b, h, 0], crowd.offset[b, h, 1] = x - cx, y - cy
+        crowd.vel[b, h, 0] = crowd.vel[b, h, 1] = 0.0
+        _new_identity(b, h, crowd)
+        crowd.active[b, h] = True
     return relaxed
 
 
 @numba.njit(cache=True)
-def change_goals(rng, b, hpos, hgoal, hrad, hvmax, hgroup, hoffset, hactive, ggoal, rpos, rgoal,
-                 robot_radius, circle_radius, goal_noise_scale, margin, prob, max_tries):
+def spawn_group(rng, b, members, group, crowd, robots, rules):
+    """Spawn a whole group (slots ``members``) around a centre on the circle.
+
+    Members share one speed (so the group stays together) and one goal, the point opposite the
+    centre, each keeping its offset from the centre as its slot in the formation.
+    Returns how many placements had to give up the clearance rule.
+    """
+    relaxed = 0
+    for h in members:
+        crowd.active[b, h] = False
+    lo, hi = members.min(), members.max() + 1
+    first = members[0]
+    _draw_attributes(rng, b, first, crowd, rules)
+    for h in members:
+        crowd.v_max[b, h] = crowd.v_max[b, first]
+        crowd.pref_speed[b, h] = crowd.pref_speed[b, first]
+        crowd.rushing[b, h] = crowd.rushing[b, first]
+        crowd.radius[b, h] = rng.uniform(rules.radius_lo, rules.radius_hi)
+        crowd.neighbor_dist[b, h] = rng.uniform(rules.nd_lo, rules.nd_hi)
+    cx = cy = 0.0
+    for attempt in range(rules.max_tries):
+        angle = rng.random() * 2.0 * math.pi
+        cx = rules.circle_radius * math.cos(angle) + rng.uniform(0.0, 1.0) * rules.spawn_noise
+        cy = rules.circle_radius * math.sin(angle) + rng.uniform(0.0, 1.0) * rules.spawn_noise
+        if _clear_of_agents(b, cx, cy, rules.group_spread + rules.radius_hi, lo, hi, crowd, robots, rules, 0.0):
+            break
+        if attempt == rules.max_tries - 1:
+            relaxed += 1
+    crowd.group_goal[b, group, 0], crowd.group_goal[b, group, 1] = -cx, -cy
+    relaxed += _place_members(rng, b, members, cx, cy, rules.group_spread, 0.0, crowd, rules)
+    for h in members:
+        crowd.goal[b, h, 0] = -cx + crowd.offset[b, h, 0]
+        crowd.goal[b, h, 1] = -cy + crowd.offset[b, h, 1]
+        crowd.group[b, h] = group
+        crowd.standing[b, h] = False
+    return relaxed
+
+
+@numba.njit(cache=True)
+def spawn_standing(rng, b, members, crowd, robots, rules):
+    """A cluster of people standing still (slots ``members``: one person waiting, or a few talking),
+    somewhere in ``[-standing_area, standing_area]^2``, its edge at least ``standing_gap`` beyond every
+    radius from the robot's start and goal and from the other standing people (a path always remains).
+    Returns how many placements had to give up the clearance rule."""
+    relaxed = 0
+    for h in members:
+        crowd.active[b, h] = False
+        crowd.radius[b, h] = rng.uniform(rules.radius_lo, rules.radius_hi)
+        crowd.neighbor_dist[b, h] = rng.uniform(rules.nd_lo, rules.nd_hi)
+        crowd.v_max[b, h] = crowd.pref_speed[b, h] = 0.0
+        crowd.rushing[b, h] = False
+    lo, hi = members.min(), members.max() + 1
+    spread = rules.standing_spread if len(members) > 1 else 0.0
+    reach = spread + rules.radius_hi
+    a = rules.standing_area
+    cx = cy = 0.0
+    for attempt in range(rules.max_tries):
+        cx, cy = rng.uniform(-a, a), rng.uniform(-a, a)
+        if _clear_of_agents(b, cx, cy, reach, lo, hi, crowd, robots, rules, rules.standing_gap + spread):
+            break
+        if attempt == rules.max_tries - 1:
+            relaxed += 1
+    relaxed += _place_members(rng, b, members, cx, cy, spread, 0.05, crowd, rules)
+    for h in members:
+        crowd.goal[b, h, 0], crowd.goal[b, h, 1] = crowd.pos[b, h, 0], crowd.pos[b, h, 1]
+        crowd.group[b, h] = -1
+        crowd.offset[b, h, 0] = crowd.offset[b, h, 1] = 0.0
+        crowd.standing[b, h] = True
+    return relaxed
+
+
+@numba.njit(cache=True)
+def change_goals(rng, b, crowd, robots, rules):
     """Random goal changes of env b (CrowdNav++'s ``update_human_goals_randomly``).
 
-    Every individual, and every group as a whole, takes a new goal with probability ``prob``: a point
-    on the circle plus ``(U - 0.5) * v_pref`` noise, kept clear of other agents and their goals.
+    Every walking individual, and every group as a whole, takes a new goal with probability
+    ``goal_change_prob``: a point on the circle plus ``(U - 0.5) * v_pref`` noise, kept clear of other
+    agents and their goals. Standing people stay.
     """
-    n_humans = hpos.shape[1]
-    n_groups = ggoal.shape[1]
+    n_humans = crowd.pos.shape[1]
+    n_groups = crowd.group_goal.shape[1]
     for h in range(n_humans):
-        if hgroup[b, h] >= 0 or not hactive[b, h]:
+        if crowd.group[b, h] >= 0 or not crowd.active[b, h] or crowd.standing[b, h]:
             continue
-        if rng.random() > prob:
+        if rng.random() > rules.goal_change_prob:
             continue
         gx = gy = 0.0
-        for _ in range(max_tries):
+        noise = crowd.v_max[b, h] * rules.goal_noise_scale
+        for _ in range(rules.max_tries):
             angle = rng.random() * 2.0 * math.pi
-            gx = circle_radius * math.cos(angle) + (rng.random() - 0.5) * hvmax[b, h] * goal_noise_scale
-            gy = circle_radius * math.sin(angle) + (rng.random() - 0.5) * hvmax[b, h] * goal_noise_scale
-            if _clear_of_agents(b, gx, gy, hrad[b, h], h, h + 1, hpos, hgoal, hrad, hactive, n_humans,
-                                rpos, rgoal, robot_radius, margin):
+            gx = rules.circle_radius * math.cos(angle) + (rng.random() - 0.5) * noise
+            gy = rules.circle_radius * math.sin(angle) + (rng.random() - 0.5) * noise
+            if _clear_of_agents(b, gx, gy, crowd.radius[b, h], h, h + 1, crowd, robots, rules, rules.margin):
                 break
-        hgoal[b, h, 0], hgoal[b, h, 1] = gx, gy
+        crowd.goal[b, h, 0], crowd.goal[b, h, 1] = gx, gy
     for g in range(n_groups):
         first = -1
         for h in range(n_humans):
-            if hgroup[b, h] == g:
+            if crowd.group[b, h] == g:
                 first = h
                 break
         if first < 0:
             continue
-        if rng.random() > prob:
+        if rng.random() > rules.goal_change_prob:
             continue
         angle = rng.random() * 2.0 * math.pi
-        gx = circle_radius * math.cos(angle) + (rng.random() - 0.5) * hvmax[b, first] * goal_noise_scale
-        gy = circle_radius * math.sin(angle) + (rng.random() - 0.5) * hvmax[b, first] * goal_noise_scale
-        ggoal[b, g, 0], ggoal[b, g, 1] = gx, gy
+        noise = crowd.v_max[b, first] * rules.goal_noise_scale
+        gx = rules.circle_radius * math.cos(angle) + (rng.random() - 0.5) * noise
+        gy = rules.circle_radius * math.sin(angle) + (rng.random() - 0.5) * noise
+        crowd.group_goal[b, g, 0], crowd.group_goal[b, g, 1] = gx, gy
         for h in range(n_humans):
-            if hgroup[b, h] == g:
-                hgoal[b, h, 0] = gx + hoffset[b, h, 0]
-                hgoal[b, h, 1] = gy + hoffset[b, h, 1]
+            if crowd.group[b, h] == g:
+                crowd.goal[b, h, 0] = gx + crowd.offset[b, h, 0]
+                crowd.goal[b, h, 1] = gy + crowd.offset[b, h, 1]
 
 
-def partition_into_groups(rng: np.random.Generator, n_humans: int, size_lo: int, size_hi: int) -> list[np.ndarray]:
-    """Split slots 0..n-1 into consecutive groups with sizes in [size_lo, size_hi].
+def partition_into_groups(rng: np.random.Generator, n_humans: int, size_lo: int, size_hi: int,
+                          first: int = 0) -> list[np.ndarray]:
+    """Split slots first..first+n-1 into consecutive groups with sizes in [size_lo, size_hi].
 
     Sizes are drawn uniformly; the last group absorbs the remainder so no group falls below
     ``size_lo`` (when n allows it).
@@ -212,5 +312,5 @@ def partition_into_groups(rng: np.random.Generator, n_humans: int, size_lo: int,
         size = min(size, remaining)
         sizes.append(size)
         remaining -= size
-    bounds = np.cumsum([0] + sizes)
+    bounds = first + np.cumsum([0] + sizes)
     return [np.arange(bounds[i], bounds[i + 1]) for i in range(len(sizes))]

@@ -28,7 +28,18 @@ from .config import WorldConfig
 from .humans import HumanPolicy, make_human_policy
 from .observation import Observation
 from .social_force import desired_velocity
-from .step_kernels import COLLISION, RUNNING, SUCCESS, TIMEOUT, advance, goal_directed_into, masked_humans, sense
+from .step_kernels import (
+    COLLISION,
+    RUNNING,
+    SUCCESS,
+    TIMEOUT,
+    StepFlags,
+    StepRules,
+    advance,
+    goal_directed_into,
+    masked_humans,
+    sense,
+)
 
 __all__ = ["COLLISION", "OUTCOMES", "RUNNING", "SUCCESS", "TIMEOUT", "CrowdWorld", "StepResult", "episode_seed"]
 
@@ -36,6 +47,23 @@ OUTCOMES = ("running", "success", "collision", "timeout")
 """Outcome names, indexed by the codes RUNNING, SUCCESS, COLLISION, TIMEOUT."""
 
 SeedLike = int | np.random.SeedSequence
+
+
+def _spawn_rules(config: WorldConfig) -> spawn.SpawnRules:
+    hc = config.humans
+    standing = hc.standing
+    nd_lo, nd_hi = config.orca.neighbor_dist_range
+    return spawn.SpawnRules(
+        robot_radius=config.robot.radius, circle_radius=hc.circle_radius, spawn_noise=hc.spawn_noise,
+        margin=hc.spawn_margin, radius_lo=hc.radius_range[0], radius_hi=hc.radius_range[1],
+        vpref_lo=hc.v_pref_range[0], vpref_hi=hc.v_pref_range[1],
+        orca_pref_speed=-1.0 if hc.orca_pref_speed is None else float(hc.orca_pref_speed),
+        rushing_fraction=hc.rushing_fraction, rushing_speed=hc.rushing_speed, nd_lo=nd_lo, nd_hi=nd_hi,
+        group_spread=hc.groups.spawn_spread if hc.groups is not None else 0.0,
+        goal_noise_scale=hc.goal_noise_scale, goal_change_prob=hc.goal_change_prob,
+        standing_spread=standing.cluster_spread if standing is not None else 0.0,
+        standing_area=standing.area_half_size if standing is not None else 0.0,
+        standing_gap=standing.gap if standing is not None else 0.0, max_tries=hc.max_spawn_tries)
 
 
 def episode_seed(seed: int, episode: int) -> np.random.SeedSequence:
@@ -88,14 +116,28 @@ class CrowdWorld:
         self.group_members: list[list[np.ndarray]] = [[] for _ in range(B)]
         self.human_active = np.ones((B, H), dtype=bool)
         """False only while a slot is being respawned."""
+        self.human_standing = np.zeros((B, H), dtype=bool)
+        """People standing still (``humans.standing``): they never move, retarget or leave."""
         self._next_id = np.zeros(B, dtype=np.int64)
         self.step_count = np.zeros(B, dtype=np.int64)
         self.outcome = np.zeros(B, dtype=np.int64)
         self.observed = np.zeros((B, H), dtype=bool)
         self.relaxed_spawns = 0
         """Spawns that had to give up the clearance rule (crowded scenes)."""
-        self.rngs: list[np.random.Generator] = [np.random.default_rng(np.random.SeedSequence(0))] * B
+        self.rngs: list[np.random.Generator] = [np.random.default_rng(np.random.SeedSequence(0)) for _ in range(B)]
         self._seeded = np.zeros(B, dtype=bool)
+        # the kernels' named views of the arrays above (the same arrays, updated in place)
+        self.crowd = spawn.Crowd(
+            pos=self.human_pos, vel=self.human_vel, goal=self.human_goal, radius=self.human_radius,
+            v_max=self.human_v_max, pref_speed=self.human_pref_speed, rushing=self.human_rushing,
+            neighbor_dist=self.human_neighbor_dist, id=self.human_id, group=self.human_group,
+            offset=self.human_offset, active=self.human_active, standing=self.human_standing, next_id=self._next_id,
+            group_goal=self.group_goal)
+        self.robots = spawn.Robots(pos=self.robot_pos, goal=self.robot_goal)
+        self.rules = _spawn_rules(config)
+        self.step_rules = StepRules(v_max=config.robot.v_max, dt=config.dt, robot_radius=config.robot.radius,
+                                    max_steps=config.max_steps, swept=config.collision_check == "swept",
+                                    goal_change_every=config.goal_change_every)
 
     # ------------------------------------------------------------------ reset
     def reset(self, seeds: Sequence[SeedLike], env_indices: Sequence[int] | None = None) -> None:
@@ -127,41 +169,27 @@ class CrowdWorld:
         self.outcome[b] = RUNNING
         self._next_id[b] = 0
         self.human_active[b] = False
-        groups = self.config.humans.groups
-        if groups is None:
-            self.group_members[b] = []
-            self._spawn_individuals(b, np.arange(self.num_humans))
-        else:
-            self.group_members[b] = spawn.partition_into_groups(rng, self.num_humans, *groups.size_range)
+        self.human_standing[b] = False
+        hc = self.config.humans
+        if hc.groups is not None:
+            self.group_members[b] = spawn.partition_into_groups(rng, self.num_humans, *hc.groups.size_range)
             for g, members in enumerate(self.group_members[b]):
                 self._spawn_group(b, g, members)
+            return
+        self.group_members[b] = []
+        standing = 0 if hc.standing is None else int(round(hc.standing.fraction * self.num_humans))
+        if standing:
+            for members in spawn.partition_into_groups(rng, standing, *hc.standing.cluster_size_range):
+                self.relaxed_spawns += spawn.spawn_standing(rng, b, members, self.crowd, self.robots, self.rules)
+        self._spawn_individuals(b, np.arange(standing, self.num_humans))
 
     def _spawn_individuals(self, b: int, slots: np.ndarray) -> None:
-        hc, rc = self.config.humans, self.config.robot
-        self.relaxed_spawns += spawn.spawn_individuals(
-            self.rngs[b], b, slots.astype(np.int64), self.human_pos, self.human_vel, self.human_goal,
-            self.human_radius, self.human_v_max, self.human_pref_speed, self.human_rushing,
-            self.human_neighbor_dist, self.human_id, self.human_group, self.human_offset, self.human_active,
-            self._next_id, self.robot_pos, self.robot_goal, rc.radius, hc.circle_radius, hc.spawn_noise,
-            hc.spawn_margin, *hc.radius_range, *hc.v_pref_range, self._orca_pref_speed(),
-            hc.rushing_fraction, hc.rushing_speed, *self.config.orca.neighbor_dist_range, hc.max_spawn_tries,
-        )
+        self.relaxed_spawns += spawn.spawn_individuals(self.rngs[b], b, slots.astype(np.int64), self.crowd,
+                                                       self.robots, self.rules)
 
     def _spawn_group(self, b: int, group: int, members: np.ndarray) -> None:
-        hc, rc = self.config.humans, self.config.robot
-        self.relaxed_spawns += spawn.spawn_group(
-            self.rngs[b], b, members.astype(np.int64), group, self.human_pos, self.human_vel,
-            self.human_goal, self.human_radius, self.human_v_max, self.human_pref_speed,
-            self.human_rushing, self.human_neighbor_dist, self.human_id, self.human_group, self.human_offset,
-            self.human_active, self._next_id, self.group_goal, self.robot_pos, self.robot_goal, rc.radius,
-            hc.circle_radius, hc.spawn_noise, hc.spawn_margin, hc.groups.spawn_spread,
-            *hc.radius_range, *hc.v_pref_range, self._orca_pref_speed(), hc.rushing_fraction,
-            hc.rushing_speed, *self.config.orca.neighbor_dist_range, hc.max_spawn_tries,
-        )
-
-    def _orca_pref_speed(self) -> float:
-        speed = self.config.humans.orca_pref_speed
-        return -1.0 if speed is None else float(speed)
+        self.relaxed_spawns += spawn.spawn_group(self.rngs[b], b, members.astype(np.int64), group, self.crowd,
+                                                 self.robots, self.rules)
 
     # ------------------------------------------------------------------ step
     def step(self, actions: np.ndarray) -> StepResult:
@@ -177,30 +205,22 @@ class CrowdWorld:
         if not np.isfinite(actions).all():
             bad = np.argwhere(~np.isfinite(actions).all(axis=1)).ravel()
             raise ValueError(f"actions must be finite; environment(s) {bad.tolist()} got {actions[bad].tolist()}")
-        cfg = self.config
         new_human_vel = self.human_policy.velocities(self)
         B, H = self.num_envs, self.num_humans
-        progress, done = np.zeros(B), np.zeros(B, dtype=bool)
-        goal_change_due, at_goal = np.zeros(B, dtype=bool), np.zeros((B, H), dtype=bool)
-        advance(actions, cfg.robot.v_max, cfg.dt, self.robot_pos, self.robot_vel, self.robot_goal, cfg.robot.radius,
-                self.human_pos, self.human_vel, new_human_vel, self.human_radius, self.human_goal, self.human_active,
-                self.step_count, self.outcome, cfg.max_steps, cfg.collision_check == "swept",
-                cfg.goal_change_every, progress, done, goal_change_due, at_goal)
-        self._crowd_events(goal_change_due, at_goal, live=(self.outcome == RUNNING))
+        flags = StepFlags(progress=np.zeros(B), done=np.zeros(B, dtype=bool), goal_change_due=np.zeros(B, dtype=bool),
+                          at_goal=np.zeros((B, H), dtype=bool))
+        advance(actions, self.robot_vel, self.robots, self.crowd, new_human_vel, self.step_count, self.outcome,
+                self.step_rules, flags)
+        self._crowd_events(flags.goal_change_due, flags.at_goal, live=(self.outcome == RUNNING))
         self._update_observed()
-        return StepResult(outcome=self.outcome.copy(), done=done, progress=progress)
+        return StepResult(outcome=self.outcome.copy(), done=flags.done, progress=flags.progress)
 
     def _crowd_events(self, goal_change_due: np.ndarray, at_goal: np.ndarray, live: np.ndarray) -> None:
         """Goal changes and replacements, in environments whose episode goes on."""
-        hc, rc = self.config.humans, self.config.robot
+        hc = self.config.humans
         changing = goal_change_due.any()
         for b in np.flatnonzero(goal_change_due) if changing else ():
-            spawn.change_goals(
-                self.rngs[b], b, self.human_pos, self.human_goal, self.human_radius, self.human_v_max,
-                self.human_group, self.human_offset, self.human_active, self.group_goal, self.robot_pos,
-                self.robot_goal, rc.radius, hc.circle_radius, hc.goal_noise_scale, hc.spawn_margin,
-                hc.goal_change_prob, hc.max_spawn_tries,
-            )
+            spawn.change_goals(self.rngs[b], b, self.crowd, self.robots, self.rules)
         if not hc.replace_at_goal:
             return
         if hc.groups is None:

@@ -307,3 +307,29 @@ def test_config_validation_names_the_value():
         GroupConfig(size_range=(3, 2))
     with pytest.raises(ConfigError, match="collision_check"):
         WorldConfig(collision_check="maybe")
+
+
+def test_static_scenario_people_stand_still_and_leave_room():
+    from sim.scenario import get_scenario
+
+    cfg = get_scenario("static").config
+    w = CrowdWorld(cfg, 8)
+    w.reset([episode_seed(1, e) for e in range(8)])
+    standing = w.human_standing.copy()
+    assert standing.sum(axis=1).tolist() == [14] * 8
+    start = w.human_pos.copy()
+    ids = w.human_id.copy()
+    for _ in range(120):
+        w.step(np.zeros((8, 2)))
+    np.testing.assert_array_equal(w.human_pos[standing], start[standing])  # never moved
+    np.testing.assert_array_equal(w.human_id[standing], ids[standing])  # never replaced
+    assert (w.human_standing == standing).all()
+    assert (np.linalg.norm(w.human_pos - start, axis=-1)[~standing] > 1.0).all()  # the others walk
+    # every standing person keeps the gap (beyond both radii) from the others outside its cluster, and
+    # from the robot's start and goal: a robot of 0.6 m fits between any two clusters
+    w.reset([episode_seed(2, e) for e in range(8)])
+    for b in range(8):
+        s = np.flatnonzero(w.human_standing[b])
+        for point in (w.robot_pos[b], w.robot_goal[b]):
+            gap = np.linalg.norm(w.human_pos[b, s] - point, axis=1) - w.human_radius[b, s] - cfg.robot.radius
+            assert gap.min() >= 1.2 - 1e-9
