@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import collections
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -24,41 +25,71 @@ class SafetyFallback:
     last plan is dropped whenever the policy drives, so a failed solve while it intervenes replays only a
     plan made during the current intervention (else the robot brakes). ``interventions`` counts the steps
     the MPC took over.
+
+    A policy that keeps the robot safe by not moving (ORCA in front of people standing still: the
+    freezing robot) is also taken over: when the robot got less than ``stuck_progress`` m closer to its
+    goal over the last ``stuck_steps`` steps, the MPC, whose reference routes round standing people,
+    drives for ``takeover_steps`` steps (``stuck_takeovers`` counts these).
     """
 
     policy: Planner
     mpc: ConformalMPC = field(default_factory=ConformalMPC)
     check_steps: int = 3
     """Steps ahead (of dt) the policy's action is held to check it (3 x 0.25 s)."""
+    stuck_steps: int = 16
+    """Window (steps, 4 s) over which the policy must make progress; 0 turns the liveness check off."""
+    stuck_progress: float = 0.5
+    """Metres of progress towards the goal that window must show (a walk at 1 m/s makes 4)."""
+    takeover_steps: int = 12
+    """Steps (3 s) the MPC drives once the policy is found stuck."""
     name: str = ""
 
     def __post_init__(self) -> None:
         if self.check_steps < 1:
             raise ValueError(f"check_steps must be >= 1, got {self.check_steps!r}")
+        if self.stuck_steps < 0 or self.takeover_steps < 1 or not 0 <= self.stuck_progress < float("inf"):
+            raise ValueError(f"stuck_steps must be >= 0, takeover_steps >= 1 and stuck_progress a finite number "
+                             f">= 0; got {self.stuck_steps!r}, {self.takeover_steps!r}, {self.stuck_progress!r}")
         if not self.name:
             self.name = f"{getattr(self.policy, 'name', 'policy')}+fallback"
-        self.steps = 0
-        self.interventions = 0
+        self._clear()
+
+    def _clear(self) -> None:
+        self.steps = self.interventions = self.stuck_takeovers = 0
         self.last_intervened = False
+        self._distances: collections.deque = collections.deque(maxlen=self.stuck_steps + 1)
+        self._takeover_left = 0
 
     def reset(self, seed: int, info: EpisodeInfo) -> None:
         self.policy.reset(seed, info)
         self.mpc.reset(seed, info)
-        self.steps = self.interventions = 0
-        self.last_intervened = False
+        self._clear()
 
     def act(self, observation: Observation) -> np.ndarray:
         proposed = np.asarray(self.policy.act(observation), dtype=np.float64)
         estimate = self.mpc.observe(observation)
         data = self.mpc.step_data(observation, estimate)
         self.steps += 1
-        if not self.unsafe(proposed, data):
+        self._distances.append(float(np.linalg.norm(observation.robot_goal - observation.robot_pos)))
+        if self._takeover_left == 0 and self.stuck():
+            self._takeover_left = self.takeover_steps
+            self.stuck_takeovers += 1
+        if self._takeover_left == 0 and not self.unsafe(proposed, data):
             self.last_intervened = False
             self.mpc.forget_plan()  # the policy drives: an MPC plan from before is no longer where the robot is
             return proposed
+        if self._takeover_left:
+            self._takeover_left -= 1
+            if self._takeover_left == 0:
+                self._distances.clear()  # the policy gets a fresh window
         self.interventions += 1
         self.last_intervened = True
         return self.mpc.plan(observation, estimate).action
+
+    def stuck(self) -> bool:
+        """The robot got less than ``stuck_progress`` m closer to its goal over the last ``stuck_steps``."""
+        d = self._distances
+        return self.stuck_steps > 0 and len(d) == d.maxlen and d[0] - d[-1] < self.stuck_progress
 
     def unsafe(self, action: np.ndarray, data) -> bool:
         """Would holding ``action`` for ``check_steps`` steps enter a disk (steps beyond the horizon are
@@ -79,7 +110,7 @@ class SafetyFallback:
                 **(self.mpc.diagnostics if self.last_intervened else {})}
 
     def episode_diagnostics(self) -> dict:
-        out = {"fallback_rate": self.intervention_rate}
+        out = {"fallback_rate": self.intervention_rate, "fallback_stuck_takeovers": self.stuck_takeovers}
         if self.interventions:
             out.update(self.mpc.episode_diagnostics())
         return out

@@ -223,7 +223,7 @@ def spawn_standing(rng, b, members, crowd, robots, rules):
     """A cluster of people standing still (slots ``members``: one person waiting, or a few talking),
     somewhere in ``[-standing_area, standing_area]^2``, its edge at least ``standing_gap`` beyond every
     radius from the robot's start and goal and from the other standing people (a path always remains).
-    Returns how many placements had to give up the clearance rule."""
+    A cluster that finds no such place stands outside the arena. Returns how many had to."""
     relaxed = 0
     for h in members:
         crowd.active[b, h] = False
@@ -241,7 +241,11 @@ def spawn_standing(rng, b, members, crowd, robots, rules):
         if _clear_of_agents(b, cx, cy, reach, lo, hi, crowd, robots, rules, rules.standing_gap + spread):
             break
         if attempt == rules.max_tries - 1:
+            # no room left: they stand outside the arena rather than on the robot's way or goal
             relaxed += 1
+            angle = rng.random() * 2.0 * math.pi
+            cx = (rules.circle_radius + 2.0 * reach) * math.cos(angle)
+            cy = (rules.circle_radius + 2.0 * reach) * math.sin(angle)
     relaxed += _place_members(rng, b, members, cx, cy, spread, 0.05, crowd, rules)
     for h in members:
         crowd.goal[b, h, 0], crowd.goal[b, h, 1] = crowd.pos[b, h, 0], crowd.pos[b, h, 1]

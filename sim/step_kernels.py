@@ -84,6 +84,8 @@ class StepRules(NamedTuple):
     max_steps: int
     swept: bool
     goal_change_every: int
+    score: bool = True
+    """False: the robot is not scored (no collision, success or time limit): a roll-out of the crowd."""
 
 
 @numba.njit(cache=True)
@@ -136,7 +138,7 @@ def advance(actions, robot_vel, robots, crowd, new_vel, step_count, outcome, rul
         dist_after = math.sqrt((gx - r1x) ** 2 + (gy - r1y) ** 2)
         flags.done[b] = False
         flags.progress[b] = 0.0
-        if running:
+        if running and rules.score:
             if collided:
                 outcome[b] = COLLISION
             elif dist_after < robot_radius:

@@ -18,6 +18,7 @@ Example::
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -69,6 +70,18 @@ def _spawn_rules(config: WorldConfig) -> spawn.SpawnRules:
 def episode_seed(seed: int, episode: int) -> np.random.SeedSequence:
     """The seed of episode ``episode`` of a run with base seed ``seed`` (independent streams)."""
     return np.random.SeedSequence(entropy=int(seed), spawn_key=(int(episode),))
+
+
+@dataclass(frozen=True)
+class HumanFutures:
+    """The humans' true next steps (:meth:`CrowdWorld.human_futures`), slot by slot."""
+
+    pos: np.ndarray
+    """(B, S, H, 2) positions at t + 1 .. t + S (m)."""
+    vel: np.ndarray
+    """(B, S, H, 2) their velocities over each step (m/s)."""
+    id: np.ndarray
+    """(B, S, H) who is in the slot then (a replaced person is someone else)."""
 
 
 @dataclass(frozen=True)
@@ -237,6 +250,24 @@ class CrowdWorld:
         arrived_groups &= (counts > 0) & live[:, None]
         for b, g in zip(*np.nonzero(arrived_groups)):
             self._spawn_group(b, g, self.group_members[b][g])
+
+    # ------------------------------------------------------------------ privileged roll-out
+    def human_futures(self, steps: int) -> HumanFutures:
+        """The crowd's next ``steps`` steps, simulated on a copy of the world (every random draw
+        included), with the robot standing where it is and not scored: what the humans will actually do
+        when they ignore the robot (it is invisible to them by default). Privileged information, for the
+        authors' baselines; this world is left untouched."""
+        ghost = copy.deepcopy(self)
+        ghost.outcome[:] = RUNNING
+        ghost.step_rules = ghost.step_rules._replace(score=False)
+        B, H = self.num_envs, self.num_humans
+        pos, vel = np.zeros((B, steps, H, 2)), np.zeros((B, steps, H, 2))
+        ids = np.zeros((B, steps, H), dtype=np.int64)
+        still = np.zeros((B, 2))
+        for k in range(steps):
+            ghost.step(still)
+            pos[:, k], vel[:, k], ids[:, k] = ghost.human_pos, ghost.human_vel, ghost.human_id
+        return HumanFutures(pos=pos, vel=vel, id=ids)
 
     # ------------------------------------------------------------------ views
     def group_centroids(self) -> tuple[np.ndarray, np.ndarray]:

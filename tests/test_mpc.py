@@ -178,6 +178,8 @@ def test_step_data_clearances_by_hand():
     mpc.reset(0, INFO)
     obs = observations(steps=1)[0]
     H = obs.human_mask.shape[0]
+    first = int(np.flatnonzero(obs.human_mask)[0])
+    obs = dataclasses.replace(obs, human_vel=np.where(np.arange(H)[:, None] == first, 0.0, [0.6, -0.3]))
     radii = np.tile([0.1, 0.2, 0.25, 0.35, 0.4], (H, 1))
     predictions = obs.human_pos[:, None] + np.arange(1, 6)[None, :, None] * np.array([0.2, 0.0])
     estimate = UncertaintyEstimate(predictions=predictions[None], radii=radii[None], mask=obs.human_mask[None],
@@ -186,7 +188,9 @@ def test_step_data_clearances_by_hand():
                                    covered_prob=np.zeros((1, H, 5)))
     data = mpc.step_data(obs, estimate)
     r = 0.3 + obs.human_radius
-    np.testing.assert_allclose(data.clearance[:, 0], r + 0.25)
+    standing = obs.human_mask & (np.linalg.norm(obs.human_vel, axis=1) < 0.1)
+    assert standing.any() and (obs.human_mask & ~standing).any()  # both kinds in this scene
+    np.testing.assert_allclose(data.clearance[:, 0], r + np.where(standing, 0.1, 0.25))
     for k, delta in enumerate([0.1, 0.2, 0.25, 0.35, 0.4, 0.45, 0.5], start=1):
         np.testing.assert_allclose(data.clearance[:, k], r + delta + 0.05)
     np.testing.assert_allclose(data.centers[:, 0], obs.human_pos)
@@ -465,7 +469,8 @@ def test_fallback_overrides_a_policy_heading_into_a_person_in_time_and_gives_the
     distance = np.linalg.norm(positions - person, axis=1)
     assert not intervened[:3].any()  # far away: the policy drives
     assert intervened.any()  # then the MPC takes over ...
-    assert distance.min() >= 0.3 + 0.3 + 0.25 - 0.02  # ... in time: never inside the personal-space disk
+    # ... in time: never inside the personal-space disk (0.1 m beyond the radii for someone standing)
+    assert distance.min() >= 0.3 + 0.3 + 0.1 - 0.02
     assert positions[-1, 0] > person[0] + 2.0  # the robot got past
     assert not intervened[-5:].any()  # and the policy drives again once the person is behind
     assert 0 < fallback.intervention_rate < 0.5
@@ -492,7 +497,7 @@ def test_fallback_mpc_failure_replays_only_a_fresh_plan():
 
     person = np.array([1.6, 0.05])
     mpc = ConformalMPC(config=MPCConfig(time_limit=30.0))
-    fallback = SafetyFallback(Straight([1.0, 0.0]), mpc=mpc)
+    fallback = SafetyFallback(Straight([1.0, 0.0]), mpc=mpc, stuck_steps=0)  # the robot is placed by hand here
     fallback.reset(0, INFO)
     robot = np.zeros(2)
     action = fallback.act(one_person(robot, person, 0))
@@ -562,3 +567,17 @@ def test_unknown_or_missing_qp_solver_is_rejected_when_the_config_is_made():
         MPCConfig(restart_steps=-3)
     with pytest.raises(ValueError, match="max_iter"):
         MPCConfig(max_iter=0)
+
+
+def test_fallback_takes_over_a_policy_that_froze_and_hands_back():
+    # a policy that stands still, nobody around: safe, but stuck; the MPC drives for takeover_steps
+    fallback = SafetyFallback(Straight([0.0, 0.0]), mpc=ConformalMPC(config=MPCConfig(time_limit=30.0)),
+                              stuck_steps=8, stuck_progress=0.5, takeover_steps=6)
+    positions, intervened = drive(fallback, person=np.array([50.0, 50.0]), steps=30)
+    assert not intervened[:8].any()  # the first window is still filling: the policy keeps the wheel
+    assert intervened[8:14].all() and not intervened[14]  # stuck at step 9: six MPC steps, then back
+    assert fallback.stuck_takeovers >= 2  # it froze again, and was taken over again
+    assert positions[-1, 0] > 1.5  # the robot got on towards the goal (8, 0)
+    off = SafetyFallback(Straight([0.0, 0.0]), mpc=ConformalMPC(config=MPCConfig(time_limit=30.0)), stuck_steps=0)
+    positions, intervened = drive(off, person=np.array([50.0, 50.0]), steps=30)
+    assert not intervened.any() and np.allclose(positions, 0.0)

@@ -316,7 +316,7 @@ def test_static_scenario_people_stand_still_and_leave_room():
     w = CrowdWorld(cfg, 8)
     w.reset([episode_seed(1, e) for e in range(8)])
     standing = w.human_standing.copy()
-    assert standing.sum(axis=1).tolist() == [14] * 8
+    assert standing.sum(axis=1).tolist() == [round(cfg.humans.standing.fraction * 20)] * 8
     start = w.human_pos.copy()
     ids = w.human_id.copy()
     for _ in range(120):
@@ -325,11 +325,10 @@ def test_static_scenario_people_stand_still_and_leave_room():
     np.testing.assert_array_equal(w.human_id[standing], ids[standing])  # never replaced
     assert (w.human_standing == standing).all()
     assert (np.linalg.norm(w.human_pos - start, axis=-1)[~standing] > 1.0).all()  # the others walk
-    # every standing person keeps the gap (beyond both radii) from the others outside its cluster, and
-    # from the robot's start and goal: a robot of 0.6 m fits between any two clusters
+    # every standing person keeps the gap (beyond both radii) from the robot's start and goal
     w.reset([episode_seed(2, e) for e in range(8)])
     for b in range(8):
         s = np.flatnonzero(w.human_standing[b])
         for point in (w.robot_pos[b], w.robot_goal[b]):
             gap = np.linalg.norm(w.human_pos[b, s] - point, axis=1) - w.human_radius[b, s] - cfg.robot.radius
-            assert gap.min() >= 1.2 - 1e-9
+            assert gap.min() >= cfg.humans.standing.gap - 1e-9

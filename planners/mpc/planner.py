@@ -20,6 +20,7 @@ from .problem import (
     extend_predictions,
     reference_path,
 )
+from .route import route, walk
 
 
 def make_solver(backend: str, config: MPCConfig, num_humans: int, dt: float, v_max: float):
@@ -113,15 +114,38 @@ class ConformalMPC:
                                              observation.human_mask[None])
         return self.estimate
 
+    def standing(self, observation: Observation) -> np.ndarray:
+        """(H,) observed people standing still (slower than ``standing_speed``)."""
+        speed = np.linalg.norm(observation.human_vel, axis=1)
+        return observation.human_mask & (speed < self.config.standing_speed)
+
+    def personal_space(self, observation: Observation) -> np.ndarray:
+        """(H,) the buffer kept from each person's current position: smaller for people standing still."""
+        c = self.config
+        return np.where(self.standing(observation), c.standing_personal_space, c.personal_space)
+
+    def reference(self, observation: Observation) -> np.ndarray:
+        """(N, 2) the points to track: along the straight line to the goal, or round the people standing
+        on it (``MPCConfig.route``), each kept at the clearance the MPC itself keeps from them."""
+        info, c = self.info, self.config
+        straight = reference_path(observation.robot_pos, observation.robot_goal, info.v_max, info.dt, c.horizon)
+        standing = self.standing(observation)
+        if not c.route or not standing.any():
+            return straight
+        clearance = info.robot_radius + observation.human_radius[standing] + c.standing_personal_space + c.margin
+        waypoints = route(observation.robot_pos, observation.robot_goal, observation.human_pos[standing], clearance,
+                          cell=c.route_cell)
+        return straight if len(waypoints) == 2 else walk(waypoints, info.v_max, info.dt, c.horizon)
+
     def step_data(self, observation: Observation, estimate: UncertaintyEstimate) -> StepData:
         info = self.info
         N = self.config.horizon
         centers, radii = extend_predictions(estimate.predictions[0], estimate.radii[0], N)
         reach = info.robot_radius + observation.human_radius[:, None]
         return StepData(position=observation.robot_pos, velocity=observation.robot_vel,
-                        reference=reference_path(observation.robot_pos, observation.robot_goal, info.v_max, info.dt, N),
+                        reference=self.reference(observation),
                         centers=np.concatenate([observation.human_pos[:, None], centers], axis=1),
-                        clearance=np.concatenate([reach + self.config.personal_space,
+                        clearance=np.concatenate([reach + self.personal_space(observation)[:, None],
                                                   reach + radii + self.config.margin], axis=1),
                         steps=disk_steps(self.config), active=estimate.mask[0].copy(), dt=info.dt, v_max=info.v_max)
 

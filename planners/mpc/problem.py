@@ -77,6 +77,18 @@ class MPCConfig:
     exact cost (the disks are non-convex: which side to pass a person on is decided by the start)."""
     restart_steps: int = 3
     """A plan that enters a disk within this many steps triggers the restarts."""
+    route: bool = True
+    """Reference along the shortest way round the people who stand still (:mod:`planners.mpc.route`),
+    instead of the straight line to the goal, whenever one of them blocks that line: without it the
+    robot parks in front of a standing person (the freezing robot)."""
+    standing_speed: float = 0.1
+    """An observed person slower than this (m/s) counts as standing (for the route and their buffer)."""
+    standing_personal_space: float = 0.1
+    """The personal space (m) kept from a person standing still, instead of ``personal_space``: the buffer
+    is there for a sudden turn or step, which a standing person's DtACI radii would show first; a full
+    buffer on both sides closes every gap narrower than 1.1 m between people waiting or talking."""
+    route_cell: float = 0.1
+    """Grid resolution of the route search (m)."""
     time_limit: float = 0.1
     """Solve deadline (s), not the episode's time limit: a solve slower than this counts as late."""
     realtime: bool = True
@@ -127,6 +139,13 @@ class MPCConfig:
             raise ValueError(f"mpc.max_iter must be >= 1, got {self.max_iter!r}")
         if self.time_limit <= 0:
             raise ValueError(f"mpc.time_limit must be > 0, got {self.time_limit!r}")
+        if not 0 <= self.standing_personal_space <= self.personal_space:
+            raise ValueError(f"mpc.standing_personal_space must lie in [0, personal_space], "
+                             f"got {self.standing_personal_space!r}")
+        if self.standing_speed < 0:
+            raise ValueError(f"mpc.standing_speed must be >= 0, got {self.standing_speed!r}")
+        if not 0.01 <= self.route_cell <= 1.0:
+            raise ValueError(f"mpc.route_cell must lie in [0.01, 1] m, got {self.route_cell!r}")
         if self.nlp_solver not in NLP_SOLVERS:
             raise ValueError(f"mpc.nlp_solver must be one of {NLP_SOLVERS}, got {self.nlp_solver!r}")
         if not isinstance(self.solver, str) or self.solver not in qp_solver_names():
