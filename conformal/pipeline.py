@@ -189,6 +189,21 @@ class UncertaintyPipeline:
                                    radii_before=radii_before, radii_at_pred=radii_at_pred,
                                    covered_prob=np.where(score_valid, covered_prob, 0.0))
 
+    def state_dict(self) -> dict:
+        """Tracks, histories, past predictions, DtACI experts and weights and the generator, as plain data."""
+        arrays = {k: v.copy() for k, v in vars(self).items() if isinstance(v, np.ndarray)}
+        return {"arrays": arrays, "dtaci": {"experts": self.dtaci.experts.copy(), "weights": self.dtaci.weights.copy()},
+                "rng": self.rng.bit_generator.state}
+
+    def load_state_dict(self, state: dict) -> None:
+        for key, value in state["arrays"].items():
+            target = getattr(self, key, None)
+            if isinstance(target, np.ndarray) and target.shape == value.shape:
+                target[...] = value
+        self.dtaci.experts[...] = state["dtaci"]["experts"]
+        self.dtaci.weights[...] = state["dtaci"]["weights"]
+        self.rng.bit_generator.state = state["rng"]
+
     def _streams(self, rows: np.ndarray, per_row: np.ndarray) -> np.ndarray:
         """(B * H,) stream mask that is ``per_row`` (n, H) on the given rows and False elsewhere."""
         out = np.zeros((self.B, self.H), dtype=bool)

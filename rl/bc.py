@@ -52,10 +52,11 @@ class MPCTeacher:
 
 
 def clone(policy: CrowdNavNet, env: SafeCrowdVectorEnv, config: CloneConfig, num_steps: int, seed: int,
-          log: Callable[[str], None] = print) -> list[dict]:
+          log: Callable[[str], None] = print, stop: Callable[[], bool] = lambda: False) -> list[dict]:
     """Fit ``policy``'s mean action to the MPC's by DAgger; returns one log row per round.
 
-    Leaves ``env`` wherever the last round ended (the caller resets it)."""
+    Leaves ``env`` wherever the last round ended (the caller resets it). ``stop`` is polled between
+    rounds: KeyboardInterrupt there (a resumed run clones again from the start)."""
     rng = np.random.default_rng(seed)
     optimizer = torch.optim.Adam([p for n, p in policy.named_parameters() if n != "log_std"], lr=config.lr)
     teacher = MPCTeacher(env, seed)
@@ -67,6 +68,8 @@ def clone(policy: CrowdNavNet, env: SafeCrowdVectorEnv, config: CloneConfig, num
     data: list[dict[str, torch.Tensor]] = []
     rows = []
     for round_index in range(config.rounds):
+        if stop():
+            raise KeyboardInterrupt
         beta = config.beta_decay ** round_index
         seq = {"humans": [], "mask": [], "robot": [], "starts": [], "target": [], "state": state.clone()}
         outcomes, costs = [], []

@@ -103,6 +103,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="override any TrainConfig field, nested with dots (env.predictor=gst)")
     parser.add_argument("--out", default=None, help="run directory (required unless --resume)")
     parser.add_argument("--resume", default=None, metavar="DIR", help="continue the run saved in DIR")
+    parser.add_argument("--threads", type=int, default=None,
+                        help="torch threads (default: the config's torch_threads); an execution setting, not a "
+                             "hyperparameter: also applies on --resume. Use 1 when the cores are shared")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar (log lines only)")
     args = parser.parse_args(argv)
     try:
@@ -125,13 +128,15 @@ def main(argv: list[str] | None = None) -> int:
             out = Path(args.out)
             if (out / "checkpoint.pt").exists():
                 raise RLConfigError(f"{str(out)!r} already holds a run; use --resume {str(out)!r} or another --out")
+        if args.threads is not None and args.threads < 1:
+            raise RLConfigError(f"--threads must be >= 1, got {args.threads}")
     except (RLConfigError, MissingExtraError) as err:
         print(f"train: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    return _train(config, out)
+    return _train(config, out, args.threads)
 
 
-def _train(config: TrainConfig | None, out: Path) -> int:
+def _train(config: TrainConfig | None, out: Path, threads: int | None = None) -> int:
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
     from .ppo_lag import Trainer, config_to_dict
@@ -143,7 +148,9 @@ def _train(config: TrainConfig | None, out: Path) -> int:
         log_file.write(line + "\n")
         log_file.flush()
 
-    trainer = Trainer.resume(out, log=log) if config is None else Trainer(config, out, log=log)
+    if config is not None and threads is not None:
+        config = dataclasses.replace(config, torch_threads=threads)
+    trainer = Trainer.resume(out, log=log, threads=threads) if config is None else Trainer(config, out, log=log)
     config = trainer.config
     if not (out / "config.json").exists():
         (out / "config.json").write_text(json.dumps(config_to_dict(config), indent=2) + "\n")

@@ -42,7 +42,6 @@ names (GST weights loaded elsewhere, say).
 
 from __future__ import annotations
 
-import copy
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -227,26 +226,32 @@ class SafeCrowdVectorEnv(VectorEnv):
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict:
-        """Everything that decides the following steps (the predictor's weights excluded)."""
-        predictor = self.pipeline.predictor
-        self.pipeline.predictor = None
-        try:
-            state = {"world": copy.deepcopy(self.world), "pipeline": copy.deepcopy(self.pipeline),
-                     "heading": self.heading.copy(), "episode_return": self.episode_return.copy(),
-                     "episode_cost": self.episode_cost.copy(), "episode_count": self.episode_count.copy(),
-                     "seed_root": self.seed_root}
-        finally:
-            self.pipeline.predictor = predictor
-        return state
+        """Everything that decides the following steps, as plain data (the predictor's weights excluded)."""
+        return {"world": self.world.state_dict(), "pipeline": self.pipeline.state_dict(),
+                "heading": self.heading.copy(), "episode_return": self.episode_return.copy(),
+                "episode_cost": self.episode_cost.copy(), "episode_count": self.episode_count.copy(),
+                "seed_root": self.seed_root}
 
     def load_state_dict(self, state: dict) -> None:
-        predictor = self.pipeline.predictor
-        self.world = state["world"]
-        self.pipeline = state["pipeline"]
-        self.pipeline.predictor = predictor
+        world, pipeline = state["world"], state["pipeline"]
+        if not isinstance(world, dict):  # checkpoints of the first version pickled the objects themselves
+            world = {"arrays": {k: v for k, v in vars(world).items() if isinstance(v, np.ndarray)},
+                     "rngs": [r.bit_generator.state for r in world.rngs], "group_members": world.group_members,
+                     "relaxed_spawns": world.relaxed_spawns}
+            pipeline = pipeline_state_of(pipeline)
+        self.world.load_state_dict(world)
+        self.pipeline.load_state_dict(pipeline)
         self.heading, self.episode_return = state["heading"].copy(), state["episode_return"].copy()
         self.episode_cost, self.episode_count = state["episode_cost"].copy(), state["episode_count"].copy()
         self.seed_root = state["seed_root"]
+
+
+def pipeline_state_of(pipeline) -> dict:
+    """:meth:`UncertaintyPipeline.state_dict` of a pipeline object from an old checkpoint."""
+    d = vars(pipeline)
+    return {"arrays": {k: v for k, v in d.items() if isinstance(v, np.ndarray)},
+            "dtaci": {"experts": d["dtaci"]._experts, "weights": d["dtaci"]._weights},
+            "rng": d["rng"].bit_generator.state}
 
 
 def outcome_names(codes: np.ndarray) -> list[str]:

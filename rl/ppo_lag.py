@@ -271,7 +271,7 @@ class Trainer:
         """Train until ``total_steps``; returns the per-iteration history (also in ``history.jsonl``)."""
         c = self.config
         if c.bc.rounds and not self.bc_history and self.iteration == 0:
-            self.warm_start()
+            self.warm_start(stop)
         last_checkpoint = time.monotonic()
         while self.iteration < c.iterations:
             if stop():
@@ -301,11 +301,11 @@ class Trainer:
         self.save()
         return self.history
 
-    def warm_start(self) -> None:
+    def warm_start(self, stop: Callable[[], bool] = lambda: False) -> None:
         """Behaviour cloning from the MPC (:mod:`rl.bc`), then fresh episodes for PPO; checkpointed."""
         c = self.config
         started = time.perf_counter()
-        self.bc_history = clone(self.policy, self.env, c.bc, c.num_steps, seed=c.seed, log=self.log)
+        self.bc_history = clone(self.policy, self.env, c.bc, c.num_steps, seed=c.seed, log=self.log, stop=stop)
         self.elapsed += time.perf_counter() - started
         self.obs, _ = self.env.reset(seed=c.seed)
         self.starts[:] = True
@@ -368,13 +368,18 @@ class Trainer:
         return path
 
     @classmethod
-    def resume(cls, out_dir: str | Path, predictor=None, log: Callable[[str], None] = print) -> Trainer:
-        """The run saved in ``out_dir``, continuing where its checkpoint left off."""
+    def resume(cls, out_dir: str | Path, predictor=None, log: Callable[[str], None] = print,
+               threads: int | None = None) -> Trainer:
+        """The run saved in ``out_dir``, continuing where its checkpoint left off (``threads``: run with
+        another torch thread count; the numbers then match the uninterrupted run only to rounding)."""
         path = Path(out_dir) / "checkpoint.pt"
         if not path.is_file():
             raise FileNotFoundError(f"no checkpoint to resume at {str(path)!r}")
         state = torch.load(path, map_location="cpu", weights_only=False)
-        trainer = cls(config_from_dict(state["config"]), out_dir, predictor=predictor, log=log)
+        config = config_from_dict(state["config"])
+        if threads is not None:
+            config = dataclasses.replace(config, torch_threads=threads)
+        trainer = cls(config, out_dir, predictor=predictor, log=log)
         trainer.load_state_dict(state)
         return trainer
 

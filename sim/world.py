@@ -251,6 +251,26 @@ class CrowdWorld:
         for b, g in zip(*np.nonzero(arrived_groups)):
             self._spawn_group(b, g, self.group_members[b][g])
 
+    # ------------------------------------------------------------------ checkpoints
+    def state_dict(self) -> dict:
+        """Everything that decides the following steps, as plain data (arrays, generator states): a
+        checkpoint that survives changes to the class."""
+        arrays = {k: v.copy() for k, v in vars(self).items() if isinstance(v, np.ndarray)}
+        return {"arrays": arrays, "rngs": [rng.bit_generator.state for rng in self.rngs],
+                "group_members": [[m.copy() for m in g] for g in self.group_members],
+                "relaxed_spawns": self.relaxed_spawns}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore :meth:`state_dict` in place (the kernels' named views keep pointing at the arrays)."""
+        for key, value in state["arrays"].items():
+            target = getattr(self, key, None)
+            if isinstance(target, np.ndarray) and target.shape == value.shape:
+                target[...] = value
+        for rng, rng_state in zip(self.rngs, state["rngs"]):
+            rng.bit_generator.state = rng_state
+        self.group_members = [[np.asarray(m) for m in g] for g in state["group_members"]]
+        self.relaxed_spawns = int(state["relaxed_spawns"])
+
     # ------------------------------------------------------------------ privileged roll-out
     def human_futures(self, steps: int) -> HumanFutures:
         """The crowd's next ``steps`` steps, simulated on a copy of the world (every random draw
