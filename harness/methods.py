@@ -86,12 +86,17 @@ METHODS: dict[str, MethodSpec] = {
                    lambda options: ORCAPlanner()),
         MethodSpec("sf", "social-force robot planner on the observed humans (CrowdNav baseline)",
                    lambda options: SocialForcePlanner()),
-        MethodSpec("orca-paper", "ORCA as the authors' baseline runs it: observed humans plus their "
-                   "constant-velocity positions 1-5 steps ahead as extra agents",
-                   lambda options: ORCAPlanner(future_steps=5, name="orca-paper")),
-        MethodSpec("sf-paper", "social force as the authors' baseline runs it: observed humans plus their "
-                   "constant-velocity positions 1-5 steps ahead as extra agents",
-                   lambda options: SocialForcePlanner(future_steps=5, name="sf-paper")),
+        MethodSpec("orca-paper", "ORCA as the authors' baseline runs it: observed humans plus their TRUE positions "
+                   "1-5 steps ahead (a roll-out of the simulator: privileged) as extra agents",
+                   lambda options: ORCAPlanner(future="truth", future_steps=5, name="orca-paper")),
+        MethodSpec("sf-paper", "social force as the authors' baseline runs it: observed humans plus their TRUE "
+                   "positions 1-5 steps ahead (privileged) as extra agents",
+                   lambda options: SocialForcePlanner(future="truth", future_steps=5, name="sf-paper")),
+        MethodSpec("orca-cv5", "ORCA on observed humans plus their constant-velocity positions 1-5 steps ahead "
+                   "(the authors' input made realisable)",
+                   lambda options: ORCAPlanner(future="cv", future_steps=5, name="orca-cv5")),
+        MethodSpec("sf-cv5", "social force on observed humans plus their constant-velocity positions 1-5 steps "
+                   "ahead", lambda options: SocialForcePlanner(future="cv", future_steps=5, name="sf-cv5")),
         MethodSpec("mpc", "conformal MPC, OSQP back end (linearised disks, SQP), constant-velocity predictor",
                    _mpc("osqp", "cv", "mpc"), ("mpc",)),
         MethodSpec("mpc-casadi", "conformal MPC, CasADi/IPOPT back end (exact disks), constant-velocity predictor",
@@ -155,8 +160,15 @@ def make_planners(name: str, num_envs: int, options: dict | None = None) -> tupl
     return [first] + [make_planner(name, options) for _ in range(num_envs - 1)], False
 
 
-def act_all(planners: list[Planner], batched: bool, observation) -> np.ndarray:
-    """(B, 2) commands of :func:`make_planners`' planners for a batched observation."""
+def act_all(planners: list[Planner], batched: bool, observation, world=None) -> np.ndarray:
+    """(B, 2) commands of :func:`make_planners`' planners for a batched observation. A privileged planner
+    (the authors' baselines) is also shown ``world``'s true future."""
     if batched:
-        return np.asarray(planners[0].act_batch(observation), dtype=np.float64)
+        planner = planners[0]
+        if getattr(planner, "privileged", False):
+            if world is None:
+                raise ValueError(f"{planner.name} needs the world's future: pass world")
+            return np.asarray(planner.act_batch(observation, world.human_futures(planner.future_steps)),
+                              dtype=np.float64)
+        return np.asarray(planner.act_batch(observation), dtype=np.float64)
     return np.stack([p.act(observation[b]) for b, p in enumerate(planners)])

@@ -28,7 +28,7 @@ from sim.scenario import Scenario
 from sim.trajectory import Trajectory, TrajectoryRecorder
 from sim.world import CrowdWorld, episode_seed
 
-from .methods import make_planners
+from .methods import act_all, make_planners
 
 
 @dataclass(frozen=True)
@@ -165,7 +165,7 @@ def run_job(job: Job, outputs: Outputs, batch_size: int = 32, stop: Callable[[],
         if observer is not None:
             observer.step(obs, active)
         if batched:
-            actions = np.asarray(planners[0].act_batch(obs), dtype=np.float64)
+            actions = act_all(planners, True, obs, world)
         else:
             actions = np.zeros((B, 2))
             for b in np.flatnonzero(active):

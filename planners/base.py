@@ -67,6 +67,27 @@ class BatchedPlanner(Protocol):
         ...
 
 
+def with_future_humans(observation: Observation, futures) -> Observation:
+    """A batched observation where every observed human also appears at its true positions 1..S steps
+    ahead (``futures``: :class:`~sim.world.HumanFutures`), as extra humans with the roll-out's velocities
+    and the human's current radius: the authors' baseline input. A slot whose person is replaced within
+    the S steps shows only the steps before (someone new is not the person observed)."""
+    B, H = observation.human_mask.shape
+    S = futures.pos.shape[1]
+    same = observation.human_mask[:, None, :] & (futures.id == observation.human_id[:, None, :])  # (B, S, H)
+    same = np.cumprod(same, axis=1).astype(bool)
+    pos = np.concatenate([observation.human_pos[:, None], futures.pos], axis=1)  # (B, 1 + S, H, 2)
+    vel = np.concatenate([observation.human_vel[:, None], futures.vel], axis=1)
+    mask = np.concatenate([observation.human_mask[:, None], same], axis=1)
+    tile = lambda a: np.repeat(a[:, None], S + 1, axis=1).reshape(B, (S + 1) * H, *a.shape[2:])  # noqa: E731
+    return dataclasses.replace(
+        observation, human_pos=np.where(mask[..., None], pos, 0.0).reshape(B, (S + 1) * H, 2),
+        human_vel=np.where(mask[..., None], vel, 0.0).reshape(B, (S + 1) * H, 2),
+        human_radius=tile(observation.human_radius), human_id=tile(observation.human_id),
+        human_mask=mask.reshape(B, (S + 1) * H),
+    )
+
+
 def with_extrapolated_humans(observation: Observation, steps: int, dt: float) -> Observation:
     """A batched observation where every observed human also appears at its constant-velocity
     positions 1..``steps`` steps ahead, as extra humans with the same velocity and radius.

@@ -332,3 +332,48 @@ def test_static_scenario_people_stand_still_and_leave_room():
         for point in (w.robot_pos[b], w.robot_goal[b]):
             gap = np.linalg.norm(w.human_pos[b, s] - point, axis=1) - w.human_radius[b, s] - cfg.robot.radius
             assert gap.min() >= cfg.humans.standing.gap - 1e-9
+
+
+def test_privileged_rollout_is_the_worlds_own_future_random_events_included():
+    w = CrowdWorld(WorldConfig(), 8)
+    w.reset([episode_seed(4, e) for e in range(8)])
+    still = np.zeros((8, 2))
+    futures, actual, running = [], [], []
+    for t in range(70):  # spans goal changes (every 20 steps) and replacements at goals
+        futures.append(w.human_futures(5))
+        w.step(still)
+        actual.append((w.human_pos.copy(), w.human_id.copy()))
+        running.append(~w.done)
+    events = 0
+    for t in range(65):
+        alive = np.all([running[t + k] for k in range(5)], axis=0)  # the real episode went on throughout
+        for k in range(5):
+            pos, ids = actual[t + k]
+            np.testing.assert_array_equal(futures[t].pos[alive, k], pos[alive])
+            np.testing.assert_array_equal(futures[t].id[alive, k], ids[alive])
+        events += int((futures[t].id[alive, -1] != actual[t][1][alive]).sum())
+    assert events > 0, "the window must include replacements (new identities)"
+    assert np.mean(running[64]) > 0.2
+
+
+def test_future_humans_as_extra_agents_drop_replaced_people():
+    from planners.base import with_future_humans
+    from sim.world import HumanFutures
+
+    w = CrowdWorld(WorldConfig(), 2)
+    w.reset([episode_seed(1, 0), episode_seed(1, 1)])
+    for _ in range(12):  # the crowd walks into the sensor range
+        w.step(np.zeros((2, 2)))
+    obs = w.observe()
+    assert obs.human_mask.any(axis=1).all()
+    fut = w.human_futures(5)
+    ids = fut.id.copy()
+    b, h = 0, int(np.flatnonzero(obs.human_mask[0])[0])
+    ids[b, 3:, h] = 999  # replaced at step 4
+    wide = with_future_humans(obs, HumanFutures(fut.pos, fut.vel, ids))
+    H = obs.human_mask.shape[1]
+    assert wide.human_pos.shape == (2, 6 * H, 2)
+    seen = wide.human_mask.reshape(2, 6, H)
+    assert seen[b, :4, h].all() and not seen[b, 4:, h].any()
+    np.testing.assert_array_equal(seen[:, 0], obs.human_mask)
+    np.testing.assert_allclose(wide.human_pos.reshape(2, 6, H, 2)[b, 2, h], fut.pos[b, 1, h])
