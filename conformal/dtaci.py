@@ -83,10 +83,11 @@ def _update_serial(experts, weights, scores, valid, gammas, alpha, sigma, eta, u
         _update_stream(experts, weights, scores, valid, s, gammas, alpha, sigma, eta, under_cost, over_cost)
 
 
-PARALLEL_MIN_STREAMS = int(os.environ.get("CROWDNAV_DTACI_PARALLEL_MIN_STREAMS", "128"))
-"""Fewer streams (humans x environments) than this are updated on one thread. On 2 busy cores the
-threaded update won from 160 streams on (1.45x; ``benchmarks/bench_kernels.py``). Set the environment
-variable to change it; ``NUMBA_NUM_THREADS`` sets the thread count."""
+PARALLEL_MIN_STREAMS = int(os.environ.get("CROWDNAV_DTACI_PARALLEL_MIN_STREAMS", "5120"))
+"""Fewer streams (humans x environments) than this are updated on one thread. The threaded update wins
+1.5x on an otherwise idle pair of cores (``benchmarks/bench_kernels.py``) but spins against any other
+busy process (a trainer beside an evaluation ran 10x slower), so it is kept for large batches. Set the
+environment variable to change it; ``NUMBA_NUM_THREADS`` sets the thread count."""
 
 
 class DtACI:

@@ -124,8 +124,10 @@ class TrainConfig:
     cost_limit: float = 0.4
     """Target mean episode cost."""
     lambda_init: float = 0.0
-    lambda_lr: float = 0.005
-    """Step size of the multiplier per unit of cost above the limit (projected gradient ascent)."""
+    lambda_lr: float = 0.001
+    """Step size of the multiplier per unit of cost above the limit (projected gradient ascent). Small, so
+    the policy first learns to reach the goal at all: at an episode cost of 3 against the limit 0.4 lambda
+    rises by 0.0026 per iteration (the authors' Adam moves it by at most 0.0016 per update)."""
     lambda_window: int = 100
     """Finished episodes whose mean cost drives the multiplier."""
     torch_threads: int = 2

@@ -28,6 +28,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numba
 import numpy as np
 import torch
 
@@ -121,6 +122,7 @@ class Trainer:
         self.out.mkdir(parents=True, exist_ok=True)
         self.log = log
         torch.set_num_threads(c.torch_threads)
+        numba.set_num_threads(min(c.torch_threads, numba.config.NUMBA_NUM_THREADS))  # the env's kernels too
         torch.manual_seed(c.seed)
         self.env = SafeCrowdVectorEnv(c.env, c.num_envs, predictor=predictor)
         self.policy, self.cost_critic = make_networks(c, self.env)
