@@ -67,6 +67,22 @@ def _astar(blocked, start, goal):
     return out
 
 
+@numba.njit(cache=True)
+def _mark_disks(blocked, lo_x, lo_y, cell, centres, radii):
+    """Set the cells whose centre lies inside a disk (each disk visits only its bounding box)."""
+    rows, cols = blocked.shape
+    for i in range(centres.shape[0]):
+        cx, cy, r = centres[i, 0], centres[i, 1], radii[i]
+        c0, c1 = max(0, int((cx - r - lo_x) / cell)), min(cols - 1, int((cx + r - lo_x) / cell) + 1)
+        r0, r1 = max(0, int((cy - r - lo_y) / cell)), min(rows - 1, int((cy + r - lo_y) / cell) + 1)
+        for row in range(r0, r1 + 1):
+            y = lo_y + row * cell
+            for col in range(c0, c1 + 1):
+                x = lo_x + col * cell
+                if (x - cx) ** 2 + (y - cy) ** 2 < r * r:
+                    blocked[row, col] = True
+
+
 def segment_clear(a: np.ndarray, b: np.ndarray, centres: np.ndarray, radii: np.ndarray) -> bool:
     """Whether the segment a-b keeps out of every disk (centres (n, 2), radii (n,))."""
     if len(centres) == 0:
@@ -88,11 +104,9 @@ def route(start: np.ndarray, goal: np.ndarray, centres: np.ndarray, radii: np.nd
     lo = np.minimum(np.minimum(start, goal), (centres - radii[:, None]).min(axis=0)) - border
     hi = np.maximum(np.maximum(start, goal), (centres + radii[:, None]).max(axis=0)) + border
     nx, ny = (np.ceil((hi - lo) / cell).astype(int) + 1).tolist()
-    gx, gy = np.meshgrid(lo[0] + cell * np.arange(nx), lo[1] + cell * np.arange(ny))
-    points = np.stack([gx, gy], axis=-1)  # (rows = y, cols = x, 2)
-    blocked = np.zeros((ny, nx), dtype=bool)
-    for c, r in zip(centres, radii):
-        blocked |= np.linalg.norm(points - c, axis=-1) < r + 0.5 * cell  # half a cell: the grid's own error
+    blocked = np.zeros((ny, nx), dtype=bool)  # rows = y, cols = x
+    _mark_disks(blocked, float(lo[0]), float(lo[1]), float(cell), np.ascontiguousarray(centres, dtype=np.float64),
+                np.asarray(radii, dtype=np.float64) + 0.5 * cell)  # half a cell: the grid's own error
     index = lambda p: (int(round((p[1] - lo[1]) / cell)), int(round((p[0] - lo[0]) / cell)))  # noqa: E731
     s, g = index(start), index(goal)
     if blocked[g]:
@@ -101,19 +115,27 @@ def route(start: np.ndarray, goal: np.ndarray, centres: np.ndarray, radii: np.nd
     cells = _astar(blocked, np.array(s), np.array(g))
     if len(cells) == 0:
         return direct
-    path = np.concatenate([[start], points[cells[1:-1, 0], cells[1:-1, 1]], [goal]])
+    inner = lo + cell * cells[1:-1, ::-1]  # (row, col) -> (x, y)
+    path = np.concatenate([[start], inner, [goal]])
     return _shortcut(path, centres, radii)
+
+
+def _visible_from(a: np.ndarray, points: np.ndarray, centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """(J,) whether each segment a-points[j] keeps out of every disk (all segments at once)."""
+    d = points - a  # (J, 2)
+    length_sq = np.maximum(np.sum(d * d, axis=1), 1e-12)
+    t = np.clip(((centres[None] - a) * d[:, None]).sum(-1) / length_sq[:, None], 0.0, 1.0)  # (J, n)
+    closest = a + t[..., None] * d[:, None]
+    return np.all(np.linalg.norm(centres[None] - closest, axis=-1) >= radii, axis=1)
 
 
 def _shortcut(path: np.ndarray, centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
     """Greedy line-of-sight shortening: from each kept point, jump to the farthest point still visible."""
     kept, i = [path[0]], 0
     while i < len(path) - 1:
-        j = len(path) - 1
-        while j > i + 1 and not segment_clear(path[i], path[j], centres, radii):
-            j -= 1
-        kept.append(path[j])
-        i = j
+        visible = np.flatnonzero(_visible_from(path[i], path[i + 2:], centres, radii))
+        i = i + 2 + int(visible[-1]) if len(visible) else i + 1
+        kept.append(path[i])
     return np.array(kept)
 
 
