@@ -19,6 +19,8 @@ import numpy as np
 from .dtaci import LOSSES, SUMMARIES, DtACI
 from .predictors import History, Predictor
 
+DTACI_PRESETS = ("default", "authors")
+
 
 @dataclass(frozen=True)
 class DtACIConfig:
@@ -37,7 +39,12 @@ class DtACIConfig:
     loss: str = "quantile"
     """``"quantile"`` ((1 - alpha)-quantile pinball) or ``"paper"`` (eq. 4 as printed)."""
     summary: str = "mean"
-    """Radius handed out: ``"mean"``, ``"sample"`` or ``"max"`` of the experts."""
+    """Radius handed out: ``"mean"``, ``"sample"`` (the authors') or ``"max"`` of the experts."""
+    clip: float | None = None
+    """Largest radius handed out (m); None: no limit (the authors clip at 1 m)."""
+    keep_across_gaps: bool = False
+    """Keep a person's DtACI streams when they leave the sensor range and come back (the authors' code;
+    only a new identity restarts them). False: a person who comes back starts afresh."""
 
     def __post_init__(self) -> None:
         numbers = (self.alpha, self.sigma, self.eta, *self.gammas, *self.init)
@@ -58,6 +65,18 @@ class DtACIConfig:
             raise ValueError(f"dtaci.loss must be one of {LOSSES}, got {self.loss!r}")
         if self.summary not in SUMMARIES:
             raise ValueError(f"dtaci.summary must be one of {SUMMARIES}, got {self.summary!r}")
+        if self.clip is not None and not (isinstance(self.clip, (int, float)) and 0 < self.clip < math.inf):
+            raise ValueError(f"dtaci.clip must be a finite number > 0 or null, got {self.clip!r}")
+
+    @classmethod
+    def preset(cls, name: str) -> DtACIConfig:
+        """``"default"``: the settings above; ``"authors"``: what the authors' code does (eq. 4's loss,
+        a sampled expert, radii clipped to 1 m, streams kept across gaps in view)."""
+        if name == "default":
+            return cls()
+        if name == "authors":
+            return cls(loss="paper", summary="sample", clip=1.0, keep_across_gaps=True)
+        raise ValueError(f"unknown DtACI preset {name!r}; available: {', '.join(DTACI_PRESETS)}")
 
 
 @dataclass(frozen=True)
@@ -106,6 +125,8 @@ class UncertaintyPipeline:
         self.hist_pos = np.zeros((B, H, T, 2))
         self.hist_valid = np.zeros((B, H, T), dtype=bool)
         self.track_id = np.full((B, H), -1, dtype=np.int64)
+        self.last_id = np.full((B, H), -1, dtype=np.int64)
+        """Who each slot's DtACI streams belong to (kept while the person is out of view)."""
         self.age = np.zeros((B, H), dtype=np.int64)
         """Consecutive steps the current track has been observed (0: not tracked)."""
         self.past_pred = np.zeros((B, H, K, K, 2))
@@ -121,6 +142,7 @@ class UncertaintyPipeline:
         envs = slice(None) if env_indices is None else np.asarray(env_indices, dtype=np.int64)
         self.hist_valid[envs] = False
         self.track_id[envs] = -1
+        self.last_id[envs] = -1
         self.age[envs] = 0
         stream_mask = np.zeros((self.B, self.H), dtype=bool)
         stream_mask[envs] = True
@@ -156,8 +178,12 @@ class UncertaintyPipeline:
         scores = np.linalg.norm(human_pos[:, :, None, :] - made_ago, axis=-1)
         score_valid = mask[..., None] & (age[..., None] > horizons)
         radii_at_pred = past_radii[:, :, horizons - 1, horizons - 1]
-        if starting.any():
-            self.dtaci.reset(self._streams(rows, starting))
+        fresh = starting
+        if self.config.keep_across_gaps:  # someone coming back into view keeps their streams
+            fresh = starting & (human_id != self.last_id[rows])
+        if fresh.any():
+            self.dtaci.reset(self._streams(rows, fresh))
+        self.last_id[rows] = np.where(mask, human_id, self.last_id[rows])
         radii_before = self._current_radii()[rows]
         M = self.dtaci.num_experts
         experts = self.dtaci.experts.reshape(B, H, K, M)[rows]
@@ -212,4 +238,4 @@ class UncertaintyPipeline:
 
     def _current_radii(self) -> np.ndarray:
         r = self.dtaci.radius(self.config.summary, rng=self.rng).reshape(self.B, self.H, self.K)
-        return np.maximum(r, 0.0)
+        return np.clip(r, 0.0, self.config.clip)

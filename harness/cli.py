@@ -73,6 +73,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--visible", action="store_true", help="make the robot visible to humans in every scenario")
     p.add_argument("--predictor", choices=["cv", "gst"], default=None,
                    help="trajectory predictor of every MPC (and safety fallback); default: the method's own")
+    p.add_argument("--dtaci-preset", choices=["default", "authors"], default="default",
+                   help="DtACI settings of every MPC and fallback: default (quantile loss, weighted-mean radius) "
+                        "or authors (eq. 4's loss, sampled expert, radii clipped to 1 m, streams kept across "
+                        "gaps in view); learned policies keep the settings they were trained with")
     p.add_argument("--checkpoint", type=Path, default=None, metavar="PATH",
                    help="policy.pt or checkpoint.pt written by train, for --method rl (and rl+fallback)")
     p.add_argument("--mpc-option", nargs="+", default=[], metavar="KEY=VALUE",
@@ -179,6 +183,8 @@ def _method_options(args) -> dict:
         except yaml.YAMLError:
             raise UsageError(f"--mpc-option {key}: cannot read value {value!r}") from None
     options = {"predictor": args.predictor, "mpc": mpc}
+    if args.dtaci_preset != "default":
+        options["dtaci"] = args.dtaci_preset
     try:
         make_mpc_config(options)
     except ValueError as err:

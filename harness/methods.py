@@ -31,11 +31,12 @@ def _mpc(backend: str, predictor: str, name: str, **defaults) -> Callable[[dict]
     def factory(options: dict) -> Planner:
         from planners.mpc import ConformalMPC
 
-        from .predictors import make_mpc_config, make_predictor
+        from .predictors import make_dtaci_config, make_mpc_config, make_predictor
 
         chosen = options.get("predictor") or predictor
         config = make_mpc_config({**options, "mpc": {**defaults, **(options.get("mpc") or {})}})
-        return ConformalMPC(backend=backend, predictor=make_predictor(chosen), config=config, name=name)
+        return ConformalMPC(backend=backend, predictor=make_predictor(chosen), config=config,
+                            dtaci=make_dtaci_config(options), name=name)
 
     return factory
 
@@ -79,6 +80,11 @@ LEARNED = {
     "crowdnavpp": "CrowdNav++: predictions without radii, its prediction-intrusion reward (plain PPO)",
 }
 
+MPC_COST = {"w_slack_l1": 0.0, "w_slack_l2": 10.0, "slack_decay": 1.0, "personal_space": 0.0,
+            "standing_personal_space": 0.0, "route": False}
+"""``mpc-cost``: intrusion into a conformal disk is priced 10 per square metre at every step, as a cost
+term the tracking can outweigh, instead of the near-hard constraint of ``mpc``."""
+
 METHODS: dict[str, MethodSpec] = {
     spec.name: spec
     for spec in (
@@ -105,6 +111,9 @@ METHODS: dict[str, MethodSpec] = {
                    "constant-velocity predictor", _mpc("casadi", "cv", "mpc-fatrop", nlp_solver="fatrop"), ("mpc",)),
         MethodSpec("mpc-gst", "conformal MPC, OSQP back end, GST predictor (shipped weights)",
                    _mpc("osqp", "gst", "mpc-gst"), ("mpc", "rl")),
+        MethodSpec("mpc-cost", "an MPC of the paper's kind: the DtACI disks only as a penalty in the cost (no disk "
+                   "constraints, no personal space, no route), OSQP, constant-velocity predictor",
+                   _mpc("osqp", "cv", "mpc-cost", **MPC_COST), ("mpc",)),
         *(MethodSpec(name, text + " (shipped weights)", _learned(name), ("rl",)) for name, text in LEARNED.items()),
         MethodSpec("rl", "any learned policy: --checkpoint PATH (policy.pt or checkpoint.pt from train)",
                    _checkpoint, ("rl",)),
@@ -142,11 +151,11 @@ def make_planner(name: str, options: dict | None = None) -> Planner:
         from planners.fallback import SafetyFallback
         from planners.mpc import ConformalMPC
 
-        from .predictors import make_mpc_config, make_predictor
+        from .predictors import make_dtaci_config, make_mpc_config, make_predictor
 
         policy = make_planner(name[: -len(FALLBACK_SUFFIX)], options)
         mpc = ConformalMPC(predictor=make_predictor(options.get("predictor") or "cv"),
-                           config=make_mpc_config(options))
+                           config=make_mpc_config(options), dtaci=make_dtaci_config(options))
         return SafetyFallback(policy=policy, mpc=mpc, name=name)
     return METHODS[name].factory(options)
 

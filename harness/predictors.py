@@ -29,6 +29,13 @@ def make_predictor(name: str, dt: float | None = None) -> Predictor:
     raise ValueError(f"unknown predictor {name!r}; available: {', '.join(PREDICTORS)}")
 
 
+def make_dtaci_config(options: dict):
+    """The :class:`~conformal.DtACIConfig` of ``--dtaci-preset`` (``options["dtaci"]``, default "default")."""
+    from conformal import DtACIConfig
+
+    return DtACIConfig.preset(options.get("dtaci") or "default")
+
+
 def make_mpc_config(options: dict):
     """:class:`~planners.mpc.MPCConfig` with ``options["mpc"]`` (a dict of field values) applied.
 

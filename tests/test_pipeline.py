@@ -99,3 +99,28 @@ def test_bad_configuration():
     pipe = UncertaintyPipeline(1, 2, ConstantVelocityPredictor(), 0.25)
     with pytest.raises(ValueError, match="update expects"):
         pipe.update(np.zeros((1, 3, 2)), np.zeros((1, 3), int), np.ones((1, 3), bool))
+
+
+def test_authors_preset_clips_samples_and_keeps_streams_across_gaps():
+    from conformal import DtACIConfig
+
+    authors = DtACIConfig.preset("authors")
+    assert (authors.loss, authors.summary, authors.clip, authors.keep_across_gaps) == ("paper", "sample", 1.0, True)
+    with pytest.raises(ValueError, match="preset"):
+        DtACIConfig.preset("mine")
+
+    def run(config, gap, steps=24):
+        p = UncertaintyPipeline(1, 1, ConstantVelocityPredictor(), 0.25, dtaci=config, seed=0)
+        pos, ids = np.zeros((1, 1, 2)), np.array([[5]])
+        for t in range(steps):  # a person walking with a 2 m jitter: big errors, growing radii
+            seen = not (gap and 20 <= t < 23)
+            pos = pos + [[[0.2, 2.0 * (-1) ** t]]]
+            est = p.update(pos, ids, np.array([[seen]]))
+        return est.radii[0, 0], p
+
+    kept, _ = run(DtACIConfig(keep_across_gaps=True), gap=True)
+    reset, _ = run(DtACIConfig(), gap=True)
+    np.testing.assert_allclose(reset, DtACIConfig().init)  # back in view at t = 23: restarted ...
+    assert (kept > reset + 0.5).all()  # ... while the kept streams remember the person's big errors
+    clipped, _ = run(DtACIConfig(clip=1.0), gap=False, steps=40)
+    assert clipped.max() <= 1.0 and run(DtACIConfig(), gap=False, steps=40)[0].max() > 1.0
