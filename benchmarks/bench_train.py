@@ -1,0 +1,104 @@
+"""End-to-end training throughput of the learner, beside the time of its parts.
+
+For the CPU preset with the CV predictor, the CPU preset with GST, and the paper preset (128 envs x 30 steps,
+5 epochs), it runs a few PPO-Lagrangian iterations and prints environment steps per second including the
+updates, and the seconds per iteration spent in the world's step, the uncertainty pipeline (predictor +
+DtACI + tokens), the rollout's network forwards and the update. The reference is CrowdNav++'s reported
+training speed (about 204 env-steps/s on a desktop with a GPU, its shipped progress logs).
+
+    python benchmarks/bench_train.py [--iterations 3] [--threads 2] [--check]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+
+import torch
+from targets import Targets, add_check_flag  # benchmarks/ is the script's directory
+
+from rl.config import TrainConfig
+from rl.ppo_lag import Trainer
+
+CROWDNAVPP_SPS = 204.0
+
+
+class Timed:
+    """Wraps a callable and sums its wall time."""
+
+    def __init__(self, fn):
+        self.fn, self.seconds = fn, 0.0
+
+    def __call__(self, *args, **kwargs):
+        start = time.perf_counter()
+        try:
+            return self.fn(*args, **kwargs)
+        finally:
+            self.seconds += time.perf_counter() - start
+
+
+def measure(config: TrainConfig, iterations: int, out) -> dict[str, float]:
+    trainer = Trainer(config, out, log=lambda line: None)
+    env = trainer.env
+    world_step = Timed(env.world.step)
+    env.world.step = world_step
+    observe = Timed(env._observe)
+    env._observe = observe
+    policy_forward = Timed(trainer.policy.forward)
+    critic_forward = Timed(trainer.cost_critic.forward)
+    trainer.rollout()  # warm-up: numba compilation, allocator
+    trainer.update(trainer.rollout())
+    for timer in (world_step, observe, policy_forward, critic_forward):
+        timer.seconds = 0.0
+    trainer.policy.forward, trainer.cost_critic.forward = policy_forward, critic_forward
+    rollout = update = 0.0
+    for _ in range(iterations):
+        start = time.perf_counter()
+        buf = trainer.rollout()
+        rollout += time.perf_counter() - start
+        forwards = policy_forward.seconds + critic_forward.seconds  # the update's forwards are not rollout's
+        start = time.perf_counter()
+        trainer.update(buf)
+        update += time.perf_counter() - start
+        policy_forward.seconds = critic_forward.seconds = forwards
+    steps = iterations * config.batch_size
+    return {"sps": steps / (rollout + update), "env": world_step.seconds / iterations,
+            "pipeline": observe.seconds / iterations,
+            "forward": (policy_forward.seconds + critic_forward.seconds) / iterations,
+            "rollout": rollout / iterations, "update": update / iterations}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--iterations", type=int, default=3)
+    parser.add_argument("--threads", type=int, default=2, help="torch threads (numba follows)")
+    add_check_flag(parser)
+    args = parser.parse_args()
+    import tempfile
+
+    base = TrainConfig(eval_every=0, checkpoint_minutes=1e9, torch_threads=args.threads)
+    variants = {
+        "cpu preset, CV": base,
+        "cpu preset, GST": dataclasses.replace(base, env=dataclasses.replace(base.env, predictor="gst")),
+        "paper preset, CV": dataclasses.replace(base, network="paper", minibatches=32, clip=0.08, lr=3e-5,
+                                                cost_lr=1.5e-5),
+    }
+    print(f"torch {torch.__version__}, {args.threads} threads; {base.num_envs} envs x {base.num_steps} steps, "
+          f"{base.epochs} epochs per iteration")
+    results = {}
+    with tempfile.TemporaryDirectory() as out:
+        for name, config in variants.items():
+            r = measure(config, args.iterations, out)
+            results[name] = r
+            print(f"{name:18s} {r['sps']:7.0f} env-steps/s  ({r['sps'] / CROWDNAVPP_SPS:4.1f}x CrowdNav++'s "
+                  f"{CROWDNAVPP_SPS:.0f}) | per iteration: env {r['env']:.2f} s, pipeline {r['pipeline']:.2f} s, "
+                  f"rollout forwards {r['forward']:.2f} s (rollout {r['rollout']:.2f} s), update {r['update']:.2f} s")
+    targets = Targets()
+    targets.at_least("cpu preset, CV, end to end", results["cpu preset, CV"]["sps"], 1000, " env-steps/s")
+    return targets.report(args.check)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
