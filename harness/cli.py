@@ -40,6 +40,7 @@ from .records import (
     SUMMARY_MD,
     TIMING_JSON,
     EpisodeLog,
+    RunLock,
     episode_key,
     write_atomic,
 )
@@ -213,9 +214,17 @@ def _run_description(methods: list[str], scenarios: list[Scenario], args, option
     }
 
 
+_lock: RunLock | None = None
+
+
 def _prepare_out(out: Path, description: dict, resume: bool) -> list[dict]:
-    """Check the output directory and return the records already there (resume)."""
+    """Check the output directory, lock it and return the records already there (resume)."""
+    global _lock
     run_file, episodes_file = out / RUN_FILE, out / EPISODES_FILE
+    if out.is_dir():
+        _lock = RunLock(out)
+        if not _lock.acquire():
+            raise UsageError(f"another evaluate is writing to {str(out)!r}; wait for it or choose another --out")
     if not resume:
         if episodes_file.exists() or run_file.exists():
             raise UsageError(f"{str(out)!r} already holds a run; pass --resume to continue it or choose another --out")
@@ -240,11 +249,16 @@ def _prepare_out(out: Path, description: dict, resume: bool) -> list[dict]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    global _lock
     try:
         return _main(argv)
     except UsageError as err:
         print(f"evaluate: error: {err}", file=sys.stderr)
         return EXIT_USAGE
+    finally:
+        if _lock is not None:
+            _lock.release()
+            _lock = None
 
 
 def _main(argv: list[str] | None) -> int:

@@ -35,6 +35,32 @@ def json_safe(value: Any) -> Any:
     return value
 
 
+class RunLock:
+    """An exclusive lock on a run directory (``.lock``, ``flock``): two ``evaluate`` processes writing one
+    run would interleave their episode logs. Released when the process ends, however it ends."""
+
+    def __init__(self, out: Path):
+        self.path = out / ".lock"
+        self._fd: int | None = None
+
+    def acquire(self) -> bool:
+        import fcntl
+
+        self._fd = os.open(self.path, os.O_WRONLY | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(self._fd)
+            self._fd = None
+            return False
+        return True
+
+    def release(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)  # closing the descriptor drops the lock
+            self._fd = None
+
+
 class EpisodeLog:
     """Append-only ``episodes.jsonl``: each finished episode is one line, written in a single call.
 
@@ -55,13 +81,17 @@ class EpisodeLog:
         if end < len(data):
             with open(path, "r+b") as f:
                 f.truncate(end)
-        records = []
+        records, seen = [], set()
         for number, line in enumerate(data[:end].splitlines(), start=1):
             if line.strip():
                 try:
-                    records.append(json.loads(line))
+                    record = json.loads(line)
                 except json.JSONDecodeError as err:
                     raise ValueError(f"{path}: line {number} is not valid JSON ({err.msg})") from None
+                key = episode_key(record)
+                if key not in seen:  # an episode is counted once, however often it was written
+                    seen.add(key)
+                    records.append(record)
         return records
 
     def append(self, records: Iterable[dict]) -> None:

@@ -236,3 +236,22 @@ def test_missing_extras_are_one_line_before_anything_is_written(tmp_path, capsys
         assert command() == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and "[rl] extra" in err[0]
+
+
+def test_a_second_evaluate_on_the_same_run_is_refused_and_duplicates_count_once(tmp_path, capsys):
+    from harness.records import RunLock
+
+    out = tmp_path / "run"
+    args = ["--method", "orca", "--episodes", "3", "--quiet", "--out", out]
+    assert run_cli(args, capsys)[0] == 0
+    lock = RunLock(out)
+    assert lock.acquire()  # as if another evaluate were running there
+    code, captured = run_cli(args + ["--resume"], capsys)
+    assert code == 2 and "another evaluate is writing" in captured.err
+    lock.release()
+    log = out / "episodes.jsonl"
+    log.write_text(log.read_text() * 2)  # every episode written twice (two writers, an old bug)
+    assert len(EpisodeLog.read(log)) == 3
+    summary = json.loads((out / "summary.json").read_text())
+    assert run_cli(args + ["--resume"], capsys)[0] == 0
+    assert json.loads((out / "summary.json").read_text()) == summary
