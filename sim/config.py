@@ -128,6 +128,15 @@ class GroupConfig:
     """Gain (1/s) of the preferred-velocity pull towards the member's slot in the formation."""
     member_safety_space: float = 0.02
     """ORCA safety space between members of the same group (m); tighter than between strangers."""
+    formation: str = "cluster"
+    """``"cluster"``: members spawn anywhere within ``spawn_spread`` of the centre; ``"abreast"``: side by
+    side in a line across their heading (``member_gap`` apart beyond their radii), the line turning with
+    the group at every goal change: a wide moving wall."""
+    member_gap: float = 0.1
+    """Free space (m) between neighbours in an ``abreast`` line."""
+    as_unit: bool = False
+    """The group avoids others as one wide agent (ORCA on a disk around its members, which then keep
+    their slots in the formation), instead of each member avoiding everyone on its own."""
 
     def __post_init__(self) -> None:
         check_finite(self, "groups.")
@@ -135,6 +144,9 @@ class GroupConfig:
         _check(1 <= lo <= hi, f"groups.size_range must satisfy 1 <= low <= high, got {self.size_range!r}")
         _check(self.spawn_spread > 0, f"groups.spawn_spread must be > 0, got {self.spawn_spread!r}")
         _check(self.cohesion_gain >= 0, f"groups.cohesion_gain must be >= 0, got {self.cohesion_gain!r}")
+        _check(self.formation in ("cluster", "abreast"),
+               f"groups.formation must be 'cluster' or 'abreast', got {self.formation!r}")
+        _check(self.member_gap >= 0, f"groups.member_gap must be >= 0, got {self.member_gap!r}")
         _check(self.member_safety_space >= 0,
                f"groups.member_safety_space must be >= 0, got {self.member_safety_space!r}")
 

@@ -68,6 +68,8 @@ class SpawnRules(NamedTuple):
     nd_lo: float
     nd_hi: float
     group_spread: float
+    group_abreast: bool
+    group_gap: float
     goal_noise_scale: float
     goal_change_prob: float
     standing_spread: float
@@ -180,6 +182,26 @@ def _place_members(rng, b, members, cx, cy, spread, gap, crowd, rules):
 
 
 @numba.njit(cache=True)
+def _line_up(b, members, cx, cy, hx, hy, gap, crowd):
+    """Members side by side through (cx, cy), across the heading (hx, hy), ``gap`` apart beyond radii."""
+    norm = math.sqrt(hx * hx + hy * hy)
+    px, py = (-hy / norm, hx / norm) if norm > 0 else (1.0, 0.0)
+    width = 0.0
+    for h in members:
+        width += 2.0 * crowd.radius[b, h] + gap
+    along = -0.5 * (width - gap)
+    for h in members:
+        r = crowd.radius[b, h]
+        along += r
+        crowd.pos[b, h, 0], crowd.pos[b, h, 1] = cx + along * px, cy + along * py
+        crowd.offset[b, h, 0], crowd.offset[b, h, 1] = along * px, along * py
+        crowd.vel[b, h, 0] = crowd.vel[b, h, 1] = 0.0
+        _new_identity(b, h, crowd)
+        crowd.active[b, h] = True
+        along += r + gap
+
+
+@numba.njit(cache=True)
 def spawn_group(rng, b, members, group, crowd, robots, rules):
     """Spawn a whole group (slots ``members``) around a centre on the circle.
 
@@ -209,7 +231,10 @@ def spawn_group(rng, b, members, group, crowd, robots, rules):
         if attempt == rules.max_tries - 1:
             relaxed += 1
     crowd.group_goal[b, group, 0], crowd.group_goal[b, group, 1] = -cx, -cy
-    relaxed += _place_members(rng, b, members, cx, cy, rules.group_spread, 0.0, crowd, rules)
+    if rules.group_abreast:
+        _line_up(b, members, cx, cy, -cx - cx, -cy - cy, rules.group_gap, crowd)
+    else:
+        relaxed += _place_members(rng, b, members, cx, cy, rules.group_spread, 0.0, crowd, rules)
     for h in members:
         crowd.goal[b, h, 0] = -cx + crowd.offset[b, h, 0]
         crowd.goal[b, h, 1] = -cy + crowd.offset[b, h, 1]
@@ -293,6 +318,22 @@ def change_goals(rng, b, crowd, robots, rules):
         noise = crowd.v_max[b, first] * rules.goal_noise_scale
         gx = rules.circle_radius * math.cos(angle) + (rng.random() - 0.5) * noise
         gy = rules.circle_radius * math.sin(angle) + (rng.random() - 0.5) * noise
+        if rules.group_abreast:  # the line turns to face the new heading
+            cx = cy = 0.0
+            count = 0
+            for h in range(n_humans):
+                if crowd.group[b, h] == g:
+                    cx += crowd.pos[b, h, 0]
+                    cy += crowd.pos[b, h, 1]
+                    count += 1
+            cx, cy = cx / count, cy / count
+            old = math.atan2(crowd.group_goal[b, g, 1] - cy, crowd.group_goal[b, g, 0] - cx)
+            turn = math.atan2(gy - cy, gx - cx) - old
+            cs, sn = math.cos(turn), math.sin(turn)
+            for h in range(n_humans):
+                if crowd.group[b, h] == g:
+                    ox, oy = crowd.offset[b, h, 0], crowd.offset[b, h, 1]
+                    crowd.offset[b, h, 0], crowd.offset[b, h, 1] = cs * ox - sn * oy, sn * ox + cs * oy
         crowd.group_goal[b, g, 0], crowd.group_goal[b, g, 1] = gx, gy
         for h in range(n_humans):
             if crowd.group[b, h] == g:

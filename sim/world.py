@@ -61,6 +61,8 @@ def _spawn_rules(config: WorldConfig) -> spawn.SpawnRules:
         orca_pref_speed=-1.0 if hc.orca_pref_speed is None else float(hc.orca_pref_speed),
         rushing_fraction=hc.rushing_fraction, rushing_speed=hc.rushing_speed, nd_lo=nd_lo, nd_hi=nd_hi,
         group_spread=hc.groups.spawn_spread if hc.groups is not None else 0.0,
+        group_abreast=hc.groups is not None and hc.groups.formation == "abreast",
+        group_gap=hc.groups.member_gap if hc.groups is not None else 0.0,
         goal_noise_scale=hc.goal_noise_scale, goal_change_prob=hc.goal_change_prob,
         standing_spread=standing.cluster_spread if standing is not None else 0.0,
         standing_area=standing.area_half_size if standing is not None else 0.0,

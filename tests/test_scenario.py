@@ -9,11 +9,12 @@ from sim.scenario import ScenarioError, apply_overrides, builtin_scenarios, get_
 
 
 def test_builtins():
-    assert builtin_scenarios() == ["default", "groups", "rushing", "sf"]
+    assert builtin_scenarios() == ["default", "groups", "groups-loose", "rushing", "sf", "static"]
     assert get_scenario("default").config == WorldConfig()
     assert get_scenario("rushing").config.humans.rushing_fraction == 0.2
     assert get_scenario("sf").config.humans.policy == "social_force"
-    assert get_scenario("groups").config.humans.groups.size_range == (2, 5)
+    assert get_scenario("groups").config.humans.groups.size_range == (3, 5)
+    assert get_scenario("groups-loose").config.humans.groups.size_range == (2, 5)
     for name in builtin_scenarios():
         assert get_scenario(name).description
 

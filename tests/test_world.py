@@ -259,20 +259,23 @@ def test_social_force_humans_follow_crowdnav_formula():
         np.testing.assert_allclose(w.human_vel[0, i], new, atol=1e-12)
 
 
-def test_groups_share_goals_and_stay_together():
-    cfg = get_scenario("groups").config
+@pytest.mark.parametrize("name, sizes, people", [("groups", (3, 5), 25), ("groups-loose", (2, 5), 20)])
+def test_groups_share_goals_and_stay_together(name, sizes, people):
+    cfg = get_scenario(name).config
     w = CrowdWorld(cfg, 8)
     w.reset([episode_seed(4, e) for e in range(8)])
     for b in range(8):
         members = w.group_members[b]
-        assert sum(len(m) for m in members) == 20
-        assert all(2 <= len(m) <= 5 for m in members)
+        assert sum(len(m) for m in members) == people
+        assert all(sizes[0] <= len(m) <= sizes[1] for m in members)
         for g, m in enumerate(members):
             centre = w.human_pos[b, m].mean(axis=0)
-            assert np.all(np.linalg.norm(w.human_pos[b, m] - centre, axis=-1) < 2.0)
+            assert np.all(np.linalg.norm(w.human_pos[b, m] - centre, axis=-1) < 2.5)
             np.testing.assert_allclose(w.human_goal[b, m] - w.human_offset[b, m],
                                        np.broadcast_to(w.group_goal[b, g], (len(m), 2)))
             assert len(set(w.human_v_max[b, m])) == 1
+    initial = [np.linalg.norm(w.human_pos[b, m] - w.human_pos[b, m].mean(axis=0), axis=-1).max()
+               for b in range(8) for m in w.group_members[b]]
     run(w, 40, actions=np.zeros((8, 2)))
     spreads = []
     for b in range(8):
@@ -280,11 +283,26 @@ def test_groups_share_goals_and_stay_together():
             if len(set(w.human_id[b, m])) == len(m):
                 centre = w.human_pos[b, m].mean(axis=0)
                 spreads.append(np.linalg.norm(w.human_pos[b, m] - centre, axis=-1).max())
-    assert np.median(spreads) < 1.6  # members keep a tight formation while walking
+    assert np.median(spreads) < np.median(initial) + 0.6  # members keep their formation while walking
+
+
+def test_abreast_groups_walk_side_by_side_across_their_heading():
+    w = CrowdWorld(get_scenario("groups").config, 4)
+    w.reset([episode_seed(2, e) for e in range(4)])
+    for b in range(4):
+        for g, m in enumerate(w.group_members[b]):
+            centre = (w.human_pos[b, m] - w.human_offset[b, m])[0]  # the line's centre (offsets are from it)
+            heading = w.group_goal[b, g] - centre
+            across = w.human_offset[b, m] @ (heading / np.linalg.norm(heading))
+            np.testing.assert_allclose(across, 0.0, atol=1e-9)  # all on the line through the centre ...
+            order = np.argsort(w.human_offset[b, m] @ np.array([-heading[1], heading[0]]))
+            gaps = np.linalg.norm(np.diff(w.human_pos[b, m][order], axis=0), axis=1)
+            radii = w.human_radius[b, m][order]
+            np.testing.assert_allclose(gaps, radii[:-1] + radii[1:] + 0.1)  # ... shoulder to shoulder
 
 
 def test_group_members_keep_apart():
-    cfg = get_scenario("groups").config
+    cfg = get_scenario("groups-loose").config
     w = CrowdWorld(cfg, 4)
     w.reset([episode_seed(9, e) for e in range(4)])
     overlaps = 0
