@@ -145,3 +145,45 @@ def read_recording(path: str | Path, **bag_topics) -> Recording:
 
 def iterate(recording: Recording) -> Iterator[Frame]:
     yield from recording.frames
+
+
+def write_bag(recording: Recording, path: str | Path, odom_topic: str = "/odom",
+              detections_topic: str = "/detections") -> None:
+    """A recording as a ROS 2 bag (sqlite3): what :func:`read_bag` reads, and what a robot would have logged.
+    The odometry twist goes in the body frame, as ``nav_msgs/Odometry`` puts it (radii and truth are not
+    part of these messages)."""
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    T = store.types
+    Header, Time = T["std_msgs/msg/Header"], T["builtin_interfaces/msg/Time"]
+    Pose, Point = T["geometry_msgs/msg/Pose"], T["geometry_msgs/msg/Point"]
+    Quaternion = T["geometry_msgs/msg/Quaternion"]
+    Twist, Vector3 = T["geometry_msgs/msg/Twist"], T["geometry_msgs/msg/Vector3"]
+    Odom, PoseArray = T["nav_msgs/msg/Odometry"], T["geometry_msgs/msg/PoseArray"]
+    PoseCov, TwistCov = T["geometry_msgs/msg/PoseWithCovariance"], T["geometry_msgs/msg/TwistWithCovariance"]
+    covariance = np.zeros(36)
+
+    def header(ns: int) -> object:
+        return Header(stamp=Time(sec=ns // 10**9, nanosec=ns % 10**9), frame_id="odom")
+
+    with Writer(Path(path), version=8) as writer:
+        odom_conn = writer.add_connection(odom_topic, Odom.__msgtype__, typestore=store)
+        det_conn = writer.add_connection(detections_topic, PoseArray.__msgtype__, typestore=store)
+        for f in recording.frames:
+            ns = int(round(f.t * 1e9)) + 1_000_000_000
+            o = f.odom
+            c, s = math.cos(o.yaw), math.sin(o.yaw)
+            body = Vector3(x=c * o.vx + s * o.vy, y=-s * o.vx + c * o.vy, z=0.0)
+            msg = Odom(header=header(ns), child_frame_id="base_link",
+                       pose=PoseCov(pose=Pose(position=Point(x=o.x, y=o.y, z=0.0),
+                                              orientation=Quaternion(x=0.0, y=0.0, z=math.sin(o.yaw / 2),
+                                                                     w=math.cos(o.yaw / 2))), covariance=covariance),
+                       twist=TwistCov(twist=Twist(linear=body, angular=Vector3(x=0.0, y=0.0, z=0.0)),
+                                      covariance=covariance))
+            writer.write(odom_conn, ns, store.serialize_cdr(msg, Odom.__msgtype__))
+            poses = [Pose(position=Point(x=float(x), y=float(y), z=0.0),
+                          orientation=Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)) for x, y in f.detections]
+            writer.write(det_conn, ns + 1, store.serialize_cdr(PoseArray(header=header(ns + 1), poses=poses),
+                                                                PoseArray.__msgtype__))

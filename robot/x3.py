@@ -35,6 +35,8 @@ HEADER, DEVICE_ID, REPORT_ID = 0xFF, 0xFC, 0xFB
 FUNC_MOTION = 0x12
 CAR_TYPE_X3 = 0x01
 REPORT_SPEED, REPORT_IMU_RAW, REPORT_ATTITUDE, REPORT_ENCODERS = 0x0A, 0x0B, 0x0C, 0x0D
+MAX_REPORT_LENGTH = 40
+"""Longest LEN a report may have (the board's are at most 18): a larger one is garbage, not a frame."""
 
 
 class X3ConfigError(ValueError):
@@ -259,7 +261,7 @@ class ReportDecoder:
                 return reports
             length = buf[2]
             end = 2 + length + 1  # LEN counts TYPE through the checksum, from byte 3
-            if length < 2:
+            if not 2 <= length <= MAX_REPORT_LENGTH:
                 self.skipped += 1
                 del buf[0]
                 continue
