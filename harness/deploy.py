@@ -167,6 +167,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--planner", nargs="+", default=["mpc"], metavar="NAME",
                    help="evaluate's method names (mpc, orca, ours-cv, NAME+fallback, ...); several: one replay each")
     p.add_argument("--replay", type=Path, default=None, help="a .jsonl recording or a ROS 2 bag")
+    p.add_argument("--checkpoint", type=Path, default=None, help="policy.pt for --planner rl")
     p.add_argument("--record", type=Path, default=None, metavar="FILE", help="write a simulated recording here")
     p.add_argument("--scenario", default="default", help="--record: the scenario")
     p.add_argument("--seed", type=int, default=0, help="--record: base seed")
@@ -200,6 +201,11 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         for name in args.planner:
             check_method(name)
+        options = {"mpc": {"realtime": False}}
+        if any(name.removesuffix("+fallback") == "rl" for name in args.planner):
+            if args.checkpoint is None or not args.checkpoint.is_file():
+                raise ValueError("--planner rl needs --checkpoint PATH (a policy.pt written by train)")
+            options["checkpoint"] = str(args.checkpoint)
         recording = read_recording(args.replay, odom_topic=args.odom_topic, detections_topic=args.detections_topic)
         dt = float(recording.header.get("dt") or np.median(np.diff([f.t for f in recording.frames])))
         if args.long_range:
@@ -216,7 +222,7 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_USAGE
     per_planner, summary = {}, {}
     for name in args.planner:
-        commands, timings, tracked = replay(recording, name, config)
+        commands, timings, tracked = replay(recording, name, config, options)
         safe = name.replace("+", "_")
         write_atomic(args.out / f"commands_{safe}.jsonl", "".join(json.dumps(c) + "\n" for c in commands))
         summary[name] = timing_summary(timings[1:] or timings, config.rate_hz)  # the first cycle builds solvers

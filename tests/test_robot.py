@@ -249,3 +249,15 @@ def test_ros2_node_without_rclpy_says_how_to_get_it():
         ros2.main([])
     assert "ROS 2" in str(exit_info.value) and "rclpy" in str(exit_info.value)
     assert "\n" not in str(exit_info.value)
+
+
+def test_the_shipped_recording_replays(tmp_path):
+    from pathlib import Path
+
+    from harness.deploy import main
+    from robot.recording import read_jsonl
+
+    shipped = Path(__file__).parents[1] / "robot" / "recordings" / "sim_default.jsonl"
+    recording = read_jsonl(shipped)
+    assert len(recording.frames) > 20 and recording.goal is not None and "simulator" in recording.header["source"]
+    assert main(["--planner", "orca", "--replay", str(shipped), "--long-range", "--out", str(tmp_path)]) == 0
