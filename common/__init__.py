@@ -7,3 +7,14 @@ from .extras import MissingExtraError, require
 from .files import atomic_output, write_atomic
 
 __all__ = ["MissingExtraError", "atomic_output", "require", "write_atomic"]
+
+
+def version() -> str:
+    """The installed package's version (``--version`` of every command)."""
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as installed
+
+    try:
+        return f"conformal-crowdnav {installed('conformal-crowdnav')}"
+    except PackageNotFoundError:
+        return "conformal-crowdnav (not installed)"

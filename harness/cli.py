@@ -28,6 +28,7 @@ import tempfile
 from datetime import UTC, datetime
 from pathlib import Path
 
+from common import version
 from sim.config import ConfigError
 from sim.scenario import Scenario, builtin_scenarios, get_scenario
 
@@ -63,6 +64,7 @@ class _Parser(argparse.ArgumentParser):
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="evaluate", description=__doc__.split("\n\n")[0],
                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--version", action="version", version=version())
     p.add_argument("--method", nargs="+", metavar="NAME", help=f"methods: {', '.join(sorted(METHODS))}")
     p.add_argument("--scenario", nargs="+", default=["default"], metavar="NAME|PATH",
                    help=f"built-in ({', '.join(builtin_scenarios())}, any with +visible) or a YAML/TOML file")

@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from common import version
 from conformal.pipeline import DtACIConfig, UncertaintyPipeline
 from sim.config import ConfigError
 from sim.scenario import Scenario, get_scenario
@@ -192,6 +193,7 @@ def main(argv: list[str] | None = None) -> int:
     from rich.console import Console
 
     p = argparse.ArgumentParser(prog="coverage-report", description=__doc__.split("\n\n")[0])
+    p.add_argument("--version", action="version", version=version())
     p.add_argument("--scenario", nargs="+", default=["default"])
     p.add_argument("--predictor", nargs="+", default=["cv"], help=f"one or more of {', '.join(PREDICTORS)}")
     p.add_argument("--loss", nargs="+", default=["quantile"], choices=["quantile", "paper"])

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common import atomic_output, write_atomic
+from common import atomic_output, version, write_atomic
 from robot.loop import STAGES, DeployConfig, DeployLoop, GoalConfig, Odometry
 from robot.recording import Frame, Recording, RecordingError, read_recording, write_jsonl
 from robot.transport import MemoryTransport
@@ -164,6 +164,7 @@ def plot_timing(per_planner: dict[str, list[dict]], path: Path, rate_hz: float) 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="deploy", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--version", action="version", version=version())
     p.add_argument("--planner", nargs="+", default=["mpc"], metavar="NAME",
                    help="evaluate's method names (mpc, orca, ours-cv, NAME+fallback, ...); several: one replay each")
     p.add_argument("--replay", type=Path, default=None, help="a .jsonl recording or a ROS 2 bag")

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common import atomic_output
+from common import atomic_output, version
 from sim.config import ConfigError
 from sim.scenario import Scenario, get_scenario
 
@@ -108,6 +108,7 @@ def main(argv: list[str] | None = None) -> int:
     from rich.progress import Progress
 
     p = argparse.ArgumentParser(prog="gst-data", description=__doc__.split("\n\n")[0])
+    p.add_argument("--version", action="version", version=version())
     p.add_argument("--scenario", default="default")
     p.add_argument("--episodes", type=int, default=600)
     p.add_argument("--seed", type=int, default=1000, help="base seed (keep train and test seeds apart)")

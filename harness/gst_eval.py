@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from common import version
 from conformal.predictors import ConstantVelocityPredictor, History, Predictor
 from sim.config import ConfigError
 from sim.scenario import get_scenario
@@ -43,6 +44,7 @@ def main(argv: list[str] | None = None) -> int:
     from rich.table import Table
 
     p = argparse.ArgumentParser(prog="gst-eval", description=__doc__.split("\n\n")[0])
+    p.add_argument("--version", action="version", version=version())
     p.add_argument("--scenario", nargs="+", default=["default", "rushing", "sf", "groups"])
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--seed", type=int, default=5000)

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import yaml
 
-from common import MissingExtraError, require
+from common import MissingExtraError, require, version
 
 from .config import PRESETS_TRAIN, TrainConfig
 from .env import RLConfigError
@@ -94,6 +94,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="train", description="Train a learned crowd-navigation policy (PPO-Lagrangian).",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser.add_argument("--version", action="version", version=version())
     parser.add_argument("--method", choices=sorted(METHOD_PRESETS), default=None,
                         help="learned method to train (default: ours-cv, or the config file's)")
     parser.add_argument("--preset", default="cpu", choices=sorted(PRESETS_TRAIN),

@@ -57,6 +57,24 @@ class Observation:
             raise ValueError("cannot index an unbatched observation")
         return Observation(**{f.name: getattr(self, f.name)[index] for f in fields(self)})
 
+    @classmethod
+    def from_gym(cls, obs: dict, robot_radius: float = 0.3, v_max: float = 1.0, time: float = 0.0) -> Observation:
+        """The observation a planner takes, from what ``CrowdNav-v0`` returns (a single env's dict, or the
+        vector env's batched one): ``planner.act(Observation.from_gym(obs))``. The gym dict has no radius,
+        speed limit or clock: give the scenario's (``robot_radius``, ``v_max``) and the time if needed."""
+        pos = np.asarray(obs["robot_pos"], dtype=np.float64)
+        batched = pos.ndim == 2
+        shape = pos.shape[:1] if batched else ()
+        return cls(
+            robot_pos=pos, robot_vel=np.asarray(obs["robot_vel"], dtype=np.float64),
+            robot_goal=np.asarray(obs["robot_goal"], dtype=np.float64),
+            robot_radius=np.full(shape, float(robot_radius)), robot_v_max=np.full(shape, float(v_max)),
+            human_pos=np.asarray(obs["human_pos"], dtype=np.float64),
+            human_vel=np.asarray(obs["human_vel"], dtype=np.float64),
+            human_radius=np.asarray(obs["human_radius"], dtype=np.float64),
+            human_id=np.asarray(obs["human_id"], dtype=np.int64), human_mask=np.asarray(obs["human_mask"]).astype(bool),
+            time=np.full(shape, float(time)))
+
     @staticmethod
     def stack(observations: list[Observation]) -> Observation:
         """Batch single-environment observations."""

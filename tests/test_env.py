@@ -118,3 +118,23 @@ def test_vector_env_same_step_autoreset():
 def test_make_vec_uses_the_native_vector_env():
     env = gym.make_vec("CrowdNav-v0", num_envs=3, vectorization_mode="vector_entry_point")
     assert isinstance(env, CrowdNavVectorEnv) and env.num_envs == 3
+
+
+def test_a_planner_acts_on_what_the_gym_env_returns():
+    import gymnasium as gym
+
+    from planners import EpisodeInfo
+    from planners.mpc import ConformalMPC, MPCConfig
+    from sim import Observation, get_scenario
+
+    env = gym.make("CrowdNav-v0", scenario="default")
+    obs, _ = env.reset(seed=3)
+    mpc = ConformalMPC(config=MPCConfig(time_limit=30.0))
+    mpc.reset(0, EpisodeInfo.from_scenario(get_scenario("default")))
+    for _ in range(5):
+        view = Observation.from_gym(obs)
+        assert view.human_mask.dtype == bool and view.robot_radius.shape == ()
+        np.testing.assert_allclose(view.robot_pos, env.unwrapped.world.robot_pos[0], atol=1e-6)
+        obs, *_ = env.step(mpc.act(view).astype(np.float32))
+    batched = Observation.from_gym({k: v[None] for k, v in obs.items()})
+    assert batched.batched and batched.num_envs == 1

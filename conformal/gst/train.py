@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from common import atomic_output
+from common import atomic_output, version
 
 from .model import GSTConfig, GumbelSocialTransformer, gaussian_nll
 
@@ -206,6 +206,7 @@ def train(cfg: TrainConfig) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="gst-train", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--version", action="version", version=version())
     for f in fields(TrainConfig):
         parser.add_argument(f"--{f.name.replace('_', '-')}", type=type(f.default), default=f.default)
     args = parser.parse_args(argv)
