@@ -96,13 +96,44 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _git_commit() -> str | None:
+def _git(*args: str) -> str | None:
     try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent, capture_output=True,
-                             text=True, timeout=5)
-        return out.stdout.strip() or None
+        out = subprocess.run(["git", *args], cwd=Path(__file__).parent, capture_output=True, text=True, timeout=5)
+        return out.stdout.strip() if out.returncode == 0 else None
     except (OSError, subprocess.SubprocessError):
         return None
+
+
+def _provenance() -> dict:
+    """Where the numbers come from: commit, whether the tree had uncommitted changes, package versions."""
+    import platform
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as installed
+
+    versions = {}
+    for name in ("conformal-crowdnav", "numpy", "numba", "scipy", "osqp", "casadi", "qpsolvers", "torch",
+                 "gymnasium"):
+        try:
+            versions[name] = installed(name)
+        except PackageNotFoundError:
+            pass
+    status = _git("status", "--porcelain", "--untracked-files=no")
+    return {"git_commit": _git("rev-parse", "HEAD"), "git_dirty": None if status is None else bool(status),
+            "python": platform.python_version(), "machine": platform.platform(), "packages": versions}
+
+
+def _resolved_configs(methods: list[str], options: dict) -> dict:
+    """The full MPC and DtACI configs the methods run with (not only the options given)."""
+    import dataclasses
+
+    from .predictors import make_dtaci_config, make_mpc_config
+
+    out = {"dtaci": dataclasses.asdict(make_dtaci_config(options))}
+    try:
+        out["mpc"] = dataclasses.asdict(make_mpc_config(options))
+    except ValueError:
+        pass
+    return out
 
 
 def _check_writable(out: Path) -> None:
@@ -282,8 +313,9 @@ def _main(argv: list[str] | None) -> int:
     description = _run_description(methods, scenarios, args, options)
     existing = _prepare_out(out, description, args.resume)
     if not args.resume:
-        meta = {**description, "created": datetime.now(UTC).isoformat(timespec="seconds"),
-                "git_commit": _git_commit(), "argv": sys.argv[1:] if argv is None else list(argv)}
+        meta = {**description, "created": datetime.now(UTC).isoformat(timespec="seconds"), **_provenance(),
+                "resolved_configs": _resolved_configs(methods, options),
+                "argv": sys.argv[1:] if argv is None else list(argv)}
         write_atomic(out / RUN_FILE, json.dumps(meta, indent=2) + "\n")
 
     wanted = {(m, s.name, seed, e) for m in methods for s in scenarios for seed in args.seeds
@@ -309,7 +341,7 @@ def _main(argv: list[str] | None) -> int:
     summary = summarize(records)
     write_atomic(out / SUMMARY_JSON, summary_json(summary))
     write_atomic(out / TIMING_JSON, json.dumps(timing(records), indent=2, sort_keys=True) + "\n")
-    write_atomic(out / SUMMARY_CSV, summary_csv(summary))
+    write_atomic(out / SUMMARY_CSV, summary_csv(summary, [s.name for s in scenarios], methods))
     write_atomic(out / SUMMARY_MD, summary_markdown(summary, [s.name for s in scenarios], methods))
     for table in tables(summary, [s.name for s in scenarios], methods):
         console.print(table)

@@ -102,15 +102,20 @@ def summary_json(summary: dict) -> str:
     return json.dumps(json_safe(summary), indent=2, sort_keys=True) + "\n"
 
 
-def summary_csv(summary: dict) -> str:
+def summary_csv(summary: dict, scenarios: list[str] | None = None, methods: list[str] | None = None) -> str:
+    """One row per (scenario, method), in the order of ``summary.md`` (the run's scenarios, then methods)."""
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(["method", "scenario", "episodes", *METRIC_KEYS, *(f"{k}_std" for k in METRIC_KEYS)])
-    for method in sorted(summary):
-        for scenario in sorted(summary[method]):
-            e = summary[method][scenario]
+    writer.writerow(["scenario", "method", "episodes", *METRIC_KEYS, *(f"{k}_std" for k in METRIC_KEYS)])
+    methods = methods or sorted(summary)
+    scenarios = scenarios or sorted({s for by in summary.values() for s in by})
+    for scenario in scenarios:
+        for method in methods:
+            e = summary.get(method, {}).get(scenario)
+            if e is None:
+                continue
             fmt = lambda v: "" if v is None or (isinstance(v, float) and math.isnan(v)) else repr(v)  # noqa: E731
-            writer.writerow([method, scenario, e["episodes"], *(fmt(e[k]) for k in METRIC_KEYS),
+            writer.writerow([scenario, method, e["episodes"], *(fmt(e[k]) for k in METRIC_KEYS),
                              *(fmt(e["std"][k]) for k in METRIC_KEYS)])
     return buf.getvalue()
 

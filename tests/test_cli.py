@@ -45,7 +45,7 @@ def test_run_writes_every_file(tmp_path, capsys):
     for key in ("method", "scenario", "seed", "episode", "outcome", "steps", "time", "path_length", "danger_steps"):
         assert key in record
     csv_rows = (out / "summary.csv").read_text().splitlines()
-    assert csv_rows[0].startswith("method,scenario,episodes,sr,cr") and len(csv_rows) == 5
+    assert csv_rows[0].startswith("scenario,method,episodes,sr,cr") and len(csv_rows) == 5
     md_rows = (out / "summary.md").read_text().splitlines()
     assert md_rows[0].startswith("| scenario | method | episodes | SR %") and len(md_rows) == 2 + 4
     sr, std = entry["sr"] * 100, entry["std"]["sr"] * 100
@@ -57,6 +57,11 @@ def test_run_writes_every_file(tmp_path, capsys):
         assert str(data["outcome"]) in ("success", "collision", "timeout")
     run_json = json.loads((out / "run.json").read_text())
     assert run_json["methods"] == ["orca", "sf"] and run_json["episodes"] == 6
+    assert run_json["git_dirty"] in (True, False, None) and "numpy" in run_json["packages"]
+    assert run_json["resolved_configs"]["mpc"]["horizon"] == 8 and run_json["resolved_configs"]["dtaci"]["alpha"] == 0.1
+    md_order = [line.split("|")[1:3] for line in (out / "summary.md").read_text().splitlines()[2:]]
+    csv_order = [row.split(",")[:2] for row in csv_rows[1:]]
+    assert [[a.strip(), b.strip().strip("`")] for a, b in md_order] == csv_order  # the same rows, same order
 
 
 def test_summary_is_identical_for_any_worker_count(tmp_path):
