@@ -90,6 +90,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-failure-rate", type=float, default=0.01, metavar="RATE",
                    help="warn and exit with status 3 when a method's MPC fails to solve on more than this share "
                         "of its steps (default 0.01)")
+    p.add_argument("--render-stride", type=int, default=1, metavar="K",
+                   help="animations keep every K-th step (default 1; 2 halves the GIF)")
+    p.add_argument("--render-colors", type=int, default=32, metavar="N", help="GIF palette size, 2-256 (default 32)")
     p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--list", action="store_true", help="list methods and scenarios, then exit")
@@ -164,6 +167,9 @@ def _validate(args) -> tuple[list[str], list[Scenario]]:
         raise UsageError(f"--batch-size must be positive, got {args.batch_size}")
     if args.render < 0:
         raise UsageError(f"--render must be >= 0, got {args.render}")
+    if args.render_stride < 1 or not 2 <= args.render_colors <= 256:
+        raise UsageError(f"--render-stride must be >= 1 and --render-colors in [2, 256], got "
+                         f"{args.render_stride}, {args.render_colors}")
     negative = [seed for seed in args.seeds if seed < 0]
     if negative:
         raise UsageError(f"--seeds must be >= 0, got {' '.join(map(str, negative))}")
@@ -331,7 +337,7 @@ def _main(argv: list[str] | None) -> int:
     outputs = Outputs(
         trajectory_dir=_subdir(out, "trajectories") if args.save_trajectories else None,
         render_dir=_subdir(out, "renders") if args.render else None,
-        render_episodes=args.render,
+        render_episodes=args.render, render_stride=args.render_stride, render_colors=args.render_colors,
     )
     records = [r for r in existing if episode_key(r) in wanted]
     log = EpisodeLog(out / EPISODES_FILE)

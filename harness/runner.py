@@ -50,6 +50,10 @@ class Outputs:
     render_dir: Path | None = None
     render_episodes: int = 0
     """Render episodes with index below this, for every seed."""
+    render_stride: int = 1
+    """Keep every k-th state in the animations (smaller GIFs)."""
+    render_colors: int = 32
+    """GIF palette size."""
 
 
 def file_stem(method: str, scenario: str, seed: int, episode: int) -> str:
@@ -89,7 +93,8 @@ def _write_outputs(job: Job, seed: int, episode: int, traj: Trajectory, outputs:
         label = f"{job.method} | {job.scenario.name} | seed {seed} ep {episode}"
         plot_trajectory(traj, outputs.render_dir / f"{stem}.png", label=label)
         animate_trajectory(traj, outputs.render_dir / f"{stem}.gif", outputs.render_dir / f"{stem}.mp4",
-                           label=label, overlays=planner_overlays(traj))
+                           label=label, overlays=planner_overlays(traj), stride=outputs.render_stride,
+                           colors=outputs.render_colors, sensor_range=job.scenario.config.robot.sensor_range)
 
 
 def _never() -> bool:

@@ -27,6 +27,7 @@ ROBOT_COLOR = "#f5a623"
 GOAL_COLOR = "#d0021b"
 SEEN_COLOR = "#4a90e2"
 UNSEEN_COLOR = "#b0b0b0"
+TAKEOVER_COLOR = "#d0021b"
 TRAIL_STEPS = 8
 
 Overlay = Callable[[plt.Axes, Trajectory, int], list]
@@ -36,7 +37,8 @@ Overlay = Callable[[plt.Axes, Trajectory, int], list]
 def _axes(traj: Trajectory, size: float = 6.4):
     fig, ax = plt.subplots(figsize=(size, size), dpi=100)
     everything = np.concatenate([traj.robot_pos, traj.human_pos.reshape(-1, 2), traj.goal[None]])
-    lo, hi = np.percentile(everything, 1, axis=0) - 1.5, np.percentile(everything, 99, axis=0) + 1.5
+    reach = float(max(traj.human_radius.max(initial=0.0), traj.robot_radius)) + 0.3  # every agent whole
+    lo, hi = everything.min(axis=0) - reach, everything.max(axis=0) + reach
     half = max(hi - lo) / 2
     centre = (hi + lo) / 2
     ax.set_xlim(centre[0] - half, centre[0] + half)
@@ -45,12 +47,41 @@ def _axes(traj: Trajectory, size: float = 6.4):
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     fig.tight_layout()
+    fig.subplots_adjust(top=0.9)  # room for a two-line title
     return fig, ax
 
 
 def _title(traj: Trajectory, t: int, label: str) -> str:
-    head = f"{label}  " if label else ""
-    return f"{head}t = {t * traj.dt:5.2f} s   step {t}/{traj.steps}   {traj.outcome}"
+    """The frame's title: time, step and, once reached, the outcome (never given away earlier); under a
+    fallback, who drives."""
+    head = f"{label}\n" if label else ""
+    state = traj.outcome if t == traj.steps else "running"
+    driver = ""
+    intervened = traj.extras.get("intervened")
+    if intervened is not None and t < len(intervened):
+        driver = "   driving: MPC (fallback)" if bool(intervened[t]) else "   driving: policy"
+    return f"{head}t = {t * traj.dt:5.2f} s   step {t}/{traj.steps}   {state}{driver}"
+
+
+def _legend(ax: plt.Axes, traj: Trajectory, sensor_range: float | None, animated: bool) -> None:
+    """One legend for every layer drawn, on every frame."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    handles = [Patch(color=SEEN_COLOR, label="person, observed"), Patch(color=UNSEEN_COLOR, label="person, unseen"),
+               Patch(color=ROBOT_COLOR, label="robot"),
+               Line2D([], [], color=ROBOT_COLOR, lw=2, label="robot path"),
+               Line2D([], [], color=ROBOT_COLOR, ls="--", marker="o", fillstyle="none", lw=0, label="start"),
+               Line2D([], [], color=GOAL_COLOR, marker="*", ms=10, lw=0, label="goal")]
+    if animated and sensor_range is not None:
+        handles.append(Line2D([], [], color=UNSEEN_COLOR, ls=":", label=f"sensing range ({sensor_range:g} m)"))
+    if animated and "disk_centers" in traj.extras:
+        handles.append(Patch(color=DISK_COLOR, alpha=0.3, label="DtACI disks (predicted, +radius)"))
+    if animated and "plan" in traj.extras:
+        handles.append(Line2D([], [], color=PLAN_COLOR, marker=".", label="MPC plan"))
+    if animated and "intervened" in traj.extras:
+        handles.append(Patch(facecolor=ROBOT_COLOR, edgecolor=TAKEOVER_COLOR, lw=2, label="MPC driving (fallback)"))
+    ax.legend(handles=handles, loc="upper right", fontsize=6, framealpha=0.85)
 
 
 def plot_trajectory(traj: Trajectory, path: str | Path, label: str = "") -> None:
@@ -72,7 +103,7 @@ def plot_trajectory(traj: Trajectory, path: str | Path, label: str = "") -> None
     ax.add_patch(Circle(traj.robot_pos[0], traj.robot_radius, fill=False, color=ROBOT_COLOR, ls="--"))
     ax.add_patch(Circle(traj.robot_pos[T], traj.robot_radius, color=ROBOT_COLOR))
     ax.plot(*traj.goal, marker="*", color=GOAL_COLOR, ms=16, ls="none", label="goal")
-    ax.legend(loc="upper right", fontsize=8)
+    _legend(ax, traj, None, animated=False)
     ax.set_title(_title(traj, T, label), fontsize=9)
     _save_figure(fig, Path(path))
 
@@ -86,24 +117,29 @@ def _save_figure(fig, path: Path) -> None:
 
 
 def render_frames(traj: Trajectory, label: str = "", overlays: tuple[Overlay, ...] = (),
-                  sensor_range: float | None = 5.0):
-    """Yield one RGB frame (uint8 array) per recorded state."""
+                  sensor_range: float | None = 5.0, stride: int = 1):
+    """Yield one RGB frame (uint8 array) per ``stride`` recorded states (the last state always)."""
     fig, ax = _axes(traj)
     H = traj.human_pos.shape[1]
     humans = [ax.add_patch(Circle((0, 0), 0.3, alpha=0.85)) for _ in range(H)]
     labels = [ax.text(0, 0, "", ha="center", va="center", fontsize=6) for _ in range(H)]
     trails = [ax.plot([], [], color=SEEN_COLOR, alpha=0.4, lw=1)[0] for _ in range(H)]
     robot_path, = ax.plot([], [], color=ROBOT_COLOR, lw=2)
-    robot = ax.add_patch(Circle((0, 0), traj.robot_radius, color=ROBOT_COLOR, zorder=5))
+    robot = ax.add_patch(Circle((0, 0), traj.robot_radius, facecolor=ROBOT_COLOR, edgecolor=ROBOT_COLOR, lw=2,
+                                zorder=5))
+    ax.add_patch(Circle(traj.robot_pos[0], traj.robot_radius, fill=False, color=ROBOT_COLOR, ls="--"))
+    intervened = traj.extras.get("intervened")
     sensor = None
     if sensor_range is not None:
         sensor = ax.add_patch(Circle((0, 0), sensor_range + traj.robot_radius, fill=False,
                                      color=UNSEEN_COLOR, ls=":"))
     ax.plot(*traj.goal, marker="*", color=GOAL_COLOR, ms=16, ls="none")
+    _legend(ax, traj, sensor_range, animated=True)
     title = ax.set_title("", fontsize=9)
     extra: list = []
     try:
-        for t in range(traj.steps + 1):
+        steps = sorted(set(range(0, traj.steps + 1, stride)) | {traj.steps})
+        for t in steps:
             for artist in extra:
                 artist.remove()
             extra = [a for overlay in overlays for a in overlay(ax, traj, t)]
@@ -117,6 +153,8 @@ def render_frames(traj: Trajectory, label: str = "", overlays: tuple[Overlay, ..
                 same = traj.human_id[lo:t + 1, h] == traj.human_id[t, h]
                 trails[h].set_data(*traj.human_pos[lo:t + 1, h][same].T)
             robot.center = traj.robot_pos[t]
+            driving = intervened is not None and t < len(intervened) and bool(intervened[t])
+            robot.set_edgecolor(TAKEOVER_COLOR if driving else ROBOT_COLOR)
             if sensor is not None:
                 sensor.center = traj.robot_pos[t]
             robot_path.set_data(*traj.robot_pos[:t + 1].T)
@@ -128,11 +166,15 @@ def render_frames(traj: Trajectory, label: str = "", overlays: tuple[Overlay, ..
 
 
 def animate_trajectory(traj: Trajectory, gif_path: str | Path | None = None, mp4_path: str | Path | None = None,
-                       fps: float | None = None, label: str = "", overlays: tuple[Overlay, ...] = ()) -> None:
-    """Write the episode as a GIF and/or an MP4 (real time by default), each atomically."""
+                       fps: float | None = None, label: str = "", overlays: tuple[Overlay, ...] = (),
+                       stride: int = 1, colors: int = 32, sensor_range: float | None = 5.0) -> None:
+    """Write the episode as a GIF and/or an MP4, each atomically. Real time by default (``fps`` = 1 / dt
+    per ``stride`` steps); GIF size: ``stride`` (keep every k-th state) and ``colors`` (palette size)."""
     import imageio.v2 as imageio
 
-    fps = fps or 1.0 / traj.dt
+    if stride < 1 or not 2 <= colors <= 256:
+        raise ValueError(f"stride must be >= 1 and colors in [2, 256], got {stride!r}, {colors!r}")
+    fps = fps or 1.0 / (traj.dt * stride)
     targets = [Path(p) for p in (gif_path, mp4_path) if p is not None]
     if not targets:
         raise ValueError("animate_trajectory needs gif_path or mp4_path")
@@ -141,12 +183,13 @@ def animate_trajectory(traj: Trajectory, gif_path: str | Path | None = None, mp4
         for target in targets:
             tmp = stack.enter_context(atomic_output(target))
             if target.suffix.lower() == ".gif":
-                writer = imageio.get_writer(tmp, mode="I", duration=1.0 / fps, loop=0)
+                writer = imageio.get_writer(tmp, mode="I", duration=1.0 / fps, loop=0, palettesize=colors,
+                                            subrectangles=True)
             else:
                 writer = imageio.get_writer(tmp, fps=fps, codec="libx264", macro_block_size=16, quality=7,
                                             ffmpeg_log_level="error")
             writers.append(stack.enter_context(contextlib.closing(writer)))
-        for frame in render_frames(traj, label, overlays):
+        for frame in render_frames(traj, label, overlays, sensor_range=sensor_range, stride=stride):
             for writer in writers:
                 writer.append_data(frame)
 

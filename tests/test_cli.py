@@ -260,3 +260,18 @@ def test_a_second_evaluate_on_the_same_run_is_refused_and_duplicates_count_once(
     summary = json.loads((out / "summary.json").read_text())
     assert run_cli(args + ["--resume"], capsys)[0] == 0
     assert json.loads((out / "summary.json").read_text()) == summary
+
+
+def test_frames_hide_the_outcome_until_reached_and_show_who_drives():
+    from sim.render import _title
+    from sim.trajectory import Trajectory
+
+    T = 4
+    traj = Trajectory(robot_pos=np.zeros((T + 1, 2)), robot_vel=np.zeros((T + 1, 2)),
+                      human_pos=np.zeros((T + 1, 1, 2)), human_radius=np.full((T + 1, 1), 0.3),
+                      human_id=np.zeros((T + 1, 1), int), human_visible=np.ones((T + 1, 1), bool),
+                      goal=np.ones(2), robot_radius=0.3, dt=0.25, outcome="collision")
+    assert "collision" not in _title(traj, 2, "") and "running" in _title(traj, 2, "")
+    assert "collision" in _title(traj, T, "")
+    traj.extras["intervened"] = np.array([False, True, True, False])
+    assert "driving: MPC" in _title(traj, 1, "") and "driving: policy" in _title(traj, 3, "")
