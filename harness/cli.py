@@ -305,14 +305,12 @@ def _main(argv: list[str] | None) -> int:
 
     args = build_parser().parse_args(argv)
     console = Console()
-    if not console.is_terminal:
+    if "COLUMNS" in os.environ:
+        console = Console(width=max(40, int(os.environ["COLUMNS"])) if os.environ["COLUMNS"].isdigit() else None)
+    elif not console.is_terminal:
         console = Console(width=150)  # logs and pipes: keep each table row on one line
     if args.list:
-        for name in sorted(METHODS):
-            console.print(f"method   {name:<14} {METHODS[name].description}")
-        console.print("method   NAME+fallback  any method above under the conformal-MPC safety fallback")
-        for name in builtin_scenarios():
-            console.print(f"scenario {name:<14} {get_scenario(name).description}")
+        _print_list(console)
         return 0
     methods, scenarios, options = _validate(args)
     out = args.out or Path("runs") / datetime.now().strftime("%Y%m%d-%H%M%S")
@@ -349,7 +347,7 @@ def _main(argv: list[str] | None) -> int:
     write_atomic(out / TIMING_JSON, json.dumps(timing(records), indent=2, sort_keys=True) + "\n")
     write_atomic(out / SUMMARY_CSV, summary_csv(summary, [s.name for s in scenarios], methods))
     write_atomic(out / SUMMARY_MD, summary_markdown(summary, [s.name for s in scenarios], methods))
-    for table in tables(summary, [s.name for s in scenarios], methods):
+    for table in tables(summary, [s.name for s in scenarios], methods, width=console.width):
         console.print(table)
     console.print(f"results: {out / SUMMARY_JSON}, {out / SUMMARY_CSV}, {out / SUMMARY_MD}, {out / EPISODES_FILE}")
     failing = {key: rate for key, rate in failure_rates(summary).items() if rate > args.max_failure_rate}
@@ -358,6 +356,22 @@ def _main(argv: list[str] | None) -> int:
               f"steps (threshold {100 * args.max_failure_rate:.2f} %, --max-failure-rate); its results are not "
               "those of a working MPC", file=sys.stderr)
     return EXIT_SOLVER_FAILURES if failing else 0
+
+
+def _print_list(console) -> None:
+    """Methods and scenarios, one per entry, wrapped with a hanging indent under the description."""
+    import textwrap
+
+    width = max(60, min(console.width, 120))
+    rows = [("method", name, METHODS[name].description) for name in sorted(METHODS)]
+    rows.append(("method", "NAME+fallback", "any method above under the conformal-MPC safety fallback"))
+    rows += [("scenario", name, get_scenario(name).description) for name in builtin_scenarios()]
+    name_width = max(len(name) for _, name, _ in rows) + 2
+    indent = " " * (9 + name_width)
+    for kind, name, text in rows:
+        lines = textwrap.wrap(text, width=width, initial_indent=f"{kind:<9}{name:<{name_width}}",
+                              subsequent_indent=indent)
+        console.print("\n".join(lines), markup=False, highlight=False, soft_wrap=True)
 
 
 def _subdir(out: Path, name: str) -> Path:

@@ -120,13 +120,15 @@ def summary_csv(summary: dict, scenarios: list[str] | None = None, methods: list
     return buf.getvalue()
 
 
-def format_cell(key: str, mean: float | None, std: float | None) -> str:
+def format_cell(key: str, mean: float | None, std: float | None, compact: bool = False) -> str:
+    """A table cell: ``94.48 ± 1.63``; ``compact`` (narrow terminals) ``94.5±1.6`` (SD keeps 2 decimals)."""
     if mean is None or math.isnan(mean):
         return "-"
     scale = 100.0 if key in RATE_KEYS + ("itr",) else 1.0
+    digits = 2 if not compact or key == "sd" else 1
     if std is None or math.isnan(std):
-        return f"{mean * scale:.2f}"
-    return f"{mean * scale:.2f} ± {std * scale:.2f}"
+        return f"{mean * scale:.{digits}f}"
+    return f"{mean * scale:.{digits}f}{'±' if compact else ' ± '}{std * scale:.{digits}f}"
 
 
 def summary_markdown(summary: dict, scenarios: list[str], methods: list[str]) -> str:
@@ -148,21 +150,27 @@ def _seeds(n: int) -> str:
     return "1 seed" if n == 1 else f"{n} seeds"
 
 
-def tables(summary: dict, scenarios: list[str], methods: list[str]):
-    """One rich Table per scenario: methods as rows, SR CR TR NT PL ITR SD as columns."""
+def tables(summary: dict, scenarios: list[str], methods: list[str], width: int = 150):
+    """One rich Table per scenario: methods as rows, SR CR TR NT PL ITR SD as columns. Below 120 columns
+    of terminal the cells are compact (one decimal, no spaces round ±, no box) so a row fits 80 columns."""
+    from rich import box
     from rich.table import Table
 
+    compact = width < 120
     out = []
     for scenario in scenarios:
         entries = [(m, summary[m][scenario]) for m in methods if scenario in summary.get(m, {})]
         counts = sorted({f"{e['episodes']} episodes, {_seeds(len(e['seeds']))}" for _, e in entries})
         spread = "; mean ± std across seeds" if any(len(e["seeds"]) > 1 for _, e in entries) else ""
-        table = Table(title=f"scenario: {scenario} ({'; '.join(counts)}{spread})", title_justify="left")
-        table.add_column("method", style="bold", no_wrap=True)
+        title = f"scenario: {scenario} ({'; '.join(counts)}{spread})"
+        table = (Table(title=title, title_justify="left", box=box.SIMPLE_HEAD, padding=(0, 0), pad_edge=False,
+                       collapse_padding=True)
+                 if compact else Table(title=title, title_justify="left"))
+        table.add_column("method", style="bold", no_wrap=not compact)  # a long name wraps, the numbers never
         for key in METRIC_KEYS:
             table.add_column(HEADERS[key], justify="right", no_wrap=True)
         for method, e in entries:
             stds = e["std"] if len(e["seeds"]) > 1 else {}  # one seed has no spread to show
-            table.add_row(method, *(format_cell(k, e[k], stds.get(k)) for k in METRIC_KEYS))
+            table.add_row(method, *(format_cell(k, e[k], stds.get(k), compact) for k in METRIC_KEYS))
         out.append(table)
     return out

@@ -275,3 +275,17 @@ def test_frames_hide_the_outcome_until_reached_and_show_who_drives():
     assert "collision" in _title(traj, T, "")
     traj.extras["intervened"] = np.array([False, True, True, False])
     assert "driving: MPC" in _title(traj, 1, "") and "driving: policy" in _title(traj, 3, "")
+
+
+def test_tables_fit_80_columns_with_every_number_whole(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("COLUMNS", "80")
+    assert main(["--method", "orca", "orca+fallback", "--episodes", "3", "--seeds", "0", "1", "--quiet",
+                 "--out", str(tmp_path / "o")]) == 0
+    out = capsys.readouterr().out
+    lines = [line for line in out.splitlines() if "±" in line]
+    assert lines and max(len(line) for line in out.splitlines()) <= 80
+    assert all("…" not in line for line in lines)  # nothing cut
+    assert main(["--list"]) == 0
+    listed = capsys.readouterr().out.splitlines()
+    assert max(len(line) for line in listed) <= 80
+    assert any(line.startswith(" " * 10) for line in listed)  # wrapped descriptions hang under their text
