@@ -29,6 +29,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 from common import version
+from common.cli import plain
 from sim.config import ConfigError
 from sim.scenario import Scenario, builtin_scenarios, get_scenario
 
@@ -62,16 +63,19 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="evaluate", description=__doc__.split("\n\n")[0],
+    p = _Parser(prog="evaluate", description=plain(__doc__.split("\n\n")[0]),
                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--version", action="version", version=version())
-    p.add_argument("--method", nargs="+", metavar="NAME", help=f"methods: {', '.join(sorted(METHODS))}")
+    p.add_argument("--method", nargs="+", metavar="NAME",
+                   help=f"required: one or more of {', '.join(sorted(METHODS))}; each also as NAME+fallback (the "
+                        "method under the conformal-MPC safety fallback, e.g. orca+fallback)")
     p.add_argument("--scenario", nargs="+", default=["default"], metavar="NAME|PATH",
                    help=f"built-in ({', '.join(builtin_scenarios())}, any with +visible) or a YAML/TOML file")
     p.add_argument("--episodes", type=int, default=100, help="episodes per seed (default 100)")
     p.add_argument("--seeds", type=int, nargs="+", default=[0], help="base seeds (default 0)")
     p.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
-    p.add_argument("--batch-size", type=int, default=32, help="environments stepped together per worker")
+    p.add_argument("--batch-size", type=int, default=32,
+                   help="environments stepped together per worker (default 32; results do not depend on it)")
     p.add_argument("--out", type=Path, default=None, help="output directory (default runs/<timestamp>)")
     p.add_argument("--visible", action="store_true", help="make the robot visible to humans in every scenario")
     p.add_argument("--predictor", choices=["cv", "gst"], default=None,
@@ -86,7 +90,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="MPC settings (planners.mpc.MPCConfig fields), e.g. horizon=10 margin=0.1 solver=clarabel")
     p.add_argument("--save-trajectories", action="store_true", help="write one .npz per episode")
     p.add_argument("--render", type=int, default=0, metavar="K",
-                   help="render the first K episodes of each seed (PNG, GIF, MP4)")
+                   help="render the first K episodes of each seed (PNG, GIF, MP4; default 0)")
     p.add_argument("--max-failure-rate", type=float, default=0.01, metavar="RATE",
                    help="warn and exit with status 3 when a method's MPC fails to solve on more than this share "
                         "of its steps (default 0.01)")

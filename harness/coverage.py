@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from common import version
+from common.cli import plain
 from conformal.pipeline import DtACIConfig, UncertaintyPipeline
 from sim.config import ConfigError
 from sim.scenario import Scenario, get_scenario
@@ -192,15 +193,18 @@ def _table(results: dict, console) -> None:
 def main(argv: list[str] | None = None) -> int:
     from rich.console import Console
 
-    p = argparse.ArgumentParser(prog="coverage-report", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="coverage-report", description=plain(__doc__.split("\n\n")[0]),
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--version", action="version", version=version())
-    p.add_argument("--scenario", nargs="+", default=["default"])
+    p.add_argument("--scenario", nargs="+", default=["default"], help="built-in scenarios or scenario files")
     p.add_argument("--predictor", nargs="+", default=["cv"], help=f"one or more of {', '.join(PREDICTORS)}")
-    p.add_argument("--loss", nargs="+", default=["quantile"], choices=["quantile", "paper"])
-    p.add_argument("--summary", default="mean", choices=["mean", "sample", "max"])
-    p.add_argument("--alpha", type=float, default=0.1)
-    p.add_argument("--episodes", type=int, default=100)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--loss", nargs="+", default=["quantile"], choices=["quantile", "paper"],
+                   help="DtACI expert-weight loss: quantile pinball, or the paper's eq. 4")
+    p.add_argument("--summary", default="mean", choices=["mean", "sample", "max"],
+                   help="the radius handed to planners: weighted mean, sampled expert, or largest expert")
+    p.add_argument("--alpha", type=float, default=0.1, help="target miscoverage (radii aim to cover 1 - alpha)")
+    p.add_argument("--episodes", type=int, default=100, help="episodes per scenario")
+    p.add_argument("--seed", type=int, default=0, help="base seed")
     p.add_argument("--method", default="orca", help="robot planner driving the episodes")
     p.add_argument("--out", type=Path, default=None, help="directory for coverage.json and the trace plots")
     args = p.parse_args(argv)

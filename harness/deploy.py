@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from common import atomic_output, version, write_atomic
+from common.cli import plain
 from robot.loop import STAGES, DeployConfig, DeployLoop, GoalConfig, Odometry
 from robot.recording import Frame, Recording, RecordingError, read_recording, write_jsonl
 from robot.transport import MemoryTransport
@@ -162,7 +163,7 @@ def plot_timing(per_planner: dict[str, list[dict]], path: Path, rate_hz: float) 
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="deploy", description=__doc__.split("\n\n")[0],
+    p = argparse.ArgumentParser(prog="deploy", description=plain(__doc__.split("\n\n")[0]),
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--version", action="version", version=version())
     p.add_argument("--planner", nargs="+", default=["mpc"], metavar="NAME",
@@ -179,13 +180,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--goal", type=float, nargs=2, default=None, metavar=("X", "Y"),
                    help="fixed goal (default: the recording's)")
     p.add_argument("--long-range", action="store_true", help="goal kept --lookahead m ahead along --heading")
-    p.add_argument("--lookahead", type=float, default=5.0)
+    p.add_argument("--lookahead", type=float, default=5.0, help="long-range goal distance ahead (m)")
     p.add_argument("--heading", type=float, default=0.0, help="long-range heading (rad)")
     p.add_argument("--lateral", type=float, default=0.0, help="long-range fixed lateral coordinate (m)")
     p.add_argument("--v-max", type=float, default=0.6, help="speed the planner plans for (m/s)")
-    p.add_argument("--odom-topic", default="/odom")
-    p.add_argument("--detections-topic", default="/detections")
-    p.add_argument("--out", type=Path, default=Path("runs/deploy"))
+    p.add_argument("--odom-topic", default="/odom", help="bag replay: nav_msgs/Odometry topic")
+    p.add_argument("--detections-topic", default="/detections",
+                   help="bag replay: geometry_msgs/PoseArray topic of detected people")
+    p.add_argument("--out", type=Path, default=Path("runs/deploy"), help="directory for the outputs")
     args = p.parse_args(argv)
     try:
         if (args.replay is None) == (args.record is None):

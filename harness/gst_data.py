@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from common import atomic_output, version
+from common.cli import plain
 from sim.config import ConfigError
 from sim.scenario import Scenario, get_scenario
 
@@ -107,14 +108,15 @@ def save_npz(path: Path, arrays: dict[str, np.ndarray], meta: dict) -> None:
 def main(argv: list[str] | None = None) -> int:
     from rich.progress import Progress
 
-    p = argparse.ArgumentParser(prog="gst-data", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="gst-data", description=plain(__doc__.split("\n\n")[0]),
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--version", action="version", version=version())
-    p.add_argument("--scenario", default="default")
-    p.add_argument("--episodes", type=int, default=600)
+    p.add_argument("--scenario", default="default", help="scenario to record")
+    p.add_argument("--episodes", type=int, default=600, help="episodes to record")
     p.add_argument("--seed", type=int, default=1000, help="base seed (keep train and test seeds apart)")
     p.add_argument("--method", default="orca", help="robot planner driving the episodes")
     p.add_argument("--stride", type=int, default=1, help="keep every stride-th scene")
-    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--out", type=Path, required=True, help="the .npz file to write (required)")
     args = p.parse_args(argv)
     try:
         if args.episodes <= 0 or args.stride <= 0:

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from common import version
+from common.cli import plain
 from conformal.predictors import ConstantVelocityPredictor, History, Predictor
 from sim.config import ConfigError
 from sim.scenario import get_scenario
@@ -43,11 +44,13 @@ def main(argv: list[str] | None = None) -> int:
     from rich.console import Console
     from rich.table import Table
 
-    p = argparse.ArgumentParser(prog="gst-eval", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="gst-eval", description=plain(__doc__.split("\n\n")[0]),
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--version", action="version", version=version())
-    p.add_argument("--scenario", nargs="+", default=["default", "rushing", "sf", "groups"])
-    p.add_argument("--episodes", type=int, default=100)
-    p.add_argument("--seed", type=int, default=5000)
+    p.add_argument("--scenario", nargs="+", default=["default", "rushing", "sf", "groups"],
+                   help="scenarios to evaluate on")
+    p.add_argument("--episodes", type=int, default=100, help="held-out episodes per scenario")
+    p.add_argument("--seed", type=int, default=5000, help="base seed (keep it apart from the training seeds)")
     p.add_argument("--weights", type=Path, default=None, help="GST weights (default: the shipped ones)")
     p.add_argument("--out", type=Path, default=None, help="JSON file for the table")
     args = p.parse_args(argv)

@@ -289,3 +289,30 @@ def test_tables_fit_80_columns_with_every_number_whole(tmp_path, monkeypatch, ca
     listed = capsys.readouterr().out.splitlines()
     assert max(len(line) for line in listed) <= 80
     assert any(line.startswith(" " * 10) for line in listed)  # wrapped descriptions hang under their text
+
+
+@pytest.mark.parametrize("command", ["evaluate", "coverage-report", "gst-data", "gst-eval", "gst-train", "train",
+                                     "deploy"])
+def test_every_option_of_every_command_is_described_in_plain_text(command):
+    import shutil
+
+    exe = shutil.which(command)
+    assert exe, f"{command} is not installed as a console script"
+    result = subprocess.run([exe, "--help"], capture_output=True, text=True, timeout=120,
+                            env={**os.environ, "COLUMNS": "200"})
+    assert result.returncode == 0, result.stderr
+    assert "``" not in result.stdout and ":class:" not in result.stdout
+    lines = result.stdout.splitlines()
+    bare = []
+    for i, line in enumerate(lines):
+        if not line.startswith("  --"):
+            continue
+        name, *rest = line.split()
+        described_here = len(line) > 24 and line[24:].strip() and not line[24:].lstrip().startswith(("[", "{"))
+        described_below = i + 1 < len(lines) and lines[i + 1].startswith(" " * 8) and lines[i + 1].strip()
+        if not (described_here or described_below):
+            bare.append(name)
+    assert any(line.startswith("  --") for line in lines)
+    assert not bare, f"{command}: options without a description: {bare}"
+    version = subprocess.run([exe, "--version"], capture_output=True, text=True, timeout=120)
+    assert version.returncode == 0 and "conformal-crowdnav" in version.stdout

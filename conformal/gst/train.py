@@ -27,6 +27,7 @@ import numpy as np
 import torch
 
 from common import atomic_output, version
+from common.cli import field_help, plain
 
 from .model import GSTConfig, GumbelSocialTransformer, gaussian_nll
 
@@ -44,13 +45,19 @@ class TrainConfig:
     export: str = ""
     """Where to write the best weights (empty: RUN/gst.pt)."""
     epochs: int = 30
+    """Passes over the training windows."""
     batch_size: int = 64
+    """Scenes per gradient step."""
     lr: float = 1e-3
+    """Adam learning rate."""
     weight_decay: float = 1e-4
+    """Adam weight decay."""
     tau_start: float = 0.5
     """Gumbel-softmax temperature at the first epoch (edge heads only)."""
     tau_end: float = 0.1
+    """Gumbel-softmax temperature at the last epoch."""
     seed: int = 0
+    """Seed of the initial weights and the batch order."""
     threads: int = 0
     """torch threads (0: torch's default)."""
     edge_heads: int = 0
@@ -205,10 +212,11 @@ def train(cfg: TrainConfig) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="gst-train", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(prog="gst-train", description=plain(__doc__.split("\n\n")[0]))
     parser.add_argument("--version", action="version", version=version())
     for f in fields(TrainConfig):
-        parser.add_argument(f"--{f.name.replace('_', '-')}", type=type(f.default), default=f.default)
+        parser.add_argument(f"--{f.name.replace('_', '-')}", type=type(f.default), default=f.default,
+                            help=field_help(TrainConfig, f.name))
     args = parser.parse_args(argv)
     cfg = TrainConfig(**vars(args))
     for path in (cfg.train, cfg.val):
