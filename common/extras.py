@@ -9,7 +9,8 @@ PACKAGE = "conformal-crowdnav"
 EXTRAS: dict[str, tuple[str, ...]] = {
     "mpc": ("osqp", "casadi", "qpsolvers"),
     "rl": ("torch",),
-    "robot": ("serial",),
+    "robot": ("serial", "rosbags"),
+    "ray": ("ray",),
 }
 """Modules each extra provides (import names)."""
 

@@ -73,7 +73,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"built-in ({', '.join(builtin_scenarios())}, any with +visible) or a YAML/TOML file")
     p.add_argument("--episodes", type=int, default=100, help="episodes per seed (default 100)")
     p.add_argument("--seeds", type=int, nargs="+", default=[0], help="base seeds (default 0)")
-    p.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
+    p.add_argument("--workers", type=int, default=1,
+                   help="worker processes (default 1); with --backend ray, the CPUs of a local Ray instance")
+    p.add_argument("--backend", choices=["local", "ray"], default="local",
+                   help="local processes (default) or Ray tasks (the [ray] extra): same episodes, same summary")
+    p.add_argument("--address", default=None,
+                   help="--backend ray: a running cluster (auto, ray://host:10001); default: start a local one")
     p.add_argument("--batch-size", type=int, default=32,
                    help="environments stepped together per worker (default 32; results do not depend on it)")
     p.add_argument("--out", type=Path, default=None, help="output directory (default runs/<timestamp>)")
@@ -167,6 +172,15 @@ def _validate(args) -> tuple[list[str], list[Scenario]]:
         raise UsageError(f"--episodes must be positive, got {args.episodes}")
     if args.workers <= 0:
         raise UsageError(f"--workers must be positive, got {args.workers}")
+    if args.address is not None and args.backend != "ray":
+        raise UsageError("--address is for --backend ray")
+    if args.backend == "ray":
+        from common import MissingExtraError, require
+
+        try:
+            require("ray", "--backend ray")
+        except MissingExtraError as err:
+            raise UsageError(str(err)) from None
     if args.batch_size <= 0:
         raise UsageError(f"--batch-size must be positive, got {args.batch_size}")
     if args.render < 0:
@@ -411,8 +425,14 @@ def _execute(jobs, outputs, args, log: EpisodeLog, records: list[dict], total: i
 
         previous = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
         try:
-            run_jobs(jobs, outputs, workers=args.workers, batch_size=args.batch_size, on_record=on_record,
-                     stop=lambda: bool(stop_requested))
+            if args.backend == "ray":
+                from .ray_backend import run_jobs_ray
+
+                run_jobs_ray(jobs, outputs, workers=args.workers, batch_size=args.batch_size, on_record=on_record,
+                             stop=lambda: bool(stop_requested), address=args.address)
+            else:
+                run_jobs(jobs, outputs, workers=args.workers, batch_size=args.batch_size, on_record=on_record,
+                         stop=lambda: bool(stop_requested))
         except KeyboardInterrupt:
             log.close()
             console.print(f"interrupted: {len(records)} of {total} episodes kept in {log.path}; "

@@ -1,0 +1,66 @@
+"""evaluate on Ray: the local back end's summary, a lost worker retried without duplicates, a killed driver
+resumed without losses (a small local Ray instance)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from harness.cli import main
+from harness.records import EpisodeLog
+
+ARGS = ["--method", "orca", "--episodes", "6", "--seeds", "0", "1", "--quiet"]
+
+
+@pytest.fixture(scope="module")
+def local_summary(tmp_path_factory):
+    out = tmp_path_factory.mktemp("local") / "run"
+    assert main(ARGS + ["--out", str(out)]) == 0
+    return (out / "summary.json").read_text()
+
+
+def test_ray_backend_gives_the_local_summary(tmp_path, local_summary):
+    out = tmp_path / "ray"
+    assert main(ARGS + ["--backend", "ray", "--workers", "2", "--out", str(out)]) == 0
+    assert (out / "summary.json").read_text() == local_summary
+
+
+def test_a_lost_worker_is_retried_without_duplicate_or_missing_episodes(tmp_path, local_summary, monkeypatch):
+    from harness.ray_backend import KILL_ONCE_ENV
+
+    marker = tmp_path / "killed-once"
+    monkeypatch.setenv(KILL_ONCE_ENV, str(marker))
+    out = tmp_path / "ray"
+    assert main(ARGS + ["--backend", "ray", "--workers", "2", "--out", str(out)]) == 0
+    assert marker.exists()  # a worker did die
+    lines = (out / "episodes.jsonl").read_text().splitlines()
+    keys = [(r["seed"], r["episode"]) for r in map(json.loads, lines)]
+    assert len(keys) == len(set(keys)) == 12
+    assert (out / "summary.json").read_text() == local_summary
+
+
+def test_a_killed_driver_resumes_without_losing_episodes(tmp_path):
+    out = tmp_path / "killed"
+    args = [sys.executable, "-m", "harness.cli", "--method", "orca", "--episodes", "200", "--seeds", "0",
+            "--backend", "ray", "--workers", "2", "--quiet", "--out", str(out)]
+    proc = subprocess.Popen(args, cwd=Path(__file__).parents[1], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)
+    log = out / "episodes.jsonl"
+    deadline = time.time() + 240
+    while time.time() < deadline and (not log.exists() or log.read_text().count("\n") < 16):
+        time.sleep(0.2)
+    os.killpg(proc.pid, signal.SIGKILL)  # the driver and the Ray processes it started
+    proc.wait(timeout=60)
+    kept = len(EpisodeLog.read(log))
+    assert 16 <= kept < 200
+    resumed = subprocess.run(args + ["--resume"], cwd=Path(__file__).parents[1], capture_output=True, timeout=600)
+    assert resumed.returncode == 0, resumed.stderr.decode()[-2000:]
+    final = EpisodeLog.read(log)
+    assert len(final) == 200 and len({r["episode"] for r in final}) == 200
