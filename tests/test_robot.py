@@ -56,6 +56,12 @@ def test_decoder_rejects_bad_checksums_and_resynchronises_on_garbage():
     assert [r.kind for r in reports] == ["speed", "speed"]
     assert reports[0].values == pytest.approx({"vx": 0.25, "vy": -0.1, "wz": 0.5, "battery": 12.3})
     assert decoder.bad_checksums == 1 and decoder.skipped >= 4
+    # a corrupted length that reaches into the next frame: only the header byte is given up, the next frame
+    # is still found
+    long = bytearray(speed_report(0.3, 0.0, 0.0, 12.0))
+    long[2] = 14
+    recovered = ReportDecoder().feed(bytes(long) + good)
+    assert [r.values["vx"] for r in recovered] == [pytest.approx(0.25)]
     attitude = ReportDecoder().feed(report_frame(0x0C, (1000).to_bytes(2, "little", signed=True) * 3))
     assert attitude[0].kind == "attitude" and attitude[0].values["yaw"] == pytest.approx(0.1)
 

@@ -42,13 +42,13 @@ def test_walk_spaces_points_at_the_speed_and_stops_at_the_end():
     np.testing.assert_allclose(pts[-1], [1.0, 1.0])
 
 
-@pytest.mark.parametrize("route_on", [True, False])
+@pytest.mark.parametrize("route_on", [None, True, False])
 def test_mpc_reference_follows_the_route_only_when_enabled(route_on):
     from planners import EpisodeInfo
     from planners.mpc import ConformalMPC, MPCConfig
     from sim.observation import Observation
 
-    mpc = ConformalMPC(config=MPCConfig(route=route_on))
+    mpc = ConformalMPC(config=MPCConfig() if route_on is None else MPCConfig(route=route_on))  # None: default
     mpc.reset(0, EpisodeInfo("static", 0.25, 48.75, 0.3, 1.0))
     H = 20
     pos = np.zeros((H, 2))
@@ -60,4 +60,4 @@ def test_mpc_reference_follows_the_route_only_when_enabled(route_on):
                       human_id=np.where(mask, 3, -1), human_mask=mask, time=np.float64(0.0))
     ref = mpc.reference(obs)
     off_line = np.abs(ref[:, 1]).max()
-    assert (off_line > 0.3) if route_on else (off_line == 0.0)
+    assert (off_line > 0.3) if route_on in (None, True) else (off_line == 0.0)
