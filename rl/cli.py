@@ -107,6 +107,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--threads", type=int, default=None,
                         help="torch threads (default: the config's torch_threads); an execution setting, not a "
                              "hyperparameter: also applies on --resume. Use 1 when the cores are shared")
+    parser.add_argument("--sweep", nargs="+", default=None, metavar="KEY=V1,V2",
+                        help="train every combination (cost_limit=0.4,0.8,1.2 seed=0,1), one run directory each "
+                             "under --out; rerunning the command resumes every run that is not finished")
+    parser.add_argument("--backend", choices=["local", "ray"], default="local",
+                        help="--sweep: one run after the other here, or each run a Ray task ([ray] extra)")
+    parser.add_argument("--address", default=None, help="--backend ray: a running cluster (default: a local one)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar (log lines only)")
     args = parser.parse_args(argv)
     try:
@@ -114,6 +120,8 @@ def main(argv: list[str] | None = None) -> int:
     except MissingExtraError as err:
         print(f"train: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    if args.sweep is not None:
+        return _sweep_main(args)
     try:
         if args.resume is not None:
             if not (Path(args.resume) / "checkpoint.pt").is_file():
@@ -135,6 +143,69 @@ def main(argv: list[str] | None = None) -> int:
         print(f"train: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
     return _train(config, out, args.threads)
+
+
+def sweep_runs(method: str | None, preset: str, config_file: str | None, assignments: list[str],
+               sweep: list[str]) -> list[tuple[str, TrainConfig]]:
+    """Every combination of the swept values: (run name, config), names like ``ours-cv__cost_limit=0.8``."""
+    import itertools
+
+    axes = []
+    for item in sweep:
+        key, sep, values = item.partition("=")
+        if not sep or not key or not values:
+            raise RLConfigError(f"--sweep expects KEY=V1,V2,..., got {item!r}")
+        axes.append([(key, v) for v in values.split(",")])
+    runs = []
+    for combination in itertools.product(*axes):
+        extra = [f"{k}={v}" for k, v in combination]
+        config = build_config(method, preset, config_file, assignments + extra)
+        name = "__".join([config.method] + [f"{k}={v}" for k, v in combination])
+        runs.append((name, config))
+    return runs
+
+
+def _sweep_main(args) -> int:
+    try:
+        if args.out is None:
+            raise RLConfigError("--sweep needs --out (the directory the runs go under)")
+        runs = sweep_runs(args.method, args.preset, args.config, args.set, args.sweep)
+        if args.backend == "ray":
+            require("ray", "train --backend ray")
+    except (RLConfigError, MissingExtraError) as err:
+        print(f"train: error: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    root = Path(args.out)
+    root.mkdir(parents=True, exist_ok=True)
+    print(f"{len(runs)} runs under {root}: {', '.join(name for name, _ in runs)}")
+    if args.backend == "local":
+        codes = [_train(None if (root / name / "checkpoint.pt").is_file() else config, root / name, args.threads)
+                 for name, config in runs]
+        return max(codes)
+    import ray
+
+    ray.init(address=args.address, ignore_reinit_error=True, log_to_driver=False, configure_logging=False,
+             **({} if args.address else {"include_dashboard": False}))
+    threads = args.threads or 1
+    task = ray.remote(num_cpus=threads, max_retries=2)(_sweep_task)
+    refs = {task.remote(config, str(root / name), threads): name for name, config in runs}
+    codes = []
+    try:
+        while refs:
+            done, _ = ray.wait(list(refs), num_returns=1)
+            for ref in done:
+                name = refs.pop(ref)
+                codes.append(ray.get(ref))
+                print(f"{name}: finished (exit {codes[-1]})")
+    finally:
+        ray.shutdown()
+    return max(codes) if codes else 0
+
+
+def _sweep_task(config: TrainConfig, out: str, threads: int) -> int:
+    """One sweep run on a Ray worker: resumes its own checkpoint if it has one (a retried task too)."""
+    path = Path(out)
+    return _train(None if (path / "checkpoint.pt").is_file() else config, path, threads)
 
 
 def _train(config: TrainConfig | None, out: Path, threads: int | None = None) -> int:

@@ -4,6 +4,7 @@ truncation bootstrapping, checkpoint/resume equality and a short training run.""
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -280,3 +281,32 @@ def test_rl_planner_sees_what_the_policy_saw_in_training(tmp_path):
         np.testing.assert_allclose(action, expected, rtol=1e-6, atol=1e-7)
         world.step(action[None])
     assert len(trained_actions) >= 10
+
+
+TINY = str(Path(__file__).with_name("data") / "tiny.yaml")  # 6 people in a small arena, 10 s episodes
+
+
+def test_a_short_training_run_on_a_tiny_scenario_lowers_the_episode_cost(tmp_path):
+    config = TrainConfig(env=EnvConfig(scenario=TINY), num_envs=16, num_steps=16, minibatches=2, epochs=4, lr=1e-3,
+                         total_steps=16 * 16 * 60, eval_every=0, torch_threads=1, checkpoint_minutes=1e9, seed=0,
+                         cost_limit=0.0, lambda_init=1.0, lambda_lr=0.2)
+    history = Trainer(config, tmp_path).run()
+    costs = [r["episode_cost"] for r in history if r.get("episode_cost") is not None]
+    first, last = np.mean(costs[:10]), np.mean(costs[-10:])
+    assert last < 0.75 * first, (first, last)  # measured: 2.16 -> 1.20
+    assert history[-1]["lambda"] > 1.0  # the cost stayed above the limit 0: lambda kept rising
+
+
+@pytest.mark.parametrize("backend", ["local", pytest.param("ray", marks=pytest.mark.slow)])
+def test_train_sweep_makes_one_resumable_run_per_combination(tmp_path, backend):
+    from rl.cli import main
+
+    base = ["--method", "rl-noaci", "--threads", "1", "--set", f"env.scenario={TINY}", "num_envs=4", "num_steps=8",
+            "minibatches=2", "epochs=1", "total_steps=64", "eval_every=0", "--sweep", "seed=0,1", "--out",
+            str(tmp_path / "sweep"), "--backend", backend]
+    assert main(base) == 0
+    runs = sorted(p.name for p in (tmp_path / "sweep").iterdir())
+    assert runs == ["rl-noaci__seed=0", "rl-noaci__seed=1"]
+    for run in runs:
+        assert (tmp_path / "sweep" / run / "policy.pt").is_file()
+    assert main(base) == 0  # everything finished: the rerun resumes each run and stops at once
