@@ -259,7 +259,7 @@ def test_social_force_humans_follow_crowdnav_formula():
         np.testing.assert_allclose(w.human_vel[0, i], new, atol=1e-12)
 
 
-@pytest.mark.parametrize("name, sizes, people", [("groups", (3, 5), 27), ("groups-loose", (2, 5), 20)])
+@pytest.mark.parametrize("name, sizes, people", [("groups", (3, 5), 28), ("groups-loose", (2, 5), 20)])
 def test_groups_share_goals_and_stay_together(name, sizes, people):
     cfg = get_scenario(name).config
     w = CrowdWorld(cfg, 8)

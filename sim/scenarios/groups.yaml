@@ -1,14 +1,14 @@
 name: groups
 description: >-
-  Out-of-distribution: 27 people walk in cohesive groups of 3 to 5, side by side across their heading
+  Out-of-distribution: 28 people walk in cohesive groups of 3 to 5, side by side across their heading
   with 0.1 m between neighbours (a wall 2-4 m wide that turns with the group at every goal change),
   sharing speed, goal and goal changes, each group at its own preferred speed (0.5-1.5 m/s); ORCA keeps
   strangers apart, members walk shoulder to shoulder. The paper describes its groups scenario in one
   sentence and ships no code: this design is calibrated so that the authors' ORCA baseline (orca-paper)
-  loses about what it loses in the paper (seeds 0-2, 250 episodes each: SR 72.9 -> 54.5, CR 20.0 -> 35.6;
+  loses about what it loses in the paper (5 seeds x 250 episodes: SR 71.92 -> 53.20, CR 20.08 -> 36.56;
   paper 67.84 -> 49.44, 27.52 -> 46.72).
 humans:
-  num: 27
+  num: 28
   orca_pref_speed: null
   groups:
     size_range: [3, 5]
