@@ -152,6 +152,8 @@ def plot_timing(per_planner: dict[str, list[dict]], path: Path, rate_hz: float) 
             body.set_alpha(0.5)
         ax.plot([], [], color=parts["bodies"][0].get_facecolor()[0], lw=6, label=name)
     ax.axhline(1e3 / rate_hz, color="#d0021b", ls=":", label=f"control period at {rate_hz:g} Hz")
+    if abs(rate_hz - 6.0) > 1e-6:
+        ax.axhline(1e3 / 6.0, color="#7b7b7b", ls="--", lw=1, label="6 Hz (the paper's robot)")
     ax.set_yscale("log")
     ax.set_xticks(range(len(STAGES) + 1), [*STAGES, "whole cycle"])
     ax.set_ylabel("time per cycle (ms)")
