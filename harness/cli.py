@@ -102,6 +102,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--render-stride", type=int, default=1, metavar="K",
                    help="animations keep every K-th step (default 1; 2 halves the GIF)")
     p.add_argument("--render-colors", type=int, default=32, metavar="N", help="GIF palette size, 2-256 (default 32)")
+    p.add_argument("--render-fps", type=float, default=None, metavar="FPS",
+                   help="animation frame rate (default: real time, 4 frames per simulated second)")
     p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--list", action="store_true", help="list methods and scenarios, then exit")
@@ -185,6 +187,8 @@ def _validate(args) -> tuple[list[str], list[Scenario]]:
         raise UsageError(f"--batch-size must be positive, got {args.batch_size}")
     if args.render < 0:
         raise UsageError(f"--render must be >= 0, got {args.render}")
+    if args.render_fps is not None and not 0 < args.render_fps <= 120:
+        raise UsageError(f"--render-fps must lie in (0, 120], got {args.render_fps}")
     if args.render_stride < 1 or not 2 <= args.render_colors <= 256:
         raise UsageError(f"--render-stride must be >= 1 and --render-colors in [2, 256], got "
                          f"{args.render_stride}, {args.render_colors}")
@@ -354,6 +358,7 @@ def _main(argv: list[str] | None) -> int:
         trajectory_dir=_subdir(out, "trajectories") if args.save_trajectories else None,
         render_dir=_subdir(out, "renders") if args.render else None,
         render_episodes=args.render, render_stride=args.render_stride, render_colors=args.render_colors,
+        render_fps=args.render_fps,
     )
     records = [r for r in existing if episode_key(r) in wanted]
     log = EpisodeLog(out / EPISODES_FILE)

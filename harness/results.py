@@ -18,6 +18,8 @@ RATE_KEYS = ("sr", "cr", "tr")
 WALL_CLOCK_KEYS = ("mpc_mean_solve_ms", "mpc_max_solve_ms", "mpc_late_rate")
 """Diagnostics that depend on the machine's speed and load: kept out of ``summary.json`` (which the seeds
 alone decide, byte for byte, whatever ``--workers``) and written to ``timing.json``."""
+CSV_UNITS = {"sr": "[0-1]", "cr": "[0-1]", "tr": "[0-1]", "nt": "[s]", "pl": "[m]", "itr": "[0-1]", "sd": "[m]"}
+"""Units of summary.csv's columns (rates are fractions there, as in summary.json)."""
 HEADERS = {"sr": "SR %", "cr": "CR %", "tr": "TR %", "nt": "NT s", "pl": "PL m", "itr": "ITR %", "sd": "SD m"}
 
 
@@ -106,7 +108,8 @@ def summary_csv(summary: dict, scenarios: list[str] | None = None, methods: list
     """One row per (scenario, method), in the order of ``summary.md`` (the run's scenarios, then methods)."""
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(["scenario", "method", "episodes", *METRIC_KEYS, *(f"{k}_std" for k in METRIC_KEYS)])
+    names = [f"{k} {CSV_UNITS[k]}" for k in METRIC_KEYS]
+    writer.writerow(["scenario", "method", "episodes", *names, *(f"{k}_std {CSV_UNITS[k]}" for k in METRIC_KEYS)])
     methods = methods or sorted(summary)
     scenarios = scenarios or sorted({s for by in summary.values() for s in by})
     for scenario in scenarios:

@@ -54,6 +54,8 @@ class Outputs:
     """Keep every k-th state in the animations (smaller GIFs)."""
     render_colors: int = 32
     """GIF palette size."""
+    render_fps: float | None = None
+    """Frames per second of the animations (None: real time)."""
 
 
 def file_stem(method: str, scenario: str, seed: int, episode: int) -> str:
@@ -94,7 +96,8 @@ def _write_outputs(job: Job, seed: int, episode: int, traj: Trajectory, outputs:
         plot_trajectory(traj, outputs.render_dir / f"{stem}.png", label=label)
         animate_trajectory(traj, outputs.render_dir / f"{stem}.gif", outputs.render_dir / f"{stem}.mp4",
                            label=label, overlays=planner_overlays(traj), stride=outputs.render_stride,
-                           colors=outputs.render_colors, sensor_range=job.scenario.config.robot.sensor_range)
+                           colors=outputs.render_colors, fps=outputs.render_fps,
+                           sensor_range=job.scenario.config.robot.sensor_range)
 
 
 def _never() -> bool:

@@ -45,7 +45,7 @@ def test_run_writes_every_file(tmp_path, capsys):
     for key in ("method", "scenario", "seed", "episode", "outcome", "steps", "time", "path_length", "danger_steps"):
         assert key in record
     csv_rows = (out / "summary.csv").read_text().splitlines()
-    assert csv_rows[0].startswith("scenario,method,episodes,sr,cr") and len(csv_rows) == 5
+    assert csv_rows[0].startswith("scenario,method,episodes,sr [0-1],cr [0-1]") and len(csv_rows) == 5
     md_rows = (out / "summary.md").read_text().splitlines()
     assert md_rows[0].startswith("| scenario | method | episodes | SR %") and len(md_rows) == 2 + 4
     sr, std = entry["sr"] * 100, entry["std"]["sr"] * 100
