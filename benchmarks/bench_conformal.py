@@ -113,9 +113,11 @@ def main() -> int:
     add_check_flag(parser)
     args = parser.parse_args()
     vec, objs, loop = bench_dtaci(args.repeats)
-    print(f"DtACI update, {ENVS} x {HUMANS} x {HORIZON} streams x 3 experts: vectorized {vec * 1e3:.3f} ms; "
-          f"per-stream objects (numpy over experts) {objs * 1e3:.1f} ms, ratio {objs / vec:,.0f}x (target >= 100); "
-          f"scalar-Python loop {loop * 1e3:.1f} ms, ratio {loop / vec:,.0f}x")
+    print(
+        f"DtACI update, {ENVS} x {HUMANS} x {HORIZON} streams x 3 experts: vectorized {vec * 1e3:.3f} ms; "
+        f"per-stream objects (numpy over experts) {objs * 1e3:.1f} ms, ratio {objs / vec:,.0f}x (target >= 100); "
+        f"scalar-Python loop {loop * 1e3:.1f} ms, ratio {loop / vec:,.0f}x"
+    )
     cv = bench_pipeline(ConstantVelocityPredictor(), args.steps)
     print(f"pipeline step (B={ENVS}, H={HUMANS}) with CV:  {cv * 1e3:.2f} ms")
     try:

@@ -65,19 +65,24 @@ def main() -> int:
     args = parser.parse_args()
     print(f"numba threads: {numba.get_num_threads()}")
     targets = Targets()
-    for name, timer, unit, threshold in (("ORCA", orca_times, "envs", orca.PARALLEL_MIN_ENVS),
-                                         ("DtACI", dtaci_times, "streams", dtaci.PARALLEL_MIN_STREAMS)):
+    for name, timer, unit, threshold in (
+        ("ORCA", orca_times, "envs", orca.PARALLEL_MIN_ENVS),
+        ("DtACI", dtaci_times, "streams", dtaci.PARALLEL_MIN_STREAMS),
+    ):
         crossover = None
         for B in BATCHES:
             serial, parallel = timer(B, args.repeats)
             size = B if name == "ORCA" else B * 20
-            print(f"{name:5s} {size:6d} {unit}: serial {serial * 1e3:8.3f} ms  parallel {parallel * 1e3:8.3f} ms  "
-                  f"({serial / parallel:.2f}x)")
+            print(
+                f"{name:5s} {size:6d} {unit}: serial {serial * 1e3:8.3f} ms  parallel {parallel * 1e3:8.3f} ms  "
+                f"({serial / parallel:.2f}x)"
+            )
             if crossover is None and parallel < serial:
                 crossover = size
             chosen = parallel if size >= threshold else serial
-            targets.at_most(f"{name} at {size} {unit}: chosen build / faster build", chosen / min(serial, parallel),
-                            1.25, "x")
+            targets.at_most(
+                f"{name} at {size} {unit}: chosen build / faster build", chosen / min(serial, parallel), 1.25, "x"
+            )
         print(f"{name}: threads first win at {crossover or 'no batch measured'} {unit}; library threshold {threshold}")
     return targets.report(args.check)
 

@@ -45,10 +45,14 @@ def record_states(count: int, seed: int = 0) -> list[tuple[StepData, int]]:
         pipeline = UncertaintyPipeline(1, world.num_humans, ConstantVelocityPredictor(), INFO.dt)
         while not world.done[0] and len(states) < count:
             obs = world.observe()[0]
-            everyone = dataclasses.replace(obs, human_pos=world.human_pos[0].copy(),
-                                           human_vel=world.human_vel[0].copy(),
-                                           human_radius=world.human_radius[0].copy(),
-                                           human_id=world.human_id[0].copy(), human_mask=np.ones(20, bool))
+            everyone = dataclasses.replace(
+                obs,
+                human_pos=world.human_pos[0].copy(),
+                human_vel=world.human_vel[0].copy(),
+                human_radius=world.human_radius[0].copy(),
+                human_id=world.human_id[0].copy(),
+                human_mask=np.ones(20, bool),
+            )
             estimate = pipeline.update(everyone.human_pos[None], everyone.human_id[None], everyone.human_mask[None])
             states.append((planner.step_data(everyone, estimate), episode))
             world.step(planner.act(obs)[None])
@@ -62,8 +66,12 @@ def naive_solve(data: StepData, config: MPCConfig) -> float:
     start = time.perf_counter()
     H = data.clearance.shape[0]
     x, params, cost, g, lbg, ubg, lbx, ubx = build_nlp(config, H, data.dt, data.v_max)
-    solver = ca.nlpsol("naive", "ipopt", {"x": x, "p": params, "f": cost, "g": g},
-                       {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes", "ipopt.max_iter": 200})
+    solver = ca.nlpsol(
+        "naive",
+        "ipopt",
+        {"x": x, "p": params, "f": cost, "g": g},
+        {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes", "ipopt.max_iter": 200},
+    )
     try:
         solver(x0=np.zeros(x.shape[0]), p=step_parameters(data), lbg=lbg, ubg=ubg, lbx=lbx, ubx=ubx)
     except RuntimeError:
@@ -89,17 +97,23 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--states", type=int, default=300)
     parser.add_argument("--naive", type=int, default=60, help="states replayed through the naive version")
-    parser.add_argument("--repeat", type=int, default=3,
-                        help="replays per back end; the one with the lowest median is reported (shared machines "
-                             "have noisy minutes)")
+    parser.add_argument(
+        "--repeat",
+        type=int,
+        default=3,
+        help="replays per back end; the one with the lowest median is reported (shared machines have noisy minutes)",
+    )
     add_check_flag(parser)
     args = parser.parse_args()
     config = MPCConfig()
     states = record_states(args.states)
     print(f"{len(states)} recorded states, 20 observed humans, horizon {config.horizon}")
     results: dict[str, np.ndarray] = {}
-    contenders = {"osqp": ("osqp", config), "casadi (ipopt)": ("casadi", config),
-                  "casadi (fatrop)": ("casadi", dataclasses.replace(config, nlp_solver="fatrop"))}
+    contenders = {
+        "osqp": ("osqp", config),
+        "casadi (ipopt)": ("casadi", config),
+        "casadi (fatrop)": ("casadi", dataclasses.replace(config, nlp_solver="fatrop")),
+    }
     for name, (backend, backend_config) in contenders.items():
         rounds = []
         for _ in range(args.repeat):  # a fresh solver per round; keep the round with the lowest median
@@ -107,15 +121,19 @@ def main() -> int:
             replay(solver, states[:5])  # warm-up
             rounds.append(replay(solver, states))
         results[name] = min(rounds, key=np.median)
-    naive_rounds = [np.array([naive_solve(d, config) for d, _ in states[:args.naive]]) for _ in range(args.repeat)]
+    naive_rounds = [np.array([naive_solve(d, config) for d, _ in states[: args.naive]]) for _ in range(args.repeat)]
     results["naive casadi (rebuild every step)"] = min(naive_rounds, key=np.median)
     for name, t in results.items():
-        print(f"{name:34s} median {np.median(t) * 1e3:8.2f} ms   p99 {np.percentile(t, 99) * 1e3:8.2f} ms   "
-              f"({len(t)} steps)")
+        print(
+            f"{name:34s} median {np.median(t) * 1e3:8.2f} ms   p99 {np.percentile(t, 99) * 1e3:8.2f} ms   "
+            f"({len(t)} steps)"
+        )
     naive = np.median(results["naive casadi (rebuild every step)"])
-    print(f"ratio naive / osqp (median): {naive / np.median(results['osqp']):.0f}x (target >= 30); "
-          f"naive / casadi (ipopt): {naive / np.median(results['casadi (ipopt)']):.1f}x; "
-          f"naive / casadi (fatrop): {naive / np.median(results['casadi (fatrop)']):.1f}x")
+    print(
+        f"ratio naive / osqp (median): {naive / np.median(results['osqp']):.0f}x (target >= 30); "
+        f"naive / casadi (ipopt): {naive / np.median(results['casadi (ipopt)']):.1f}x; "
+        f"naive / casadi (fatrop): {naive / np.median(results['casadi (fatrop)']):.1f}x"
+    )
     targets = Targets()
     targets.at_most("osqp median solve", 1e3 * np.median(results["osqp"]), 2.0, " ms")
     targets.at_most("osqp p99 solve", 1e3 * np.percentile(results["osqp"], 99), 10.0, " ms")

@@ -90,8 +90,16 @@ class CrowdNavReference:
         if sim is None:  # CrowdNav builds the simulator once, then refreshes it every step
             sim = pyrvo.RVOSimulator(self.dt, 10.0, self.H - 1, 5.0, 5.0, 0.3, 1.0)
             for j in order:
-                sim.add_agent(tuple(self.pos[j]), 10.0, self.H - 1, 5.0, 5.0, float(self.radius[j] + self.pad),
-                              float(self.v_pref[j]) if j == i else 1.0, tuple(self.vel[j]))
+                sim.add_agent(
+                    tuple(self.pos[j]),
+                    10.0,
+                    self.H - 1,
+                    5.0,
+                    5.0,
+                    float(self.radius[j] + self.pad),
+                    float(self.v_pref[j]) if j == i else 1.0,
+                    tuple(self.vel[j]),
+                )
             self.sims[i] = sim
         else:
             for k, j in enumerate(order):
@@ -130,9 +138,16 @@ class SharedRVO2Reference:
         self.radius = world.human_radius[b].copy()
         self.sim = pyrvo.RVOSimulator(self.dt, 10.0, self.H - 1, 5.0, 5.0, 0.3, 1.0)
         for j in range(self.H):
-            self.sim.add_agent(tuple(self.pos[j]), 10.0, self.H - 1, 5.0, 5.0,
-                               float(self.radius[j] + cfg.orca.padding), float(world.human_v_max[b, j]),
-                               tuple(self.vel[j]))
+            self.sim.add_agent(
+                tuple(self.pos[j]),
+                10.0,
+                self.H - 1,
+                5.0,
+                5.0,
+                float(self.radius[j] + cfg.orca.padding),
+                float(world.human_v_max[b, j]),
+                tuple(self.vel[j]),
+            )
 
     def step(self, action: np.ndarray) -> None:
         offset = self.goal - self.pos

@@ -64,10 +64,14 @@ def measure(config: TrainConfig, iterations: int, out) -> dict[str, float]:
         update += time.perf_counter() - start
         policy_forward.seconds = critic_forward.seconds = forwards
     steps = iterations * config.batch_size
-    return {"sps": steps / (rollout + update), "env": world_step.seconds / iterations,
-            "pipeline": observe.seconds / iterations,
-            "forward": (policy_forward.seconds + critic_forward.seconds) / iterations,
-            "rollout": rollout / iterations, "update": update / iterations}
+    return {
+        "sps": steps / (rollout + update),
+        "env": world_step.seconds / iterations,
+        "pipeline": observe.seconds / iterations,
+        "forward": (policy_forward.seconds + critic_forward.seconds) / iterations,
+        "rollout": rollout / iterations,
+        "update": update / iterations,
+    }
 
 
 def main() -> int:
@@ -82,19 +86,24 @@ def main() -> int:
     variants = {
         "cpu preset, CV": base,
         "cpu preset, GST": dataclasses.replace(base, env=dataclasses.replace(base.env, predictor="gst")),
-        "paper preset, CV": dataclasses.replace(base, network="paper", minibatches=32, clip=0.08, lr=3e-5,
-                                                cost_lr=1.5e-5),
+        "paper preset, CV": dataclasses.replace(
+            base, network="paper", minibatches=32, clip=0.08, lr=3e-5, cost_lr=1.5e-5
+        ),
     }
-    print(f"torch {torch.__version__}, {args.threads} threads; {base.num_envs} envs x {base.num_steps} steps, "
-          f"{base.epochs} epochs per iteration")
+    print(
+        f"torch {torch.__version__}, {args.threads} threads; {base.num_envs} envs x {base.num_steps} steps, "
+        f"{base.epochs} epochs per iteration"
+    )
     results = {}
     with tempfile.TemporaryDirectory() as out:
         for name, config in variants.items():
             r = measure(config, args.iterations, out)
             results[name] = r
-            print(f"{name:18s} {r['sps']:7.0f} env-steps/s  ({r['sps'] / CROWDNAVPP_SPS:4.1f}x CrowdNav++'s "
-                  f"{CROWDNAVPP_SPS:.0f}) | per iteration: env {r['env']:.2f} s, pipeline {r['pipeline']:.2f} s, "
-                  f"rollout forwards {r['forward']:.2f} s (rollout {r['rollout']:.2f} s), update {r['update']:.2f} s")
+            print(
+                f"{name:18s} {r['sps']:7.0f} env-steps/s  ({r['sps'] / CROWDNAVPP_SPS:4.1f}x CrowdNav++'s "
+                f"{CROWDNAVPP_SPS:.0f}) | per iteration: env {r['env']:.2f} s, pipeline {r['pipeline']:.2f} s, "
+                f"rollout forwards {r['forward']:.2f} s (rollout {r['rollout']:.2f} s), update {r['update']:.2f} s"
+            )
     targets = Targets()
     targets.at_least("cpu preset, CV, end to end", results["cpu preset, CV"]["sps"], 1000, " env-steps/s")
     return targets.report(args.check)

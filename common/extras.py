@@ -28,5 +28,6 @@ def require(extra: str, feature: str) -> None:
     """Raise :class:`MissingExtraError` (one line naming the extra) unless ``extra`` is installed."""
     absent = missing_modules(extra)
     if absent:
-        raise MissingExtraError(f"{feature} needs the [{extra}] extra (missing: {', '.join(absent)}): "
-                                f"pip install '{PACKAGE}[{extra}]'")
+        raise MissingExtraError(
+            f"{feature} needs the [{extra}] extra (missing: {', '.join(absent)}): pip install '{PACKAGE}[{extra}]'"
+        )

@@ -4,5 +4,12 @@ from .dtaci import DtACI
 from .pipeline import DtACIConfig, UncertaintyEstimate, UncertaintyPipeline
 from .predictors import ConstantVelocityPredictor, History, Predictor
 
-__all__ = ["ConstantVelocityPredictor", "DtACI", "DtACIConfig", "History", "Predictor", "UncertaintyEstimate",
-           "UncertaintyPipeline"]
+__all__ = [
+    "ConstantVelocityPredictor",
+    "DtACI",
+    "DtACIConfig",
+    "History",
+    "Predictor",
+    "UncertaintyEstimate",
+    "UncertaintyPipeline",
+]

@@ -98,9 +98,17 @@ class DtACI:
     rate. Arrays passed to :meth:`update` have shape ``(num_streams, horizon)``.
     """
 
-    def __init__(self, num_streams: int, horizon: int = 5, alpha: float = 0.1,
-                 gammas: Sequence[float] = (0.05, 0.1, 0.2), init: Sequence[float] = (0.1, 0.2, 0.3, 0.4, 0.5),
-                 sigma: float = 1e-3, eta: float = 2.72, loss: str = "quantile"):
+    def __init__(
+        self,
+        num_streams: int,
+        horizon: int = 5,
+        alpha: float = 0.1,
+        gammas: Sequence[float] = (0.05, 0.1, 0.2),
+        init: Sequence[float] = (0.1, 0.2, 0.3, 0.4, 0.5),
+        sigma: float = 1e-3,
+        eta: float = 2.72,
+        loss: str = "quantile",
+    ):
         if not isinstance(num_streams, (int, np.integer)) or num_streams < 1:
             raise ValueError(f"num_streams must be a positive integer, got {num_streams!r}")
         if not isinstance(horizon, (int, np.integer)) or horizon < 1:
@@ -112,8 +120,11 @@ class DtACI:
             raise ValueError("gammas must hold at least one learning rate, got an empty sequence")
         if np.any(gammas <= 0) or not np.all(np.isfinite(gammas)):
             raise ValueError(f"gammas must be positive and finite, got {gammas.tolist()}")
-        init = np.broadcast_to(np.asarray(init, dtype=np.float64), (horizon,)) if np.ndim(init) == 0 else \
-            np.asarray(init, dtype=np.float64)
+        init = (
+            np.broadcast_to(np.asarray(init, dtype=np.float64), (horizon,))
+            if np.ndim(init) == 0
+            else np.asarray(init, dtype=np.float64)
+        )
         if init.shape != (horizon,):
             raise ValueError(f"init must hold one radius per horizon ({horizon}), got {init.tolist()}")
         if not 0.0 <= sigma <= 1.0:
@@ -171,8 +182,17 @@ class DtACI:
             if valid.shape != shape:
                 raise ValueError(f"valid must have shape {shape}, got {valid.shape}")
         kernel = _update_parallel if self.num_streams >= PARALLEL_MIN_STREAMS else _update_serial
-        kernel(self._experts, self._weights, np.ascontiguousarray(scores), np.ascontiguousarray(valid),
-               self.gammas, self.alpha, self.sigma, self.eta, *_costs(self.alpha, self.loss == "quantile"))
+        kernel(
+            self._experts,
+            self._weights,
+            np.ascontiguousarray(scores),
+            np.ascontiguousarray(valid),
+            self.gammas,
+            self.alpha,
+            self.sigma,
+            self.eta,
+            *_costs(self.alpha, self.loss == "quantile"),
+        )
 
     def radius(self, mode: str = "mean", rng: np.random.Generator | None = None) -> np.ndarray:
         """The radius of every stream (num_streams, horizon), m: a summary of the experts' distribution."""

@@ -49,8 +49,10 @@ class DtACIConfig:
     def __post_init__(self) -> None:
         numbers = (self.alpha, self.sigma, self.eta, *self.gammas, *self.init)
         if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in numbers):
-            raise ValueError(f"dtaci: every number must be finite, got alpha={self.alpha!r}, sigma={self.sigma!r}, "
-                             f"eta={self.eta!r}, gammas={self.gammas!r}, init={self.init!r}")
+            raise ValueError(
+                f"dtaci: every number must be finite, got alpha={self.alpha!r}, sigma={self.sigma!r}, "
+                f"eta={self.eta!r}, gammas={self.gammas!r}, init={self.init!r}"
+            )
         if not 0 < self.alpha < 1:
             raise ValueError(f"dtaci.alpha must lie in (0, 1), got {self.alpha!r}")
         if not self.gammas or min(self.gammas) <= 0:
@@ -109,8 +111,16 @@ class UncertaintyEstimate:
 class UncertaintyPipeline:
     """Tracks, predicts and quantifies uncertainty for B environments x H human slots."""
 
-    def __init__(self, num_envs: int, num_humans: int, predictor: Predictor, dt: float,
-                 history_len: int = 5, dtaci: DtACIConfig = DtACIConfig(), seed: int = 0):
+    def __init__(
+        self,
+        num_envs: int,
+        num_humans: int,
+        predictor: Predictor,
+        dt: float,
+        history_len: int = 5,
+        dtaci: DtACIConfig = DtACIConfig(),
+        seed: int = 0,
+    ):
         if history_len < 2:
             raise ValueError(f"history_len must be >= 2, got {history_len!r}")
         K = predictor.horizon
@@ -118,8 +128,16 @@ class UncertaintyPipeline:
             raise ValueError(f"dtaci.init holds {len(dtaci.init)} radii but the predictor has horizon {K}")
         self.B, self.H, self.K, self.T = int(num_envs), int(num_humans), K, int(history_len)
         self.predictor, self.dt, self.config = predictor, float(dt), dtaci
-        self.dtaci = DtACI(self.B * self.H, K, alpha=dtaci.alpha, gammas=dtaci.gammas, init=dtaci.init,
-                           sigma=dtaci.sigma, eta=dtaci.eta, loss=dtaci.loss)
+        self.dtaci = DtACI(
+            self.B * self.H,
+            K,
+            alpha=dtaci.alpha,
+            gammas=dtaci.gammas,
+            init=dtaci.init,
+            sigma=dtaci.sigma,
+            eta=dtaci.eta,
+            loss=dtaci.loss,
+        )
         self.rng = np.random.default_rng(seed)
         B, H, T = self.B, self.H, self.T
         self.hist_pos = np.zeros((B, H, T, 2))
@@ -149,8 +167,9 @@ class UncertaintyPipeline:
         self.dtaci.reset(stream_mask.ravel())
         self.radii[envs] = np.asarray(self.config.init)
 
-    def update(self, human_pos: np.ndarray, human_id: np.ndarray, human_mask: np.ndarray,
-               env_indices=None) -> UncertaintyEstimate:
+    def update(
+        self, human_pos: np.ndarray, human_id: np.ndarray, human_mask: np.ndarray, env_indices=None
+    ) -> UncertaintyEstimate:
         """One step: the currently observed humans (n, H, 2), their ids (n, H) and mask (n, H).
 
         ``env_indices`` (n,) names the environments these rows belong to (default: all B, in order); the
@@ -161,8 +180,10 @@ class UncertaintyPipeline:
         rows = np.arange(B) if env_indices is None else np.asarray(env_indices, dtype=np.int64).ravel()
         n = len(rows)
         if human_pos.shape != (n, H, 2) or human_id.shape != (n, H) or human_mask.shape != (n, H):
-            raise ValueError(f"update expects human_pos ({n}, {H}, 2), human_id and human_mask ({n}, {H}); got "
-                             f"{human_pos.shape}, {human_id.shape}, {human_mask.shape}")
+            raise ValueError(
+                f"update expects human_pos ({n}, {H}, 2), human_id and human_mask ({n}, {H}); got "
+                f"{human_pos.shape}, {human_id.shape}, {human_mask.shape}"
+            )
         mask = np.asarray(human_mask, dtype=bool)
         age = self.age[rows]
         continuing = mask & (age > 0) & (human_id == self.track_id[rows])
@@ -210,16 +231,25 @@ class UncertaintyPipeline:
         past_radii = np.roll(past_radii, 1, axis=2)
         past_radii[:, :, 0] = radii
         self.past_pred[rows], self.past_radii[rows] = past_pred, past_radii
-        return UncertaintyEstimate(predictions=predictions, radii=np.where(mask[..., None], radii, 0.0),
-                                   mask=mask, scores=np.where(score_valid, scores, 0.0), score_valid=score_valid,
-                                   radii_before=radii_before, radii_at_pred=radii_at_pred,
-                                   covered_prob=np.where(score_valid, covered_prob, 0.0))
+        return UncertaintyEstimate(
+            predictions=predictions,
+            radii=np.where(mask[..., None], radii, 0.0),
+            mask=mask,
+            scores=np.where(score_valid, scores, 0.0),
+            score_valid=score_valid,
+            radii_before=radii_before,
+            radii_at_pred=radii_at_pred,
+            covered_prob=np.where(score_valid, covered_prob, 0.0),
+        )
 
     def state_dict(self) -> dict:
         """Tracks, histories, past predictions, DtACI experts and weights and the generator, as plain data."""
         arrays = {k: v.copy() for k, v in vars(self).items() if isinstance(v, np.ndarray)}
-        return {"arrays": arrays, "dtaci": {"experts": self.dtaci.experts.copy(), "weights": self.dtaci.weights.copy()},
-                "rng": self.rng.bit_generator.state}
+        return {
+            "arrays": arrays,
+            "dtaci": {"experts": self.dtaci.experts.copy(), "weights": self.dtaci.weights.copy()},
+            "rng": self.rng.bit_generator.state,
+        }
 
     def load_state_dict(self, state: dict) -> None:
         for key, value in state["arrays"].items():

@@ -63,47 +63,112 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="evaluate", description=plain(__doc__.split("\n\n")[0]),
-                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = _Parser(
+        prog="evaluate",
+        description=plain(__doc__.split("\n\n")[0]),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("--version", action="version", version=version())
-    p.add_argument("--method", nargs="+", metavar="NAME",
-                   help=f"required: one or more of {', '.join(sorted(METHODS))}; each also as NAME+fallback (the "
-                        "method under the conformal-MPC safety fallback, e.g. orca+fallback)")
-    p.add_argument("--scenario", nargs="+", default=["default"], metavar="NAME|PATH",
-                   help=f"built-in ({', '.join(builtin_scenarios())}, any with +visible) or a YAML/TOML file")
+    p.add_argument(
+        "--method",
+        nargs="+",
+        metavar="NAME",
+        help=f"required: one or more of {', '.join(sorted(METHODS))}; each also as NAME+fallback (the "
+        "method under the conformal-MPC safety fallback, e.g. orca+fallback)",
+    )
+    p.add_argument(
+        "--scenario",
+        nargs="+",
+        default=["default"],
+        metavar="NAME|PATH",
+        help=f"built-in ({', '.join(builtin_scenarios())}, any with +visible) or a YAML/TOML file",
+    )
     p.add_argument("--episodes", type=int, default=100, help="episodes per seed (default 100)")
     p.add_argument("--seeds", type=int, nargs="+", default=[0], help="base seeds (default 0)")
-    p.add_argument("--workers", type=int, default=1,
-                   help="worker processes (default 1); with --backend ray, the CPUs of a local Ray instance")
-    p.add_argument("--backend", choices=["local", "ray"], default="local",
-                   help="local processes (default) or Ray tasks (the [ray] extra): same episodes, same summary")
-    p.add_argument("--address", default=None,
-                   help="--backend ray: a running cluster (auto, ray://host:10001); default: start a local one")
-    p.add_argument("--batch-size", type=int, default=32,
-                   help="environments stepped together per worker (default 32; results do not depend on it)")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="worker processes (default 1); with --backend ray, the CPUs of a local Ray instance",
+    )
+    p.add_argument(
+        "--backend",
+        choices=["local", "ray"],
+        default="local",
+        help="local processes (default) or Ray tasks (the [ray] extra): same episodes, same summary",
+    )
+    p.add_argument(
+        "--address",
+        default=None,
+        help="--backend ray: a running cluster (auto, ray://host:10001); default: start a local one",
+    )
+    p.add_argument(
+        "--batch-size",
+        type=int,
+        default=32,
+        help="environments stepped together per worker (default 32; results do not depend on it)",
+    )
     p.add_argument("--out", type=Path, default=None, help="output directory (default runs/<timestamp>)")
     p.add_argument("--visible", action="store_true", help="make the robot visible to humans in every scenario")
-    p.add_argument("--predictor", choices=["cv", "gst"], default=None,
-                   help="trajectory predictor of every MPC (and safety fallback); default: the method's own")
-    p.add_argument("--dtaci-preset", choices=["default", "authors"], default="default",
-                   help="DtACI settings of every MPC and fallback: default (quantile loss, weighted-mean radius) "
-                        "or authors (eq. 4's loss, sampled expert, radii clipped to 1 m, streams kept across "
-                        "gaps in view); learned policies keep the settings they were trained with")
-    p.add_argument("--checkpoint", type=Path, default=None, metavar="PATH",
-                   help="policy.pt or checkpoint.pt written by train, for --method rl (and rl+fallback)")
-    p.add_argument("--mpc-option", nargs="+", default=[], metavar="KEY=VALUE",
-                   help="MPC settings (planners.mpc.MPCConfig fields), e.g. horizon=10 margin=0.1 solver=clarabel")
+    p.add_argument(
+        "--predictor",
+        choices=["cv", "gst"],
+        default=None,
+        help="trajectory predictor of every MPC (and safety fallback); default: the method's own",
+    )
+    p.add_argument(
+        "--dtaci-preset",
+        choices=["default", "authors"],
+        default="default",
+        help="DtACI settings of every MPC and fallback: default (quantile loss, weighted-mean radius) "
+        "or authors (eq. 4's loss, sampled expert, radii clipped to 1 m, streams kept across "
+        "gaps in view); learned policies keep the settings they were trained with",
+    )
+    p.add_argument(
+        "--checkpoint",
+        type=Path,
+        default=None,
+        metavar="PATH",
+        help="policy.pt or checkpoint.pt written by train, for --method rl (and rl+fallback)",
+    )
+    p.add_argument(
+        "--mpc-option",
+        nargs="+",
+        default=[],
+        metavar="KEY=VALUE",
+        help="MPC settings (planners.mpc.MPCConfig fields), e.g. horizon=10 margin=0.1 solver=clarabel",
+    )
     p.add_argument("--save-trajectories", action="store_true", help="write one .npz per episode")
-    p.add_argument("--render", type=int, default=0, metavar="K",
-                   help="render the first K episodes of each seed (PNG, GIF, MP4; default 0)")
-    p.add_argument("--max-failure-rate", type=float, default=0.01, metavar="RATE",
-                   help="warn and exit with status 3 when a method's MPC fails to solve on more than this share "
-                        "of its steps (default 0.01)")
-    p.add_argument("--render-stride", type=int, default=1, metavar="K",
-                   help="animations keep every K-th step (default 1; 2 halves the GIF)")
+    p.add_argument(
+        "--render",
+        type=int,
+        default=0,
+        metavar="K",
+        help="render the first K episodes of each seed (PNG, GIF, MP4; default 0)",
+    )
+    p.add_argument(
+        "--max-failure-rate",
+        type=float,
+        default=0.01,
+        metavar="RATE",
+        help="warn and exit with status 3 when a method's MPC fails to solve on more than this share "
+        "of its steps (default 0.01)",
+    )
+    p.add_argument(
+        "--render-stride",
+        type=int,
+        default=1,
+        metavar="K",
+        help="animations keep every K-th step (default 1; 2 halves the GIF)",
+    )
     p.add_argument("--render-colors", type=int, default=32, metavar="N", help="GIF palette size, 2-256 (default 32)")
-    p.add_argument("--render-fps", type=float, default=None, metavar="FPS",
-                   help="animation frame rate (default: real time, 4 frames per simulated second)")
+    p.add_argument(
+        "--render-fps",
+        type=float,
+        default=None,
+        metavar="FPS",
+        help="animation frame rate (default: real time, 4 frames per simulated second)",
+    )
     p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--list", action="store_true", help="list methods and scenarios, then exit")
@@ -125,15 +190,19 @@ def _provenance() -> dict:
     from importlib.metadata import version as installed
 
     versions = {}
-    for name in ("conformal-crowdnav", "numpy", "numba", "scipy", "osqp", "casadi", "qpsolvers", "torch",
-                 "gymnasium"):
+    for name in ("conformal-crowdnav", "numpy", "numba", "scipy", "osqp", "casadi", "qpsolvers", "torch", "gymnasium"):
         try:
             versions[name] = installed(name)
         except PackageNotFoundError:
             pass
     status = _git("status", "--porcelain", "--untracked-files=no")
-    return {"git_commit": _git("rev-parse", "HEAD"), "git_dirty": None if status is None else bool(status),
-            "python": platform.python_version(), "machine": platform.platform(), "packages": versions}
+    return {
+        "git_commit": _git("rev-parse", "HEAD"),
+        "git_dirty": None if status is None else bool(status),
+        "python": platform.python_version(),
+        "machine": platform.platform(),
+        "packages": versions,
+    }
 
 
 def _resolved_configs(methods: list[str], options: dict) -> dict:
@@ -190,8 +259,10 @@ def _validate(args) -> tuple[list[str], list[Scenario]]:
     if args.render_fps is not None and not 0 < args.render_fps <= 120:
         raise UsageError(f"--render-fps must lie in (0, 120], got {args.render_fps}")
     if args.render_stride < 1 or not 2 <= args.render_colors <= 256:
-        raise UsageError(f"--render-stride must be >= 1 and --render-colors in [2, 256], got "
-                         f"{args.render_stride}, {args.render_colors}")
+        raise UsageError(
+            f"--render-stride must be >= 1 and --render-colors in [2, 256], got "
+            f"{args.render_stride}, {args.render_colors}"
+        )
     negative = [seed for seed in args.seeds if seed < 0]
     if negative:
         raise UsageError(f"--seeds must be >= 0, got {' '.join(map(str, negative))}")
@@ -300,8 +371,9 @@ def _prepare_out(out: Path, description: dict, resume: bool) -> list[dict]:
     previous_description = {k: previous.get(k) for k in description}
     if json.loads(json.dumps(description)) != previous_description:
         changed = [k for k in description if json.loads(json.dumps(description[k])) != previous_description[k]]
-        raise UsageError(f"--resume must repeat the original run; these differ from {str(run_file)!r}: "
-                         + ", ".join(changed))
+        raise UsageError(
+            f"--resume must repeat the original run; these differ from {str(run_file)!r}: " + ", ".join(changed)
+        )
     _check_writable(out)
     try:
         return EpisodeLog.read(episodes_file)
@@ -339,25 +411,33 @@ def _main(argv: list[str] | None) -> int:
     description = _run_description(methods, scenarios, args, options)
     existing = _prepare_out(out, description, args.resume)
     if not args.resume:
-        meta = {**description, "created": datetime.now(UTC).isoformat(timespec="seconds"), **_provenance(),
-                "resolved_configs": _resolved_configs(methods, options),
-                "argv": sys.argv[1:] if argv is None else list(argv)}
+        meta = {
+            **description,
+            "created": datetime.now(UTC).isoformat(timespec="seconds"),
+            **_provenance(),
+            "resolved_configs": _resolved_configs(methods, options),
+            "argv": sys.argv[1:] if argv is None else list(argv),
+        }
         write_atomic(out / RUN_FILE, json.dumps(meta, indent=2) + "\n")
 
-    wanted = {(m, s.name, seed, e) for m in methods for s in scenarios for seed in args.seeds
-              for e in range(args.episodes)}
+    wanted = {
+        (m, s.name, seed, e) for m in methods for s in scenarios for seed in args.seeds for e in range(args.episodes)
+    }
     done = {episode_key(r) for r in existing} & wanted
     jobs = []
     for m in methods:
         for s in scenarios:
-            tasks = tuple((seed, e) for seed in args.seeds for e in range(args.episodes)
-                          if (m, s.name, seed, e) not in done)
+            tasks = tuple(
+                (seed, e) for seed in args.seeds for e in range(args.episodes) if (m, s.name, seed, e) not in done
+            )
             if tasks:
                 jobs.append(Job(m, s, tasks, options))
     outputs = Outputs(
         trajectory_dir=_subdir(out, "trajectories") if args.save_trajectories else None,
         render_dir=_subdir(out, "renders") if args.render else None,
-        render_episodes=args.render, render_stride=args.render_stride, render_colors=args.render_colors,
+        render_episodes=args.render,
+        render_stride=args.render_stride,
+        render_colors=args.render_colors,
         render_fps=args.render_fps,
     )
     records = [r for r in existing if episode_key(r) in wanted]
@@ -375,9 +455,12 @@ def _main(argv: list[str] | None) -> int:
     console.print(f"results: {out / SUMMARY_JSON}, {out / SUMMARY_CSV}, {out / SUMMARY_MD}, {out / EPISODES_FILE}")
     failing = {key: rate for key, rate in failure_rates(summary).items() if rate > args.max_failure_rate}
     for (method, scenario), rate in sorted(failing.items()):
-        print(f"evaluate: warning: {method} in {scenario}: the MPC failed to solve on {100 * rate:.2f} % of its "
-              f"steps (threshold {100 * args.max_failure_rate:.2f} %, --max-failure-rate); its results are not "
-              "those of a working MPC", file=sys.stderr)
+        print(
+            f"evaluate: warning: {method} in {scenario}: the MPC failed to solve on {100 * rate:.2f} % of its "
+            f"steps (threshold {100 * args.max_failure_rate:.2f} %, --max-failure-rate); its results are not "
+            "those of a working MPC",
+            file=sys.stderr,
+        )
     return EXIT_SOLVER_FAILURES if failing else 0
 
 
@@ -392,8 +475,9 @@ def _print_list(console) -> None:
     name_width = max(len(name) for _, name, _ in rows) + 2
     indent = " " * (9 + name_width)
     for kind, name, text in rows:
-        lines = textwrap.wrap(text, width=width, initial_indent=f"{kind:<9}{name:<{name_width}}",
-                              subsequent_indent=indent)
+        lines = textwrap.wrap(
+            text, width=width, initial_indent=f"{kind:<9}{name:<{name_width}}", subsequent_indent=indent
+        )
         console.print("\n".join(lines), markup=False, highlight=False, soft_wrap=True)
 
 
@@ -413,8 +497,14 @@ def _execute(jobs, outputs, args, log: EpisodeLog, records: list[dict], total: i
         TimeRemainingColumn,
     )
 
-    columns = (TextColumn("evaluating"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-               TextColumn("eta"), TimeRemainingColumn())
+    columns = (
+        TextColumn("evaluating"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TextColumn("eta"),
+        TimeRemainingColumn(),
+    )
     with Progress(*columns, console=console, disable=args.quiet, transient=False) as progress:
         bar = progress.add_task("episodes", total=total, completed=len(records))
 
@@ -433,15 +523,30 @@ def _execute(jobs, outputs, args, log: EpisodeLog, records: list[dict], total: i
             if args.backend == "ray":
                 from .ray_backend import run_jobs_ray
 
-                run_jobs_ray(jobs, outputs, workers=args.workers, batch_size=args.batch_size, on_record=on_record,
-                             stop=lambda: bool(stop_requested), address=args.address)
+                run_jobs_ray(
+                    jobs,
+                    outputs,
+                    workers=args.workers,
+                    batch_size=args.batch_size,
+                    on_record=on_record,
+                    stop=lambda: bool(stop_requested),
+                    address=args.address,
+                )
             else:
-                run_jobs(jobs, outputs, workers=args.workers, batch_size=args.batch_size, on_record=on_record,
-                         stop=lambda: bool(stop_requested))
+                run_jobs(
+                    jobs,
+                    outputs,
+                    workers=args.workers,
+                    batch_size=args.batch_size,
+                    on_record=on_record,
+                    stop=lambda: bool(stop_requested),
+                )
         except KeyboardInterrupt:
             log.close()
-            console.print(f"interrupted: {len(records)} of {total} episodes kept in {log.path}; "
-                          "rerun the same command with --resume to continue")
+            console.print(
+                f"interrupted: {len(records)} of {total} episodes kept in {log.path}; "
+                "rerun the same command with --resume to continue"
+            )
             return 130
         except WorkerError as err:
             log.close()

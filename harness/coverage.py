@@ -91,8 +91,9 @@ class _Coverage:
         self.traced_slot: int | None = None
 
     def setup(self, world) -> None:
-        self.pipeline = UncertaintyPipeline(world.num_envs, world.num_humans, self.predictor, world.config.dt,
-                                            dtaci=self.dtaci, seed=self.seed)
+        self.pipeline = UncertaintyPipeline(
+            world.num_envs, world.num_humans, self.predictor, world.config.dt, dtaci=self.dtaci, seed=self.seed
+        )
 
     def start(self, envs, tasks) -> None:
         self.pipeline.reset(envs)
@@ -101,21 +102,36 @@ class _Coverage:
                 self.traced_slot = b
 
     def step(self, observation, active) -> None:
-        estimate = self.pipeline.update(observation.human_pos, observation.human_id,
-                                        observation.human_mask & active[:, None])
+        estimate = self.pipeline.update(
+            observation.human_pos, observation.human_id, observation.human_mask & active[:, None]
+        )
         self.stats.add(estimate)
         b = self.traced_slot
         if b is not None:
-            self.series.append((observation.human_id[b].copy(), estimate.scores[b].copy(),
-                                estimate.radii_before[b].copy(), estimate.score_valid[b].copy()))
+            self.series.append(
+                (
+                    observation.human_id[b].copy(),
+                    estimate.scores[b].copy(),
+                    estimate.radii_before[b].copy(),
+                    estimate.score_valid[b].copy(),
+                )
+            )
 
     def finish(self, env, task, trajectory) -> None:
         if env == self.traced_slot:
             self.traced_slot = None
 
 
-def run_coverage(scenario: Scenario, predictor_name: str, episodes: int, seed: int = 0, method: str = "orca",
-                 dtaci: DtACIConfig = DtACIConfig(), batch_size: int = 32, progress=None) -> tuple[dict, dict]:
+def run_coverage(
+    scenario: Scenario,
+    predictor_name: str,
+    episodes: int,
+    seed: int = 0,
+    method: str = "orca",
+    dtaci: DtACIConfig = DtACIConfig(),
+    batch_size: int = 32,
+    progress=None,
+) -> tuple[dict, dict]:
     """Coverage statistics, and the radius/error trace of the longest-tracked person of episode 0."""
     config = scenario.config
     observer = _Coverage(make_predictor(predictor_name, config.dt), dtaci, seed, (seed, 0))
@@ -140,10 +156,13 @@ def _longest_track(series, dt) -> dict:
     slot, person = max(counts, key=counts.get)
     rows = [t for t in range(len(series)) if ids[t, slot] == person]
     return {
-        "slot": int(slot), "person": int(person),
+        "slot": int(slot),
+        "person": int(person),
         "time": [t * dt for t in rows],
-        "error": [[float(series[t][1][slot, k]) if series[t][3][slot, k] else None for k in range(valid.shape[2])]
-                  for t in rows],
+        "error": [
+            [float(series[t][1][slot, k]) if series[t][3][slot, k] else None for k in range(valid.shape[2])]
+            for t in rows
+        ],
         "radius": [[float(series[t][2][slot, k]) for k in range(valid.shape[2])] for t in rows],
     }
 
@@ -179,29 +198,52 @@ def _table(results: dict, console) -> None:
     for (scenario, predictor, loss), summary in results.items():
         table = Table(title=f"{scenario} | {predictor} | loss={loss}", title_justify="left")
         table.add_column("horizon k", justify="right")
-        for name in ("DtACI coverage %", "summary coverage %", "at prediction %", "mean radius m", "mean error m",
-                     "scores"):
+        for name in (
+            "DtACI coverage %",
+            "summary coverage %",
+            "at prediction %",
+            "mean radius m",
+            "mean error m",
+            "scores",
+        ):
             table.add_column(name, justify="right")
         for k in range(len(summary["coverage"])):
-            table.add_row(str(k + 1), f"{100 * summary['coverage'][k]:.2f}",
-                          f"{100 * summary['coverage_summary'][k]:.2f}",
-                          f"{100 * summary['coverage_at_prediction'][k]:.2f}", f"{summary['mean_radius'][k]:.3f}",
-                          f"{summary['mean_error'][k]:.3f}", str(summary["scores"][k]))
+            table.add_row(
+                str(k + 1),
+                f"{100 * summary['coverage'][k]:.2f}",
+                f"{100 * summary['coverage_summary'][k]:.2f}",
+                f"{100 * summary['coverage_at_prediction'][k]:.2f}",
+                f"{summary['mean_radius'][k]:.3f}",
+                f"{summary['mean_error'][k]:.3f}",
+                str(summary["scores"][k]),
+            )
         console.print(table)
 
 
 def main(argv: list[str] | None = None) -> int:
     from rich.console import Console
 
-    p = argparse.ArgumentParser(prog="coverage-report", description=plain(__doc__.split("\n\n")[0]),
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="coverage-report",
+        description=plain(__doc__.split("\n\n")[0]),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
     p.add_argument("--version", action="version", version=version())
     p.add_argument("--scenario", nargs="+", default=["default"], help="built-in scenarios or scenario files")
     p.add_argument("--predictor", nargs="+", default=["cv"], help=f"one or more of {', '.join(PREDICTORS)}")
-    p.add_argument("--loss", nargs="+", default=["quantile"], choices=["quantile", "paper"],
-                   help="DtACI expert-weight loss: quantile pinball, or the paper's eq. 4")
-    p.add_argument("--summary", default="mean", choices=["mean", "sample", "max"],
-                   help="the radius handed to planners: weighted mean, sampled expert, or largest expert")
+    p.add_argument(
+        "--loss",
+        nargs="+",
+        default=["quantile"],
+        choices=["quantile", "paper"],
+        help="DtACI expert-weight loss: quantile pinball, or the paper's eq. 4",
+    )
+    p.add_argument(
+        "--summary",
+        default="mean",
+        choices=["mean", "sample", "max"],
+        help="the radius handed to planners: weighted mean, sampled expert, or largest expert",
+    )
     p.add_argument("--alpha", type=float, default=0.1, help="target miscoverage (radii aim to cover 1 - alpha)")
     p.add_argument("--episodes", type=int, default=100, help="episodes per scenario")
     p.add_argument("--seed", type=int, default=0, help="base seed")
@@ -229,19 +271,28 @@ def main(argv: list[str] | None = None) -> int:
     for scenario in scenarios:
         for predictor in args.predictor:
             for loss in args.loss:
-                summary, trace = run_coverage(scenario, predictor, args.episodes, args.seed, args.method,
-                                              replace(base, loss=loss))
+                summary, trace = run_coverage(
+                    scenario, predictor, args.episodes, args.seed, args.method, replace(base, loss=loss)
+                )
                 results[(scenario.name, predictor, loss)] = summary
                 traces[(scenario.name, predictor, loss)] = trace
                 if args.out is not None and trace:
-                    plot_trace(trace, args.out / f"trace__{scenario.name}__{predictor}__{loss}.png",
-                               f"{scenario.name}, {predictor}, loss={loss}: person {trace['person']}")
+                    plot_trace(
+                        trace,
+                        args.out / f"trace__{scenario.name}__{predictor}__{loss}.png",
+                        f"{scenario.name}, {predictor}, loss={loss}: person {trace['person']}",
+                    )
     _table(results, console)
     if args.out is not None:
-        payload = {"alpha": args.alpha, "summary": args.summary, "episodes": args.episodes, "seed": args.seed,
-                   "method": args.method,
-                   "results": [{"scenario": s, "predictor": pr, "loss": lo, **v} for (s, pr, lo), v in results.items()],
-                   "traces": [{"scenario": s, "predictor": pr, "loss": lo, **v} for (s, pr, lo), v in traces.items()]}
+        payload = {
+            "alpha": args.alpha,
+            "summary": args.summary,
+            "episodes": args.episodes,
+            "seed": args.seed,
+            "method": args.method,
+            "results": [{"scenario": s, "predictor": pr, "loss": lo, **v} for (s, pr, lo), v in results.items()],
+            "traces": [{"scenario": s, "predictor": pr, "loss": lo, **v} for (s, pr, lo), v in traces.items()],
+        }
         write_atomic(args.out / "coverage.json", json.dumps(json_safe(payload), indent=1) + "\n")
         console.print(f"written: {args.out / 'coverage.json'}")
     return 0

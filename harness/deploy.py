@@ -32,8 +32,14 @@ from .methods import UnknownMethodError, check_method, make_planner
 EXIT_USAGE = 2
 
 
-def record_from_simulator(scenario: str = "default", seed: int = 0, episode: int = 0, noise: float = 0.05,
-                          dropout: float = 0.1, method: str = "orca") -> Recording:
+def record_from_simulator(
+    scenario: str = "default",
+    seed: int = 0,
+    episode: int = 0,
+    noise: float = 0.05,
+    dropout: float = 0.1,
+    method: str = "orca",
+) -> Recording:
     """One simulated episode as a robot would record it: detections of the people inside the sensor range
     with Gaussian noise (``noise`` m) and each detection lost with probability ``dropout``; odometry is the
     true pose (yaw = direction of motion). Driven by ``method`` (a harness method name)."""
@@ -55,18 +61,27 @@ def record_from_simulator(scenario: str = "default", seed: int = 0, episode: int
         seen = np.flatnonzero(obs.human_mask & (rng.random(obs.human_mask.shape) >= dropout))
         detections = obs.human_pos[seen] + rng.normal(0.0, noise, (len(seen), 2))
         truth = np.array([[world.human_id[0, h], *world.human_pos[0, h]] for h in np.flatnonzero(obs.human_mask)])
-        frames.append(Frame(float(obs.time), Odometry(*obs.robot_pos, yaw, *obs.robot_vel), detections,
-                            obs.human_radius[seen], truth.reshape(-1, 3)))
+        frames.append(
+            Frame(
+                float(obs.time),
+                Odometry(*obs.robot_pos, yaw, *obs.robot_vel),
+                detections,
+                obs.human_radius[seen],
+                truth.reshape(-1, 3),
+            )
+        )
         world.step(np.asarray(planner.act(obs))[None])
         v = world.robot_vel[0]
         if np.hypot(*v) > 1e-3:
             yaw = math.atan2(v[1], v[0])
-    header = {"frame": "odom", "dt": sc.config.dt, "goal": [float(g) for g in world.robot_goal[0]],
-              "source": f"simulator: scenario {scenario}, seed {seed}, episode {episode}, driven by {method}, "
-                        f"noise {noise} m, dropout {dropout}"}
+    header = {
+        "frame": "odom",
+        "dt": sc.config.dt,
+        "goal": [float(g) for g in world.robot_goal[0]],
+        "source": f"simulator: scenario {scenario}, seed {seed}, episode {episode}, driven by {method}, "
+        f"noise {noise} m, dropout {dropout}",
+    }
     return Recording(header, frames)
-
-
 
 
 def replay(recording: Recording, planner_name: str, config: DeployConfig, options: dict | None = None):
@@ -77,8 +92,9 @@ def replay(recording: Recording, planner_name: str, config: DeployConfig, option
     commands, timings, tracked = [], [], []
     for frame in recording.frames:
         command, timing = loop.step(frame.detections, frame.odom, frame.t, frame.radii)
-        commands.append({"t": frame.t, "vx": command.vx, "vy": command.vy, "wz": command.wz,
-                         "frame": transport.frames[-1].hex()})
+        commands.append(
+            {"t": frame.t, "vx": command.vx, "vy": command.vy, "wz": command.wz, "frame": transport.frames[-1].hex()}
+        )
         timings.append(timing)
         tracked.append([(t.id, *t.position) for t in loop.tracker.confirmed()])
     loop.shutdown()
@@ -90,8 +106,12 @@ def timing_summary(timings: list[dict], rate_hz: float) -> dict:
     out = {}
     cycle = np.sum([[t[s] for s in STAGES] for t in timings], axis=1) * 1e3
     for name, values in [(s, np.array([t[s] for t in timings]) * 1e3) for s in STAGES] + [("cycle", cycle)]:
-        out[name] = {"mean_ms": float(values.mean()), "median_ms": float(np.median(values)),
-                     "p95_ms": float(np.percentile(values, 95)), "max_ms": float(values.max())}
+        out[name] = {
+            "mean_ms": float(values.mean()),
+            "median_ms": float(np.median(values)),
+            "p95_ms": float(np.percentile(values, 95)),
+            "max_ms": float(values.max()),
+        }
     period = 1e3 / rate_hz
     out["period_ms"] = period
     out["headroom_p95"] = period / out["cycle"]["p95_ms"] if out["cycle"]["p95_ms"] > 0 else math.inf
@@ -142,8 +162,7 @@ def plot_timing(per_planner: dict[str, list[dict]], path: Path, rate_hz: float) 
     names = list(per_planner)
     width = 0.8 / max(len(names), 1)
     for i, name in enumerate(names):
-        data = [np.array([t[s] for t in per_planner[name]]) * 1e3 + 1e-3 for s in (*STAGES, "cycle")
-                if s != "cycle"]
+        data = [np.array([t[s] for t in per_planner[name]]) * 1e3 + 1e-3 for s in (*STAGES, "cycle") if s != "cycle"]
         cycle = np.sum([[t[s] for s in STAGES] for t in per_planner[name]], axis=1) * 1e3 + 1e-3
         data.append(cycle)
         positions = np.arange(len(data)) + (i - (len(names) - 1) / 2) * width
@@ -165,11 +184,19 @@ def plot_timing(per_planner: dict[str, list[dict]], path: Path, rate_hz: float) 
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="deploy", description=plain(__doc__.split("\n\n")[0]),
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="deploy",
+        description=plain(__doc__.split("\n\n")[0]),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
     p.add_argument("--version", action="version", version=version())
-    p.add_argument("--planner", nargs="+", default=["mpc"], metavar="NAME",
-                   help="evaluate's method names (mpc, orca, ours-cv, NAME+fallback, ...); several: one replay each")
+    p.add_argument(
+        "--planner",
+        nargs="+",
+        default=["mpc"],
+        metavar="NAME",
+        help="evaluate's method names (mpc, orca, ours-cv, NAME+fallback, ...); several: one replay each",
+    )
     p.add_argument("--replay", type=Path, default=None, help="a .jsonl recording or a ROS 2 bag")
     p.add_argument("--checkpoint", type=Path, default=None, help="policy.pt for --planner rl")
     p.add_argument("--record", type=Path, default=None, metavar="FILE", help="write a simulated recording here")
@@ -179,16 +206,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--noise", type=float, default=0.05, help="--record: detection noise (m)")
     p.add_argument("--dropout", type=float, default=0.1, help="--record: chance a detection is lost")
     p.add_argument("--driver", default="orca", help="--record: the planner driving the simulated robot")
-    p.add_argument("--goal", type=float, nargs=2, default=None, metavar=("X", "Y"),
-                   help="fixed goal (default: the recording's)")
+    p.add_argument(
+        "--goal", type=float, nargs=2, default=None, metavar=("X", "Y"), help="fixed goal (default: the recording's)"
+    )
     p.add_argument("--long-range", action="store_true", help="goal kept --lookahead m ahead along --heading")
     p.add_argument("--lookahead", type=float, default=5.0, help="long-range goal distance ahead (m)")
     p.add_argument("--heading", type=float, default=0.0, help="long-range heading (rad)")
     p.add_argument("--lateral", type=float, default=0.0, help="long-range fixed lateral coordinate (m)")
     p.add_argument("--v-max", type=float, default=0.6, help="speed the planner plans for (m/s)")
     p.add_argument("--odom-topic", default="/odom", help="bag replay: nav_msgs/Odometry topic")
-    p.add_argument("--detections-topic", default="/detections",
-                   help="bag replay: geometry_msgs/PoseArray topic of detected people")
+    p.add_argument(
+        "--detections-topic", default="/detections", help="bag replay: geometry_msgs/PoseArray topic of detected people"
+    )
     p.add_argument("--out", type=Path, default=Path("runs/deploy"), help="directory for the outputs")
     args = p.parse_args(argv)
     try:
@@ -199,8 +228,9 @@ def main(argv: list[str] | None = None) -> int:
                 raise ValueError(f"--dropout must lie in [0, 1) and --noise be >= 0, got {args.dropout}, {args.noise}")
             check_method(args.driver)
             args.record.parent.mkdir(parents=True, exist_ok=True)
-            recording = record_from_simulator(args.scenario, args.seed, args.episode, args.noise, args.dropout,
-                                              args.driver)
+            recording = record_from_simulator(
+                args.scenario, args.seed, args.episode, args.noise, args.dropout, args.driver
+            )
             write_jsonl(recording, args.record)
             print(f"{len(recording.frames)} frames -> {args.record}")
             return 0
@@ -232,12 +262,19 @@ def main(argv: list[str] | None = None) -> int:
         write_atomic(args.out / f"commands_{safe}.jsonl", "".join(json.dumps(c) + "\n" for c in commands))
         summary[name] = timing_summary(timings[1:] or timings, config.rate_hz)  # the first cycle builds solvers
         per_planner[name] = timings[1:] or timings
-        plot_run(recording, commands, tracked, args.out / f"run_{safe}.png",
-                 f"{name} on {args.replay.name} ({len(recording.frames)} frames at {config.rate_hz:.1f} Hz)")
+        plot_run(
+            recording,
+            commands,
+            tracked,
+            args.out / f"run_{safe}.png",
+            f"{name} on {args.replay.name} ({len(recording.frames)} frames at {config.rate_hz:.1f} Hz)",
+        )
         cycle = summary[name]["cycle"]
-        print(f"{name:16s} cycle median {cycle['median_ms']:7.2f} ms, p95 {cycle['p95_ms']:7.2f} ms; headroom "
-              f"{summary[name]['headroom_p95']:.0f}x against {1e3 / config.rate_hz:.0f} ms "
-              f"(p95 rate {summary[name]['max_rate_hz_p95']:.0f} Hz)")
+        print(
+            f"{name:16s} cycle median {cycle['median_ms']:7.2f} ms, p95 {cycle['p95_ms']:7.2f} ms; headroom "
+            f"{summary[name]['headroom_p95']:.0f}x against {1e3 / config.rate_hz:.0f} ms "
+            f"(p95 rate {summary[name]['max_rate_hz_p95']:.0f} Hz)"
+        )
     write_atomic(args.out / "timing.json", json.dumps(summary, indent=2) + "\n")
     plot_timing(per_planner, args.out / "timing.png", config.rate_hz)
     print(f"written: {args.out}")

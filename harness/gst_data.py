@@ -42,8 +42,9 @@ def track_numbers(visible: np.ndarray, ids: np.ndarray) -> np.ndarray:
     return np.where(visible, counter, -1) if T else counter
 
 
-def windows(pos: np.ndarray, visible: np.ndarray, ids: np.ndarray, obs_len: int = 5, pred_len: int = 5,
-            stride: int = 1) -> dict[str, np.ndarray]:
+def windows(
+    pos: np.ndarray, visible: np.ndarray, ids: np.ndarray, obs_len: int = 5, pred_len: int = 5, stride: int = 1
+) -> dict[str, np.ndarray]:
     """All scenes of one recorded episode (pos (T+1, H, 2), visible and ids (T+1, H))."""
     track = track_numbers(visible, ids)
     n = pos.shape[0]
@@ -61,8 +62,12 @@ def windows(pos: np.ndarray, visible: np.ndarray, ids: np.ndarray, obs_len: int 
     obs_pos, obs_valid = gather(obs_idx)
     fut_pos, fut_valid = gather(fut_idx)
     keep = (obs_valid.sum(-1) >= 2).any(axis=1)
-    return {"obs_pos": obs_pos[keep].astype(np.float32), "obs_valid": obs_valid[keep],
-            "fut_pos": fut_pos[keep].astype(np.float32), "fut_valid": fut_valid[keep]}
+    return {
+        "obs_pos": obs_pos[keep].astype(np.float32),
+        "obs_valid": obs_valid[keep],
+        "fut_pos": fut_pos[keep].astype(np.float32),
+        "fut_valid": fut_valid[keep],
+    }
 
 
 class _Windows:
@@ -82,12 +87,20 @@ class _Windows:
         pass
 
     def finish(self, env, task, trajectory) -> None:
-        self.parts[task] = windows(trajectory.human_pos, trajectory.human_visible, trajectory.human_id,
-                                   stride=self.stride)
+        self.parts[task] = windows(
+            trajectory.human_pos, trajectory.human_visible, trajectory.human_id, stride=self.stride
+        )
 
 
-def collect(scenario: Scenario, episodes: int, seed: int, method: str = "orca", batch_size: int = 64,
-            stride: int = 1, progress=None) -> dict[str, np.ndarray]:
+def collect(
+    scenario: Scenario,
+    episodes: int,
+    seed: int,
+    method: str = "orca",
+    batch_size: int = 64,
+    stride: int = 1,
+    progress=None,
+) -> dict[str, np.ndarray]:
     """Run ``episodes`` episodes and return every scene's windows, in episode order."""
     job = Job(method, scenario, tuple((seed, e) for e in range(episodes)))
     observer = _Windows(stride)
@@ -108,8 +121,11 @@ def save_npz(path: Path, arrays: dict[str, np.ndarray], meta: dict) -> None:
 def main(argv: list[str] | None = None) -> int:
     from rich.progress import Progress
 
-    p = argparse.ArgumentParser(prog="gst-data", description=plain(__doc__.split("\n\n")[0]),
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="gst-data",
+        description=plain(__doc__.split("\n\n")[0]),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
     p.add_argument("--version", action="version", version=version())
     p.add_argument("--scenario", default="default", help="scenario to record")
     p.add_argument("--episodes", type=int, default=600, help="episodes to record")
@@ -128,10 +144,21 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     with Progress() as progress:
         task = progress.add_task("episodes", total=args.episodes)
-        data = collect(scenario, args.episodes, args.seed, args.method, stride=args.stride,
-                       progress=lambda n: progress.advance(task, n))
-    meta = {"scenario": scenario.to_dict(), "episodes": args.episodes, "seed": args.seed, "method": args.method,
-            "stride": args.stride}
+        data = collect(
+            scenario,
+            args.episodes,
+            args.seed,
+            args.method,
+            stride=args.stride,
+            progress=lambda n: progress.advance(task, n),
+        )
+    meta = {
+        "scenario": scenario.to_dict(),
+        "episodes": args.episodes,
+        "seed": args.seed,
+        "method": args.method,
+        "stride": args.stride,
+    }
     save_npz(args.out, data, meta)
     print(f"{len(data['obs_pos'])} scenes -> {args.out}")
     return 0

@@ -35,8 +35,13 @@ def _mpc(backend: str, predictor: str, name: str, **defaults) -> Callable[[dict]
 
         chosen = options.get("predictor") or predictor
         config = make_mpc_config({**options, "mpc": {**defaults, **(options.get("mpc") or {})}})
-        return ConformalMPC(backend=backend, predictor=make_predictor(chosen), config=config,
-                            dtaci=make_dtaci_config(options), name=name)
+        return ConformalMPC(
+            backend=backend,
+            predictor=make_predictor(chosen),
+            config=config,
+            dtaci=make_dtaci_config(options),
+            name=name,
+        )
 
     return factory
 
@@ -80,43 +85,86 @@ LEARNED = {
     "crowdnavpp": "CrowdNav++: predictions without radii, its prediction-intrusion reward (plain PPO)",
 }
 
-MPC_COST = {"w_slack_l1": 0.0, "w_slack_l2": 10.0, "slack_decay": 1.0, "personal_space": 0.0,
-            "standing_personal_space": 0.0, "route": False}
+MPC_COST = {
+    "w_slack_l1": 0.0,
+    "w_slack_l2": 10.0,
+    "slack_decay": 1.0,
+    "personal_space": 0.0,
+    "standing_personal_space": 0.0,
+    "route": False,
+}
 """``mpc-cost``: intrusion into a conformal disk is priced 10 per square metre at every step, as a cost
 term the tracking can outweigh, instead of the near-hard constraint of ``mpc``."""
 
 METHODS: dict[str, MethodSpec] = {
     spec.name: spec
     for spec in (
-        MethodSpec("orca", "ORCA robot planner on the observed humans (CrowdNav baseline)",
-                   lambda options: ORCAPlanner()),
-        MethodSpec("sf", "social-force robot planner on the observed humans (CrowdNav baseline)",
-                   lambda options: SocialForcePlanner()),
-        MethodSpec("orca-paper", "ORCA as the authors' baseline runs it: observed humans plus their TRUE positions "
-                   "1-5 steps ahead (a roll-out of the simulator: privileged) as extra agents",
-                   lambda options: ORCAPlanner(future="truth", future_steps=5, name="orca-paper")),
-        MethodSpec("sf-paper", "social force as the authors' baseline runs it: observed humans plus their TRUE "
-                   "positions 1-5 steps ahead (privileged) as extra agents",
-                   lambda options: SocialForcePlanner(future="truth", future_steps=5, name="sf-paper")),
-        MethodSpec("orca-cv5", "ORCA on observed humans plus their constant-velocity positions 1-5 steps ahead "
-                   "(the authors' input made realisable)",
-                   lambda options: ORCAPlanner(future="cv", future_steps=5, name="orca-cv5")),
-        MethodSpec("sf-cv5", "social force on observed humans plus their constant-velocity positions 1-5 steps "
-                   "ahead", lambda options: SocialForcePlanner(future="cv", future_steps=5, name="sf-cv5")),
-        MethodSpec("mpc", "conformal MPC, OSQP back end (linearised disks, SQP), constant-velocity predictor",
-                   _mpc("osqp", "cv", "mpc"), ("mpc",)),
-        MethodSpec("mpc-casadi", "conformal MPC, CasADi/IPOPT back end (exact disks), constant-velocity predictor",
-                   _mpc("casadi", "cv", "mpc-casadi"), ("mpc",)),
-        MethodSpec("mpc-fatrop", "conformal MPC, CasADi back end solved by fatrop (staged form, exact disks), "
-                   "constant-velocity predictor", _mpc("casadi", "cv", "mpc-fatrop", nlp_solver="fatrop"), ("mpc",)),
-        MethodSpec("mpc-gst", "conformal MPC, OSQP back end, GST predictor (shipped weights)",
-                   _mpc("osqp", "gst", "mpc-gst"), ("mpc", "rl")),
-        MethodSpec("mpc-cost", "an MPC of the paper's kind: the DtACI disks only as a penalty in the cost (no disk "
-                   "constraints, no personal space, no route), OSQP, constant-velocity predictor",
-                   _mpc("osqp", "cv", "mpc-cost", **MPC_COST), ("mpc",)),
+        MethodSpec(
+            "orca", "ORCA robot planner on the observed humans (CrowdNav baseline)", lambda options: ORCAPlanner()
+        ),
+        MethodSpec(
+            "sf",
+            "social-force robot planner on the observed humans (CrowdNav baseline)",
+            lambda options: SocialForcePlanner(),
+        ),
+        MethodSpec(
+            "orca-paper",
+            "ORCA as the authors' baseline runs it: observed humans plus their TRUE positions "
+            "1-5 steps ahead (a roll-out of the simulator: privileged) as extra agents",
+            lambda options: ORCAPlanner(future="truth", future_steps=5, name="orca-paper"),
+        ),
+        MethodSpec(
+            "sf-paper",
+            "social force as the authors' baseline runs it: observed humans plus their TRUE "
+            "positions 1-5 steps ahead (privileged) as extra agents",
+            lambda options: SocialForcePlanner(future="truth", future_steps=5, name="sf-paper"),
+        ),
+        MethodSpec(
+            "orca-cv5",
+            "ORCA on observed humans plus their constant-velocity positions 1-5 steps ahead "
+            "(the authors' input made realisable)",
+            lambda options: ORCAPlanner(future="cv", future_steps=5, name="orca-cv5"),
+        ),
+        MethodSpec(
+            "sf-cv5",
+            "social force on observed humans plus their constant-velocity positions 1-5 steps ahead",
+            lambda options: SocialForcePlanner(future="cv", future_steps=5, name="sf-cv5"),
+        ),
+        MethodSpec(
+            "mpc",
+            "conformal MPC, OSQP back end (linearised disks, SQP), constant-velocity predictor",
+            _mpc("osqp", "cv", "mpc"),
+            ("mpc",),
+        ),
+        MethodSpec(
+            "mpc-casadi",
+            "conformal MPC, CasADi/IPOPT back end (exact disks), constant-velocity predictor",
+            _mpc("casadi", "cv", "mpc-casadi"),
+            ("mpc",),
+        ),
+        MethodSpec(
+            "mpc-fatrop",
+            "conformal MPC, CasADi back end solved by fatrop (staged form, exact disks), constant-velocity predictor",
+            _mpc("casadi", "cv", "mpc-fatrop", nlp_solver="fatrop"),
+            ("mpc",),
+        ),
+        MethodSpec(
+            "mpc-gst",
+            "conformal MPC, OSQP back end, GST predictor (shipped weights)",
+            _mpc("osqp", "gst", "mpc-gst"),
+            ("mpc", "rl"),
+        ),
+        MethodSpec(
+            "mpc-cost",
+            "an MPC of the paper's kind: the DtACI disks only as a penalty in the cost (no disk "
+            "constraints, no personal space, no route), OSQP, constant-velocity predictor",
+            _mpc("osqp", "cv", "mpc-cost", **MPC_COST),
+            ("mpc",),
+        ),
         *(MethodSpec(name, text + " (shipped weights)", _learned(name), ("rl",)) for name, text in LEARNED.items()),
-        MethodSpec("rl", "any learned policy: --checkpoint PATH (policy.pt or checkpoint.pt from train)",
-                   _checkpoint, ("rl",)),
+        MethodSpec(
+            "rl", "any learned policy: --checkpoint PATH (policy.pt or checkpoint.pt from train)", _checkpoint, ("rl",)
+        ),
     )
 }
 
@@ -154,8 +202,11 @@ def make_planner(name: str, options: dict | None = None) -> Planner:
         from .predictors import make_dtaci_config, make_mpc_config, make_predictor
 
         policy = make_planner(name[: -len(FALLBACK_SUFFIX)], options)
-        mpc = ConformalMPC(predictor=make_predictor(options.get("predictor") or "cv"),
-                           config=make_mpc_config(options), dtaci=make_dtaci_config(options))
+        mpc = ConformalMPC(
+            predictor=make_predictor(options.get("predictor") or "cv"),
+            config=make_mpc_config(options),
+            dtaci=make_dtaci_config(options),
+        )
         return SafetyFallback(policy=policy, mpc=mpc, name=name)
     return METHODS[name].factory(options)
 
@@ -177,7 +228,8 @@ def act_all(planners: list[Planner], batched: bool, observation, world=None) -> 
         if getattr(planner, "privileged", False):
             if world is None:
                 raise ValueError(f"{planner.name} needs the world's future: pass world")
-            return np.asarray(planner.act_batch(observation, world.human_futures(planner.future_steps)),
-                              dtype=np.float64)
+            return np.asarray(
+                planner.act_batch(observation, world.human_futures(planner.future_steps)), dtype=np.float64
+            )
         return np.asarray(planner.act_batch(observation), dtype=np.float64)
     return np.stack([p.act(observation[b]) for b, p in enumerate(planners)])

@@ -39,13 +39,24 @@ def _run_chunk(job: Job, outputs: Outputs, batch_size: int) -> list[dict]:
 
 def chunks(jobs: list[Job], size: int) -> list[Job]:
     """Every job's tasks in pieces of ``size`` episodes."""
-    return [Job(job.method, job.scenario, job.tasks[i:i + size], job.method_options)
-            for job in jobs for i in range(0, len(job.tasks), size)]
+    return [
+        Job(job.method, job.scenario, job.tasks[i : i + size], job.method_options)
+        for job in jobs
+        for i in range(0, len(job.tasks), size)
+    ]
 
 
-def run_jobs_ray(jobs: list[Job], outputs: Outputs, workers: int = 1, batch_size: int = 32,
-                 on_record: Callable[[dict], None] = lambda r: None, stop: Callable[[], bool] = lambda: False,
-                 address: str | None = None, chunk: int = 16, max_retries: int = 3) -> None:
+def run_jobs_ray(
+    jobs: list[Job],
+    outputs: Outputs,
+    workers: int = 1,
+    batch_size: int = 32,
+    on_record: Callable[[dict], None] = lambda r: None,
+    stop: Callable[[], bool] = lambda: False,
+    address: str | None = None,
+    chunk: int = 16,
+    max_retries: int = 3,
+) -> None:
     """Run every job's episodes as Ray tasks, calling ``on_record`` here for each finished episode.
 
     Raises KeyboardInterrupt at a safe point once ``stop()`` is true (tasks in flight are cancelled)."""
@@ -54,10 +65,17 @@ def run_jobs_ray(jobs: list[Job], outputs: Outputs, workers: int = 1, batch_size
     started_here = not ray.is_initialized()
     if started_here:
         kwargs = {"address": address} if address else {"num_cpus": max(1, workers), "include_dashboard": False}
-        ray.init(ignore_reinit_error=True, log_to_driver=False, configure_logging=False,
-                 runtime_env={"env_vars": {k: v for k, v in os.environ.items()
-                                           if k in (KILL_ONCE_ENV, "PYTHONPATH", "NUMBA_CACHE_DIR")}},
-                 **kwargs)
+        ray.init(
+            ignore_reinit_error=True,
+            log_to_driver=False,
+            configure_logging=False,
+            runtime_env={
+                "env_vars": {
+                    k: v for k, v in os.environ.items() if k in (KILL_ONCE_ENV, "PYTHONPATH", "NUMBA_CACHE_DIR")
+                }
+            },
+            **kwargs,
+        )
     remote = ray.remote(num_cpus=1, max_retries=max_retries, retry_exceptions=False)(_run_chunk)
     pending = [remote.remote(piece, outputs, min(batch_size, chunk)) for piece in chunks(jobs, chunk)]
     try:

@@ -24,9 +24,14 @@ HEADERS = {"sr": "SR %", "cr": "CR %", "tr": "TR %", "nt": "NT s", "pl": "PL m",
 
 
 def _metrics(record: dict) -> EpisodeMetrics:
-    return EpisodeMetrics(outcome=record["outcome"], steps=int(record["steps"]), time=float(record["time"]),
-                          path_length=float(record["path_length"]), danger_steps=int(record["danger_steps"]),
-                          danger_distances=tuple(float(d) for d in record["danger_distances"]))
+    return EpisodeMetrics(
+        outcome=record["outcome"],
+        steps=int(record["steps"]),
+        time=float(record["time"]),
+        path_length=float(record["path_length"]),
+        danger_steps=int(record["danger_steps"]),
+        danger_distances=tuple(float(d) for d in record["danger_distances"]),
+    )
 
 
 def _mean_std(values: list[float]) -> tuple[float, float]:
@@ -66,8 +71,20 @@ def summarize(records: list[dict]) -> dict:
 
 def _extra_means(by_seed: dict[int, list[dict]]) -> dict[str, float]:
     """Means of numeric planner diagnostics carried in the records (e.g. an intervention rate)."""
-    known = {"method", "scenario", "seed", "episode", "outcome", "steps", "time", "path_length",
-             "danger_steps", "itr", "danger_distances", *WALL_CLOCK_KEYS}
+    known = {
+        "method",
+        "scenario",
+        "seed",
+        "episode",
+        "outcome",
+        "steps",
+        "time",
+        "path_length",
+        "danger_steps",
+        "itr",
+        "danger_distances",
+        *WALL_CLOCK_KEYS,
+    }
     values: dict[str, list[float]] = defaultdict(list)
     for recs in by_seed.values():
         for r in recs:
@@ -96,8 +113,12 @@ def timing(records: list[dict]) -> dict:
 
 def failure_rates(summary: dict) -> dict[tuple[str, str], float]:
     """(method, scenario) -> mean share of steps whose MPC solve failed (methods with an MPC only)."""
-    return {(m, s): e["diagnostics"]["mpc_failure_rate"] for m, by in summary.items() for s, e in by.items()
-            if "mpc_failure_rate" in e.get("diagnostics", {})}
+    return {
+        (m, s): e["diagnostics"]["mpc_failure_rate"]
+        for m, by in summary.items()
+        for s, e in by.items()
+        if "mpc_failure_rate" in e.get("diagnostics", {})
+    }
 
 
 def summary_json(summary: dict) -> str:
@@ -118,8 +139,15 @@ def summary_csv(summary: dict, scenarios: list[str] | None = None, methods: list
             if e is None:
                 continue
             fmt = lambda v: "" if v is None or (isinstance(v, float) and math.isnan(v)) else repr(v)  # noqa: E731
-            writer.writerow([scenario, method, e["episodes"], *(fmt(e[k]) for k in METRIC_KEYS),
-                             *(fmt(e["std"][k]) for k in METRIC_KEYS)])
+            writer.writerow(
+                [
+                    scenario,
+                    method,
+                    e["episodes"],
+                    *(fmt(e[k]) for k in METRIC_KEYS),
+                    *(fmt(e["std"][k]) for k in METRIC_KEYS),
+                ]
+            )
     return buf.getvalue()
 
 
@@ -166,9 +194,18 @@ def tables(summary: dict, scenarios: list[str], methods: list[str], width: int =
         counts = sorted({f"{e['episodes']} episodes, {_seeds(len(e['seeds']))}" for _, e in entries})
         spread = "; mean ± std across seeds" if any(len(e["seeds"]) > 1 for _, e in entries) else ""
         title = f"scenario: {scenario} ({'; '.join(counts)}{spread})"
-        table = (Table(title=title, title_justify="left", box=box.SIMPLE_HEAD, padding=(0, 0), pad_edge=False,
-                       collapse_padding=True)
-                 if compact else Table(title=title, title_justify="left"))
+        table = (
+            Table(
+                title=title,
+                title_justify="left",
+                box=box.SIMPLE_HEAD,
+                padding=(0, 0),
+                pad_edge=False,
+                collapse_padding=True,
+            )
+            if compact
+            else Table(title=title, title_justify="left")
+        )
         table.add_column("method", style="bold", no_wrap=not compact)  # a long name wraps, the numbers never
         for key in METRIC_KEYS:
             table.add_column(HEADERS[key], justify="right", no_wrap=True)

@@ -71,9 +71,17 @@ def episode_int_seed(seed: int, episode: int) -> int:
 def _record(job: Job, seed: int, episode: int, traj: Trajectory, diagnostics: dict) -> dict:
     m = episode_metrics(traj)
     return {
-        "method": job.method, "scenario": job.scenario.name, "seed": seed, "episode": episode,
-        "outcome": m.outcome, "steps": m.steps, "time": m.time, "path_length": m.path_length,
-        "danger_steps": m.danger_steps, "itr": m.itr, "danger_distances": list(m.danger_distances),
+        "method": job.method,
+        "scenario": job.scenario.name,
+        "seed": seed,
+        "episode": episode,
+        "outcome": m.outcome,
+        "steps": m.steps,
+        "time": m.time,
+        "path_length": m.path_length,
+        "danger_steps": m.danger_steps,
+        "itr": m.itr,
+        "danger_distances": list(m.danger_distances),
         **diagnostics,
     }
 
@@ -94,10 +102,17 @@ def _write_outputs(job: Job, seed: int, episode: int, traj: Trajectory, outputs:
 
         label = f"{job.method} | {job.scenario.name} | seed {seed} ep {episode}"
         plot_trajectory(traj, outputs.render_dir / f"{stem}.png", label=label)
-        animate_trajectory(traj, outputs.render_dir / f"{stem}.gif", outputs.render_dir / f"{stem}.mp4",
-                           label=label, overlays=planner_overlays(traj), stride=outputs.render_stride,
-                           colors=outputs.render_colors, fps=outputs.render_fps,
-                           sensor_range=job.scenario.config.robot.sensor_range)
+        animate_trajectory(
+            traj,
+            outputs.render_dir / f"{stem}.gif",
+            outputs.render_dir / f"{stem}.mp4",
+            label=label,
+            overlays=planner_overlays(traj),
+            stride=outputs.render_stride,
+            colors=outputs.render_colors,
+            fps=outputs.render_fps,
+            sensor_range=job.scenario.config.robot.sensor_range,
+        )
 
 
 def _never() -> bool:
@@ -120,8 +135,13 @@ class StepObserver(Protocol):
         """Slot ``env`` finished episode ``task``."""
 
 
-def run_job(job: Job, outputs: Outputs, batch_size: int = 32, stop: Callable[[], bool] = _never,
-            observer: StepObserver | None = None) -> Iterator[dict]:
+def run_job(
+    job: Job,
+    outputs: Outputs,
+    batch_size: int = 32,
+    stop: Callable[[], bool] = _never,
+    observer: StepObserver | None = None,
+) -> Iterator[dict]:
     """Run a job's episodes in one batched world; yield each record as its episode finishes.
 
     A slot that finishes takes the next pending episode, so the batch stays full. ``stop`` is polled
@@ -147,7 +167,7 @@ def run_job(job: Job, outputs: Outputs, batch_size: int = 32, stop: Callable[[],
     step_records: list[list[dict]] = [[] for _ in range(B)]
 
     def start(envs: list[int]) -> None:
-        assigned, idle = envs[:len(pending)], envs[len(pending):]
+        assigned, idle = envs[: len(pending)], envs[len(pending) :]
         tasks = [pending.popleft() for _ in assigned]
         if idle:  # keep idle slots in a valid state; they are never recorded
             world.reset([np.random.SeedSequence(0)] * len(idle), idle)
@@ -238,8 +258,14 @@ class WorkerError(RuntimeError):
     """A worker process failed; the message holds its traceback."""
 
 
-def run_jobs(jobs: list[Job], outputs: Outputs, workers: int = 1, batch_size: int = 32,
-             on_record: Callable[[dict], None] = lambda r: None, stop: Callable[[], bool] = _never) -> None:
+def run_jobs(
+    jobs: list[Job],
+    outputs: Outputs,
+    workers: int = 1,
+    batch_size: int = 32,
+    on_record: Callable[[dict], None] = lambda r: None,
+    stop: Callable[[], bool] = _never,
+) -> None:
     """Run every job, calling ``on_record`` in this process for each finished episode.
 
     Raises KeyboardInterrupt at a safe point once ``stop()`` is true.
@@ -252,8 +278,9 @@ def run_jobs(jobs: list[Job], outputs: Outputs, workers: int = 1, batch_size: in
     ctx = mp.get_context("spawn")
     queue = ctx.Queue()
     parts = split_jobs(jobs, workers)
-    procs = [ctx.Process(target=_worker, args=(part, outputs, batch_size, queue, os.getpid()), daemon=True)
-             for part in parts]
+    procs = [
+        ctx.Process(target=_worker, args=(part, outputs, batch_size, queue, os.getpid()), daemon=True) for part in parts
+    ]
     for p in procs:
         p.start()
     try:

@@ -36,8 +36,9 @@ class EpisodeInfo:
     def from_scenario(cls, scenario) -> EpisodeInfo:
         """What a planner may know of a :class:`~sim.scenario.Scenario`'s episodes."""
         c = scenario.config
-        return cls(scenario=scenario.name, dt=c.dt, time_limit=c.time_limit, robot_radius=c.robot.radius,
-                   v_max=c.robot.v_max)
+        return cls(
+            scenario=scenario.name, dt=c.dt, time_limit=c.time_limit, robot_radius=c.robot.radius, v_max=c.robot.v_max
+        )
 
 
 @runtime_checkable
@@ -81,9 +82,11 @@ def with_future_humans(observation: Observation, futures) -> Observation:
     mask = np.concatenate([observation.human_mask[:, None], same], axis=1)
     tile = lambda a: np.repeat(a[:, None], S + 1, axis=1).reshape(B, (S + 1) * H, *a.shape[2:])  # noqa: E731
     return dataclasses.replace(
-        observation, human_pos=np.where(mask[..., None], pos, 0.0).reshape(B, (S + 1) * H, 2),
+        observation,
+        human_pos=np.where(mask[..., None], pos, 0.0).reshape(B, (S + 1) * H, 2),
         human_vel=np.where(mask[..., None], vel, 0.0).reshape(B, (S + 1) * H, 2),
-        human_radius=tile(observation.human_radius), human_id=tile(observation.human_id),
+        human_radius=tile(observation.human_radius),
+        human_id=tile(observation.human_id),
         human_mask=mask.reshape(B, (S + 1) * H),
     )
 
@@ -105,7 +108,10 @@ def with_extrapolated_humans(observation: Observation, steps: int, dt: float) ->
         return np.repeat(a[:, None], steps + 1, axis=1).reshape(B, (steps + 1) * H, *a.shape[2:])
 
     return dataclasses.replace(
-        observation, human_pos=pos.reshape(B, (steps + 1) * H, 2), human_vel=repeat(observation.human_vel),
-        human_radius=repeat(observation.human_radius), human_id=repeat(observation.human_id),
+        observation,
+        human_pos=pos.reshape(B, (steps + 1) * H, 2),
+        human_vel=repeat(observation.human_vel),
+        human_radius=repeat(observation.human_radius),
+        human_id=repeat(observation.human_id),
         human_mask=repeat(observation.human_mask),
     )

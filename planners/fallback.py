@@ -48,8 +48,10 @@ class SafetyFallback:
         if self.check_steps < 1:
             raise ValueError(f"check_steps must be >= 1, got {self.check_steps!r}")
         if self.stuck_steps < 0 or self.takeover_steps < 1 or not 0 <= self.stuck_progress < float("inf"):
-            raise ValueError(f"stuck_steps must be >= 0, takeover_steps >= 1 and stuck_progress a finite number "
-                             f">= 0; got {self.stuck_steps!r}, {self.takeover_steps!r}, {self.stuck_progress!r}")
+            raise ValueError(
+                f"stuck_steps must be >= 0, takeover_steps >= 1 and stuck_progress a finite number "
+                f">= 0; got {self.stuck_steps!r}, {self.takeover_steps!r}, {self.stuck_progress!r}"
+            )
         if not self.name:
             self.name = f"{getattr(self.policy, 'name', 'policy')}+fallback"
         self._clear()
@@ -106,8 +108,11 @@ class SafetyFallback:
 
     @property
     def diagnostics(self) -> dict:
-        return {"intervened": self.last_intervened, "intervention_rate": self.intervention_rate,
-                **(self.mpc.diagnostics if self.last_intervened else {})}
+        return {
+            "intervened": self.last_intervened,
+            "intervention_rate": self.intervention_rate,
+            **(self.mpc.diagnostics if self.last_intervened else {}),
+        }
 
     def episode_diagnostics(self) -> dict:
         out = {"fallback_rate": self.intervention_rate, "fallback_stuck_takeovers": self.stuck_takeovers}
@@ -121,6 +126,10 @@ class SafetyFallback:
         if estimate is None:
             return record
         N = self.mpc.config.horizon
-        return {"plan": record.get("plan", np.full((N, 2), np.nan)), "disk_centers": estimate.predictions[0],
-                "disk_radii": estimate.radii[0], "disk_mask": estimate.mask[0],
-                "intervened": np.array(self.last_intervened)}
+        return {
+            "plan": record.get("plan", np.full((N, 2), np.nan)),
+            "disk_centers": estimate.predictions[0],
+            "disk_radii": estimate.radii[0],
+            "disk_mask": estimate.mask[0],
+            "intervened": np.array(self.last_intervened),
+        }

@@ -69,11 +69,21 @@ class ORCAPlanner:
         compute = np.zeros((B, H + 1), dtype=bool)
         compute[:, robot] = True
         pref = np.zeros((B, H + 1, 2))
-        pref[:, robot] = goal_directed_velocity(observation.robot_pos, observation.robot_goal,
-                                                observation.robot_v_max)
+        pref[:, robot] = goal_directed_velocity(observation.robot_pos, observation.robot_goal, observation.robot_v_max)
         max_speed = np.zeros((B, H + 1))
         max_speed[:, robot] = observation.robot_v_max
-        out = run_orca(pos, vel, radius + self.orca.padding, pref, max_speed, present, compute,
-                       self.orca.neighbor_dist_range[1], self.orca.max_neighbors, self.orca.time_horizon, self.dt,
-                       self.orca.precision)
+        out = run_orca(
+            pos,
+            vel,
+            radius + self.orca.padding,
+            pref,
+            max_speed,
+            present,
+            compute,
+            self.orca.neighbor_dist_range[1],
+            self.orca.max_neighbors,
+            self.orca.time_horizon,
+            self.dt,
+            self.orca.precision,
+        )
         return out[:, robot]

@@ -61,8 +61,18 @@ class SocialForcePlanner:
         pos = observation.robot_pos[:, None]
         desired = desired_velocity(pos, observation.robot_goal[:, None], observation.robot_v_max[:, None])
         new_vel = social_force_velocities(
-            pos, observation.robot_vel[:, None], observation.robot_radius[:, None], desired,
-            observation.robot_v_max[:, None], observation.human_pos, observation.human_radius,
-            observation.human_mask, self.dt, sf.A, sf.B, sf.KI, exclude_self=False,
+            pos,
+            observation.robot_vel[:, None],
+            observation.robot_radius[:, None],
+            desired,
+            observation.robot_v_max[:, None],
+            observation.human_pos,
+            observation.human_radius,
+            observation.human_mask,
+            self.dt,
+            sf.A,
+            sf.B,
+            sf.KI,
+            exclude_self=False,
         )
         return new_vel[:, 0]

@@ -25,8 +25,11 @@ from .network import CrowdNavNet
 
 
 def _tensors(obs: dict[str, np.ndarray]):
-    return (torch.from_numpy(obs["humans"]), torch.from_numpy(np.asarray(obs["human_mask"], dtype=bool)),
-            torch.from_numpy(obs["robot"]))
+    return (
+        torch.from_numpy(obs["humans"]),
+        torch.from_numpy(np.asarray(obs["human_mask"], dtype=bool)),
+        torch.from_numpy(obs["robot"]),
+    )
 
 
 class MPCTeacher:
@@ -34,8 +37,13 @@ class MPCTeacher:
 
     def __init__(self, env: SafeCrowdVectorEnv, seed: int):
         cfg = env.world.config
-        self.info = EpisodeInfo(scenario=env.scenario.name, dt=cfg.dt, time_limit=cfg.time_limit,
-                                robot_radius=cfg.robot.radius, v_max=cfg.robot.v_max)
+        self.info = EpisodeInfo(
+            scenario=env.scenario.name,
+            dt=cfg.dt,
+            time_limit=cfg.time_limit,
+            robot_radius=cfg.robot.radius,
+            v_max=cfg.robot.v_max,
+        )
         self.experts = [ConformalMPC(config=MPCConfig(realtime=False)) for _ in range(env.num_envs)]
         self.seed = seed
         self.episodes = 0
@@ -51,8 +59,15 @@ class MPCTeacher:
         return np.stack([mpc.act(view[b]) for b, mpc in enumerate(self.experts)])
 
 
-def clone(policy: CrowdNavNet, env: SafeCrowdVectorEnv, config: CloneConfig, num_steps: int, seed: int,
-          log: Callable[[str], None] = print, stop: Callable[[], bool] = lambda: False) -> list[dict]:
+def clone(
+    policy: CrowdNavNet,
+    env: SafeCrowdVectorEnv,
+    config: CloneConfig,
+    num_steps: int,
+    seed: int,
+    log: Callable[[str], None] = print,
+    stop: Callable[[], bool] = lambda: False,
+) -> list[dict]:
     """Fit ``policy``'s mean action to the MPC's by DAgger; returns one log row per round.
 
     Leaves ``env`` wherever the last round ended (the caller resets it). ``stop`` is polled between
@@ -70,7 +85,7 @@ def clone(policy: CrowdNavNet, env: SafeCrowdVectorEnv, config: CloneConfig, num
     for round_index in range(config.rounds):
         if stop():
             raise KeyboardInterrupt
-        beta = config.beta_decay ** round_index
+        beta = config.beta_decay**round_index
         seq = {"humans": [], "mask": [], "robot": [], "starts": [], "target": [], "state": state.clone()}
         outcomes, costs = [], []
         for _ in range(num_steps):
@@ -79,8 +94,13 @@ def clone(policy: CrowdNavNet, env: SafeCrowdVectorEnv, config: CloneConfig, num
             with torch.no_grad():
                 mean, _, state = policy(humans[None], mask[None], robot[None], state, torch.from_numpy(starts)[None])
             action = np.where(mpc_drives[:, None], target, mean[0].numpy())
-            for key, value in (("humans", humans), ("mask", mask), ("robot", robot),
-                               ("starts", torch.from_numpy(starts.copy())), ("target", torch.from_numpy(target))):
+            for key, value in (
+                ("humans", humans),
+                ("mask", mask),
+                ("robot", robot),
+                ("starts", torch.from_numpy(starts.copy())),
+                ("target", torch.from_numpy(target)),
+            ):
                 seq[key].append(value)
             obs, _, terminated, truncated, info = env.step(action)
             starts = terminated | truncated
@@ -93,31 +113,47 @@ def clone(policy: CrowdNavNet, env: SafeCrowdVectorEnv, config: CloneConfig, num
         data.append({k: (torch.stack(v) if isinstance(v, list) else v) for k, v in seq.items()})
         loss = _fit(policy, optimizer, data, config, rng)
         outcomes_arr = np.array(outcomes)
-        row = {"round": round_index + 1, "beta": beta, "bc_loss": loss,
-               "success_rate": float(np.mean(outcomes_arr == 1)) if outcomes else float("nan"),
-               "collision_rate": float(np.mean(outcomes_arr == 2)) if outcomes else float("nan"),
-               "episode_cost": float(np.mean(costs)) if costs else float("nan")}
+        row = {
+            "round": round_index + 1,
+            "beta": beta,
+            "bc_loss": loss,
+            "success_rate": float(np.mean(outcomes_arr == 1)) if outcomes else float("nan"),
+            "collision_rate": float(np.mean(outcomes_arr == 2)) if outcomes else float("nan"),
+            "episode_cost": float(np.mean(costs)) if costs else float("nan"),
+        }
         rows.append(row)
-        log(f"behaviour cloning round {row['round']}/{config.rounds}: beta {beta:.2f}, loss {loss:.4f}, "
-            f"SR {row['success_rate']:.2f}, CR {row['collision_rate']:.2f}, cost {row['episode_cost']:.2f}")
+        log(
+            f"behaviour cloning round {row['round']}/{config.rounds}: beta {beta:.2f}, loss {loss:.4f}, "
+            f"SR {row['success_rate']:.2f}, CR {row['collision_rate']:.2f}, cost {row['episode_cost']:.2f}"
+        )
     return rows
 
 
-def _fit(policy: CrowdNavNet, optimizer: torch.optim.Optimizer, data: list[dict], config: CloneConfig,
-         rng: np.random.Generator) -> float:
+def _fit(
+    policy: CrowdNavNet,
+    optimizer: torch.optim.Optimizer,
+    data: list[dict],
+    config: CloneConfig,
+    rng: np.random.Generator,
+) -> float:
     """``epochs`` passes of mean-squared error between the policy's mean and the MPC's action."""
     index = [(r, b) for r, chunk in enumerate(data) for b in range(chunk["robot"].shape[1])]
     total, count = 0.0, 0
     for _ in range(config.epochs):
         order = rng.permutation(len(index))
         for start in range(0, len(order), config.minibatch):
-            picked = [index[i] for i in order[start:start + config.minibatch]]
+            picked = [index[i] for i in order[start : start + config.minibatch]]
             losses = []
             for r in sorted({r for r, _ in picked}):
                 envs = torch.tensor([b for rr, b in picked if rr == r])
                 chunk = data[r]
-                mean, _, _ = policy(chunk["humans"][:, envs], chunk["mask"][:, envs], chunk["robot"][:, envs],
-                                    chunk["state"][envs], chunk["starts"][:, envs])
+                mean, _, _ = policy(
+                    chunk["humans"][:, envs],
+                    chunk["mask"][:, envs],
+                    chunk["robot"][:, envs],
+                    chunk["state"][envs],
+                    chunk["starts"][:, envs],
+                )
                 losses.append(((mean - chunk["target"][:, envs].float()) ** 2).sum(-1).mean())
             loss = torch.stack(losses).mean()
             optimizer.zero_grad()

@@ -92,26 +92,54 @@ def build_config(method: str | None, preset: str, config_file: str | None, assig
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="train", description="Train a learned crowd-navigation policy (PPO-Lagrangian).",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        prog="train",
+        description="Train a learned crowd-navigation policy (PPO-Lagrangian).",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
     parser.add_argument("--version", action="version", version=version())
-    parser.add_argument("--method", choices=sorted(METHOD_PRESETS), default=None,
-                        help="learned method to train (default: ours-cv, or the config file's)")
-    parser.add_argument("--preset", default="cpu", choices=sorted(PRESETS_TRAIN),
-                        help="hyperparameter preset: cpu (this machine's defaults) or paper (the authors')")
+    parser.add_argument(
+        "--method",
+        choices=sorted(METHOD_PRESETS),
+        default=None,
+        help="learned method to train (default: ours-cv, or the config file's)",
+    )
+    parser.add_argument(
+        "--preset",
+        default="cpu",
+        choices=sorted(PRESETS_TRAIN),
+        help="hyperparameter preset: cpu (this machine's defaults) or paper (the authors')",
+    )
     parser.add_argument("--config", default=None, help="YAML file of TrainConfig fields")
-    parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
-                        help="override any TrainConfig field, nested with dots (env.predictor=gst)")
+    parser.add_argument(
+        "--set",
+        nargs="*",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override any TrainConfig field, nested with dots (env.predictor=gst)",
+    )
     parser.add_argument("--out", default=None, help="run directory (required unless --resume)")
     parser.add_argument("--resume", default=None, metavar="DIR", help="continue the run saved in DIR")
-    parser.add_argument("--threads", type=int, default=None,
-                        help="torch threads (default: the config's torch_threads); an execution setting, not a "
-                             "hyperparameter: also applies on --resume. Use 1 when the cores are shared")
-    parser.add_argument("--sweep", nargs="+", default=None, metavar="KEY=V1,V2",
-                        help="train every combination (cost_limit=0.4,0.8,1.2 seed=0,1), one run directory each "
-                             "under --out; rerunning the command resumes every run that is not finished")
-    parser.add_argument("--backend", choices=["local", "ray"], default="local",
-                        help="--sweep: one run after the other here, or each run a Ray task ([ray] extra)")
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help="torch threads (default: the config's torch_threads); an execution setting, not a "
+        "hyperparameter: also applies on --resume. Use 1 when the cores are shared",
+    )
+    parser.add_argument(
+        "--sweep",
+        nargs="+",
+        default=None,
+        metavar="KEY=V1,V2",
+        help="train every combination (cost_limit=0.4,0.8,1.2 seed=0,1), one run directory each "
+        "under --out; rerunning the command resumes every run that is not finished",
+    )
+    parser.add_argument(
+        "--backend",
+        choices=["local", "ray"],
+        default="local",
+        help="--sweep: one run after the other here, or each run a Ray task ([ray] extra)",
+    )
     parser.add_argument("--address", default=None, help="--backend ray: a running cluster (default: a local one)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar (log lines only)")
     args = parser.parse_args(argv)
@@ -145,8 +173,9 @@ def main(argv: list[str] | None = None) -> int:
     return _train(config, out, args.threads)
 
 
-def sweep_runs(method: str | None, preset: str, config_file: str | None, assignments: list[str],
-               sweep: list[str]) -> list[tuple[str, TrainConfig]]:
+def sweep_runs(
+    method: str | None, preset: str, config_file: str | None, assignments: list[str], sweep: list[str]
+) -> list[tuple[str, TrainConfig]]:
     """Every combination of the swept values: (run name, config), names like ``ours-cv__cost_limit=0.8``."""
     import itertools
 
@@ -179,13 +208,20 @@ def _sweep_main(args) -> int:
     root.mkdir(parents=True, exist_ok=True)
     print(f"{len(runs)} runs under {root}: {', '.join(name for name, _ in runs)}")
     if args.backend == "local":
-        codes = [_train(None if (root / name / "checkpoint.pt").is_file() else config, root / name, args.threads)
-                 for name, config in runs]
+        codes = [
+            _train(None if (root / name / "checkpoint.pt").is_file() else config, root / name, args.threads)
+            for name, config in runs
+        ]
         return max(codes)
     import ray
 
-    ray.init(address=args.address, ignore_reinit_error=True, log_to_driver=False, configure_logging=False,
-             **({} if args.address else {"include_dashboard": False}))
+    ray.init(
+        address=args.address,
+        ignore_reinit_error=True,
+        log_to_driver=False,
+        configure_logging=False,
+        **({} if args.address else {"include_dashboard": False}),
+    )
     threads = args.threads or 1
     task = ray.remote(num_cpus=threads, max_retries=2)(_sweep_task)
     refs = {task.remote(config, str(root / name), threads): name for name, config in runs}
@@ -234,17 +270,26 @@ def _train(config: TrainConfig | None, out: Path, threads: int | None = None) ->
 
     signal.signal(signal.SIGINT, request_stop)
     signal.signal(signal.SIGTERM, request_stop)
-    log(f"{'resumed' if trainer.iteration else 'started'} {config.method} at step {trainer.global_step}: "
-        f"{json.dumps(dataclasses.asdict(config))}")
-    columns = (TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.fields[status]}"),
-               TimeElapsedColumn(), TimeRemainingColumn())
+    log(
+        f"{'resumed' if trainer.iteration else 'started'} {config.method} at step {trainer.global_step}: "
+        f"{json.dumps(dataclasses.asdict(config))}"
+    )
+    columns = (
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        TextColumn("{task.fields[status]}"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+    )
     total = config.iterations * config.batch_size
     with Progress(*columns, disable=not sys.stderr.isatty()) as bar:
         task = bar.add_task(config.method, total=total, completed=trainer.global_step, status="")
 
         def progress(step: int, total_steps: int, row: dict) -> None:
-            status = (f"{row['sps']:.0f} sps  SR {row.get('success_rate', float('nan')):.2f}  "
-                      f"cost {row.get('episode_cost', float('nan')):.2f}  lambda {row['lambda']:.2f}")
+            status = (
+                f"{row['sps']:.0f} sps  SR {row.get('success_rate', float('nan')):.2f}  "
+                f"cost {row.get('episode_cost', float('nan')):.2f}  lambda {row['lambda']:.2f}"
+            )
             bar.update(task, completed=step, status=status)
             if row["iteration"] % config.log_every == 0:
                 log(json.dumps({k: (round(v, 5) if isinstance(v, float) else v) for k, v in row.items()}))

@@ -41,25 +41,43 @@ class NetworkConfig:
     """Learn the standard deviation (CrowdNav++); the authors' code keeps it at exp(log_std_init) = 1."""
 
     def __post_init__(self) -> None:
-        for name in ("attention_heads", "human_feature", "robot_feature", "hr_attention", "gru_input",
-                     "gru_hidden", "head"):
+        for name in (
+            "attention_heads",
+            "human_feature",
+            "robot_feature",
+            "hr_attention",
+            "gru_input",
+            "gru_hidden",
+            "head",
+        ):
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"network.{name} must be a positive integer, got {value!r}")
         if len(self.human_embed) != 2 or min(self.human_embed) < 1:
             raise ValueError(f"network.human_embed must be two positive widths, got {self.human_embed!r}")
         if self.human_embed[1] % self.attention_heads:
-            raise ValueError(f"network.attention_heads ({self.attention_heads}) must divide "
-                             f"network.human_embed[1] ({self.human_embed[1]})")
+            raise ValueError(
+                f"network.attention_heads ({self.attention_heads}) must divide "
+                f"network.human_embed[1] ({self.human_embed[1]})"
+            )
         if self.gru_input % 2:
             raise ValueError(f"network.gru_input must be even, got {self.gru_input!r}")
 
 
 PRESETS = {
     "cpu": NetworkConfig(),
-    "paper": NetworkConfig(human_embed=(128, 512), qkv_projection=True, attention_heads=8, human_feature=256,
-                           robot_feature=256, hr_attention=64, gru_input=128, gru_hidden=128, head=256,
-                           learn_std=False),
+    "paper": NetworkConfig(
+        human_embed=(128, 512),
+        qkv_projection=True,
+        attention_heads=8,
+        human_feature=256,
+        robot_feature=256,
+        hr_attention=64,
+        gru_input=128,
+        gru_hidden=128,
+        head=256,
+        learn_std=False,
+    ),
 }
 
 
@@ -144,8 +162,16 @@ class TrainConfig:
             raise RLConfigError(f"critic_warmup must be an integer >= 0, got {self.critic_warmup!r}")
         if self.log_std_init is not None and not -10 < self.log_std_init < 10:
             raise RLConfigError(f"log_std_init must lie in (-10, 10) or be null, got {self.log_std_init!r}")
-        for name in ("total_steps", "num_envs", "num_steps", "epochs", "minibatches", "torch_threads",
-                     "lambda_window", "log_every"):
+        for name in (
+            "total_steps",
+            "num_envs",
+            "num_steps",
+            "epochs",
+            "minibatches",
+            "torch_threads",
+            "lambda_window",
+            "log_every",
+        ):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise RLConfigError(f"{name} must be a positive integer, got {value!r}")
@@ -166,8 +192,9 @@ class TrainConfig:
         if self.target_kl is not None and not 0 < self.target_kl < math.inf:
             raise RLConfigError(f"target_kl must be a finite number > 0 or null, got {self.target_kl!r}")
         if not isinstance(self.eval_every, int) or self.eval_every < 0 or self.eval_episodes < 1:
-            raise RLConfigError(f"eval_every must be >= 0 and eval_episodes >= 1, got {self.eval_every!r}, "
-                                f"{self.eval_episodes!r}")
+            raise RLConfigError(
+                f"eval_every must be >= 0 and eval_episodes >= 1, got {self.eval_every!r}, {self.eval_episodes!r}"
+            )
 
     @property
     def batch_size(self) -> int:
@@ -180,8 +207,17 @@ class TrainConfig:
 
 PRESETS_TRAIN = {
     "cpu": {},
-    "paper": {"network": "paper", "num_envs": 128, "num_steps": 30, "epochs": 5, "minibatches": 32, "clip": 0.08,
-              "lr": 3e-5, "cost_lr": 1.5e-5, "total_steps": 20_000_000},
+    "paper": {
+        "network": "paper",
+        "num_envs": 128,
+        "num_steps": 30,
+        "epochs": 5,
+        "minibatches": 32,
+        "clip": 0.08,
+        "lr": 3e-5,
+        "cost_lr": 1.5e-5,
+        "total_steps": 20_000_000,
+    },
 }
 """Overrides of :class:`TrainConfig` per preset."""
 

@@ -15,8 +15,12 @@ import numpy as np
 
 from common import atomic_output
 
-PANELS = (("episode_return", "episode reward"), ("episode_cost", "episode cost"), ("lambda", "lambda"),
-          ("success_rate", "success rate (training episodes)"))
+PANELS = (
+    ("episode_return", "episode reward"),
+    ("episode_cost", "episode cost"),
+    ("lambda", "lambda"),
+    ("success_rate", "success rate (training episodes)"),
+)
 
 
 def read_history(run: Path) -> list[dict]:
@@ -46,7 +50,7 @@ def plot_curves(runs: dict[str, list[dict]], path: Path, window: int = 20) -> No
         steps = np.array([r["step"] for r in rows]) / 1e6
         for ax, (key, _) in zip(axes, PANELS):
             values = np.array([np.nan if r.get(key) is None else r.get(key, np.nan) for r in rows], dtype=float)
-            line, = ax.plot(steps, smooth(values, window), label=label, lw=1.2)
+            (line,) = ax.plot(steps, smooth(values, window), label=label, lw=1.2)
             if key == "episode_cost" and rows and rows[0].get("lambda") is not None:
                 limit = rows[-1].get("cost_limit")
                 if limit is not None:

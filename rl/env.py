@@ -96,8 +96,9 @@ class EnvConfig:
             if not (isinstance(value, (int, float)) and 0 <= value < float("inf")):
                 raise RLConfigError(f"env.{name} must be a finite number >= 0, got {value!r}")
         if not isinstance(self.cost_prediction_steps, int) or not 0 <= self.cost_prediction_steps <= 5:
-            raise RLConfigError(f"env.cost_prediction_steps must be an integer in [0, 5], "
-                                f"got {self.cost_prediction_steps!r}")
+            raise RLConfigError(
+                f"env.cost_prediction_steps must be an integer in [0, 5], got {self.cost_prediction_steps!r}"
+            )
 
 
 def make_predictor(name: str, dt: float) -> Predictor:
@@ -112,11 +113,13 @@ def make_predictor(name: str, dt: float) -> Predictor:
 def observation_space(num_humans: int, use_radii: bool, horizon: int = 5) -> spaces.Dict:
     F = human_feature_count(use_radii, horizon)
     inf = np.float32(np.inf)
-    return spaces.Dict({
-        "humans": spaces.Box(-inf, inf, (num_humans, F), np.float32),
-        "human_mask": spaces.MultiBinary(num_humans),
-        "robot": spaces.Box(-inf, inf, (ROBOT_FEATURES,), np.float32),
-    })
+    return spaces.Dict(
+        {
+            "humans": spaces.Box(-inf, inf, (num_humans, F), np.float32),
+            "human_mask": spaces.MultiBinary(num_humans),
+            "robot": spaces.Box(-inf, inf, (ROBOT_FEATURES,), np.float32),
+        }
+    )
 
 
 class SafeCrowdVectorEnv(VectorEnv):
@@ -124,8 +127,13 @@ class SafeCrowdVectorEnv(VectorEnv):
 
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP}
 
-    def __init__(self, config: EnvConfig = EnvConfig(), num_envs: int = 128, predictor: Predictor | None = None,
-                 scenario: Scenario | None = None):
+    def __init__(
+        self,
+        config: EnvConfig = EnvConfig(),
+        num_envs: int = 128,
+        predictor: Predictor | None = None,
+        scenario: Scenario | None = None,
+    ):
         if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise RLConfigError(f"num_envs must be a positive integer, got {num_envs!r}")
         self.config = config
@@ -134,8 +142,9 @@ class SafeCrowdVectorEnv(VectorEnv):
         self.num_envs = int(num_envs)
         self.world = CrowdWorld(world_config, self.num_envs)
         self.predictor = predictor or make_predictor(config.predictor, world_config.dt)
-        self.pipeline = UncertaintyPipeline(self.num_envs, world_config.humans.num, self.predictor,
-                                            world_config.dt, dtaci=config.dtaci)
+        self.pipeline = UncertaintyPipeline(
+            self.num_envs, world_config.humans.num, self.predictor, world_config.dt, dtaci=config.dtaci
+        )
         H, K = world_config.humans.num, self.predictor.horizon
         v = np.float32(world_config.robot.v_max)
         self.single_action_space = spaces.Box(-v, v, (2,), np.float32)
@@ -152,8 +161,7 @@ class SafeCrowdVectorEnv(VectorEnv):
     # ------------------------------------------------------------------ episodes
     def _episode_seeds(self, envs: np.ndarray) -> list[np.random.SeedSequence]:
         """Episode k of environment b is fixed by (seed, b, k): the same whatever the batch does."""
-        seeds = [np.random.SeedSequence(self.seed_root, spawn_key=(int(b), int(self.episode_count[b])))
-                 for b in envs]
+        seeds = [np.random.SeedSequence(self.seed_root, spawn_key=(int(b), int(self.episode_count[b]))) for b in envs]
         self.episode_count[envs] += 1
         return seeds
 
@@ -177,10 +185,18 @@ class SafeCrowdVectorEnv(VectorEnv):
         """Feed the pipeline the current observation of ``envs`` and build their tokens."""
         w, rc = self.world, self.world.config.robot
         view = w.observe()[envs] if len(envs) < self.num_envs else w.observe()
-        self.estimate = self.pipeline.update(view.human_pos, view.human_id, view.human_mask,
-                                             None if len(envs) == self.num_envs else envs)
-        humans, mask = human_tokens(view.robot_pos, view.human_pos, view.human_mask, self.estimate.predictions,
-                                    self.estimate.radii, self.config.use_radii, self.config.radius_clip)
+        self.estimate = self.pipeline.update(
+            view.human_pos, view.human_id, view.human_mask, None if len(envs) == self.num_envs else envs
+        )
+        humans, mask = human_tokens(
+            view.robot_pos,
+            view.human_pos,
+            view.human_mask,
+            self.estimate.predictions,
+            self.estimate.radii,
+            self.config.use_radii,
+            self.config.radius_clip,
+        )
         robot = robot_token(view.robot_pos, view.robot_vel, view.robot_goal, rc.radius, rc.v_max, self.heading[envs])
         self._view = view
         return {"humans": humans, "human_mask": mask, "robot": robot}
@@ -201,11 +217,22 @@ class SafeCrowdVectorEnv(VectorEnv):
         if cfg.reward == "paper":
             reward = rewards(result)
         else:
-            reward = crowdnavpp_reward(result, view.robot_pos, rc.radius, view.human_pos, view.human_radius,
-                                       view.human_mask, est.predictions)
-        cost = intrusion_cost(view.robot_pos, rc.radius, view.human_pos, view.human_radius, view.human_mask,
-                              est.predictions, est.radii, cfg.personal_space, cfg.cost_prediction_steps,
-                              cfg.cost_factor, cfg.radius_clip)
+            reward = crowdnavpp_reward(
+                result, view.robot_pos, rc.radius, view.human_pos, view.human_radius, view.human_mask, est.predictions
+            )
+        cost = intrusion_cost(
+            view.robot_pos,
+            rc.radius,
+            view.human_pos,
+            view.human_radius,
+            view.human_mask,
+            est.predictions,
+            est.radii,
+            cfg.personal_space,
+            cfg.cost_prediction_steps,
+            cfg.cost_factor,
+            cfg.radius_clip,
+        )
         self.episode_return += reward
         self.episode_cost += cost
         ended = result.done
@@ -216,8 +243,12 @@ class SafeCrowdVectorEnv(VectorEnv):
         if ended.any():
             envs = np.flatnonzero(ended)
             info["final_obs"] = {k: v.copy() for k, v in obs.items()}
-            info["episode"] = {"return": self.episode_return.copy(), "cost": self.episode_cost.copy(),
-                               "length": w.step_count.copy(), "outcome": outcome.copy()}
+            info["episode"] = {
+                "return": self.episode_return.copy(),
+                "cost": self.episode_cost.copy(),
+                "length": w.step_count.copy(),
+                "outcome": outcome.copy(),
+            }
             self._start(envs)
             fresh = self._observe(envs)
             for key, value in fresh.items():
@@ -227,17 +258,25 @@ class SafeCrowdVectorEnv(VectorEnv):
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict:
         """Everything that decides the following steps, as plain data (the predictor's weights excluded)."""
-        return {"world": self.world.state_dict(), "pipeline": self.pipeline.state_dict(),
-                "heading": self.heading.copy(), "episode_return": self.episode_return.copy(),
-                "episode_cost": self.episode_cost.copy(), "episode_count": self.episode_count.copy(),
-                "seed_root": self.seed_root}
+        return {
+            "world": self.world.state_dict(),
+            "pipeline": self.pipeline.state_dict(),
+            "heading": self.heading.copy(),
+            "episode_return": self.episode_return.copy(),
+            "episode_cost": self.episode_cost.copy(),
+            "episode_count": self.episode_count.copy(),
+            "seed_root": self.seed_root,
+        }
 
     def load_state_dict(self, state: dict) -> None:
         world, pipeline = state["world"], state["pipeline"]
         if not isinstance(world, dict):  # checkpoints of the first version pickled the objects themselves
-            world = {"arrays": {k: v for k, v in vars(world).items() if isinstance(v, np.ndarray)},
-                     "rngs": [r.bit_generator.state for r in world.rngs], "group_members": world.group_members,
-                     "relaxed_spawns": world.relaxed_spawns}
+            world = {
+                "arrays": {k: v for k, v in vars(world).items() if isinstance(v, np.ndarray)},
+                "rngs": [r.bit_generator.state for r in world.rngs],
+                "group_members": world.group_members,
+                "relaxed_spawns": world.relaxed_spawns,
+            }
             pipeline = pipeline_state_of(pipeline)
         self.world.load_state_dict(world)
         self.pipeline.load_state_dict(pipeline)
@@ -249,9 +288,11 @@ class SafeCrowdVectorEnv(VectorEnv):
 def pipeline_state_of(pipeline) -> dict:
     """:meth:`UncertaintyPipeline.state_dict` of a pipeline object from an old checkpoint."""
     d = vars(pipeline)
-    return {"arrays": {k: v for k, v in d.items() if isinstance(v, np.ndarray)},
-            "dtaci": {"experts": d["dtaci"]._experts, "weights": d["dtaci"]._weights},
-            "rng": d["rng"].bit_generator.state}
+    return {
+        "arrays": {k: v for k, v in d.items() if isinstance(v, np.ndarray)},
+        "dtaci": {"experts": d["dtaci"]._experts, "weights": d["dtaci"]._weights},
+        "rng": d["rng"].bit_generator.state,
+    }
 
 
 def outcome_names(codes: np.ndarray) -> list[str]:

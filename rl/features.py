@@ -28,9 +28,15 @@ def human_feature_count(use_radii: bool, horizon: int = 5) -> int:
     return 2 * (1 + horizon) + (horizon if use_radii else 0)
 
 
-def human_tokens(robot_pos: np.ndarray, human_pos: np.ndarray, mask: np.ndarray, predictions: np.ndarray,
-                 radii: np.ndarray, use_radii: bool = True, radius_clip: float = 1.0
-                 ) -> tuple[np.ndarray, np.ndarray]:
+def human_tokens(
+    robot_pos: np.ndarray,
+    human_pos: np.ndarray,
+    mask: np.ndarray,
+    predictions: np.ndarray,
+    radii: np.ndarray,
+    use_radii: bool = True,
+    radius_clip: float = 1.0,
+) -> tuple[np.ndarray, np.ndarray]:
     """Tokens (B, H, F) float32 and attention mask (B, H) bool, sorted nearest first.
 
     ``robot_pos`` (B, 2); ``human_pos`` (B, H, 2), ``mask`` (B, H) the observed humans; ``predictions``
@@ -52,14 +58,27 @@ def human_tokens(robot_pos: np.ndarray, human_pos: np.ndarray, mask: np.ndarray,
     return tokens, attend
 
 
-def robot_token(robot_pos: np.ndarray, robot_vel: np.ndarray, robot_goal: np.ndarray, robot_radius: float,
-                v_max: float, heading: np.ndarray) -> np.ndarray:
+def robot_token(
+    robot_pos: np.ndarray,
+    robot_vel: np.ndarray,
+    robot_goal: np.ndarray,
+    robot_radius: float,
+    v_max: float,
+    heading: np.ndarray,
+) -> np.ndarray:
     """(B, 9) float32: velocity, position, radius, goal relative to the robot, v_max, heading (rad)."""
     B = robot_pos.shape[0]
-    return np.concatenate([
-        robot_vel, robot_pos, np.full((B, 1), robot_radius), robot_goal - robot_pos, np.full((B, 1), v_max),
-        heading[:, None],
-    ], axis=1).astype(np.float32)
+    return np.concatenate(
+        [
+            robot_vel,
+            robot_pos,
+            np.full((B, 1), robot_radius),
+            robot_goal - robot_pos,
+            np.full((B, 1), v_max),
+            heading[:, None],
+        ],
+        axis=1,
+    ).astype(np.float32)
 
 
 def update_heading(heading: np.ndarray, robot_vel: np.ndarray, min_speed: float = 1e-3) -> np.ndarray:

@@ -49,21 +49,29 @@ class SelfAttention(nn.Module):
             bq, bk, bv = b.chunk(3)
             q, k, v = (torch.nn.functional.linear(x, wx, bx) for x, wx, bx in ((q, wq, bq), (k, wk, bk), (v, wv, bv)))
         split = lambda x: x.view(N, H, self.heads, E // self.heads).transpose(1, 2)  # noqa: E731
-        out = torch.nn.functional.scaled_dot_product_attention(split(q), split(k), split(v),
-                                                               attn_mask=mask[:, None, None, :])
+        out = torch.nn.functional.scaled_dot_product_attention(
+            split(q), split(k), split(v), attn_mask=mask[:, None, None, :]
+        )
         return self.out_proj(out.transpose(1, 2).reshape(N, H, E))
 
 
 class CrowdNavNet(nn.Module):
     """Attention + GRU network over human and robot tokens; an actor-critic, or a critic alone."""
 
-    def __init__(self, human_features: int, robot_features: int, config: NetworkConfig = NetworkConfig(),
-                 with_actor: bool = True, action_dim: int = 2):
+    def __init__(
+        self,
+        human_features: int,
+        robot_features: int,
+        config: NetworkConfig = NetworkConfig(),
+        with_actor: bool = True,
+        action_dim: int = 2,
+    ):
         super().__init__()
         c = self.config = config
         e1, e2 = c.human_embed
-        self.human_mlp = nn.Sequential(_init(nn.Linear(human_features, e1)), nn.ReLU(), _init(nn.Linear(e1, e2)),
-                                       nn.ReLU())
+        self.human_mlp = nn.Sequential(
+            _init(nn.Linear(human_features, e1)), nn.ReLU(), _init(nn.Linear(e1, e2)), nn.ReLU()
+        )
         self.qkv = _init(nn.Linear(e2, 3 * e2)) if c.qkv_projection else None
         self.self_attention = SelfAttention(e2, c.attention_heads)
         self.human_out = nn.Sequential(_init(nn.Linear(e2, c.human_feature)), nn.ReLU())
@@ -79,8 +87,9 @@ class CrowdNavNet(nn.Module):
         self.gru_out = nn.Sequential(_init(nn.Linear(c.gru_hidden, c.head)), nn.ReLU())
 
         def mlp() -> nn.Sequential:
-            return nn.Sequential(_init(nn.Linear(c.head, c.head)), nn.Tanh(), _init(nn.Linear(c.head, c.head)),
-                                 nn.Tanh())
+            return nn.Sequential(
+                _init(nn.Linear(c.head, c.head)), nn.Tanh(), _init(nn.Linear(c.head, c.head)), nn.Tanh()
+            )
 
         self.critic = mlp()
         self.value = _init(nn.Linear(c.head, 1), 1.0)
@@ -108,8 +117,9 @@ class CrowdNavNet(nn.Module):
         attended = torch.einsum("nh,nhd->nd", weights, human)
         return torch.cat([self.robot_to_gru(robot_feature), self.humans_to_gru(attended)], dim=-1)
 
-    def forward(self, humans: torch.Tensor, mask: torch.Tensor, robot: torch.Tensor, state: torch.Tensor,
-                starts: torch.Tensor) -> tuple[torch.Tensor | None, torch.Tensor, torch.Tensor]:
+    def forward(
+        self, humans: torch.Tensor, mask: torch.Tensor, robot: torch.Tensor, state: torch.Tensor, starts: torch.Tensor
+    ) -> tuple[torch.Tensor | None, torch.Tensor, torch.Tensor]:
         """A sequence of T steps of B environments.
 
         humans (T, B, H, F), mask (T, B, H) bool, robot (T, B, 9), state (B, G) the GRU state before the

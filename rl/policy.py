@@ -56,17 +56,22 @@ class LoadedPolicy:
         payload = torch.load(path, map_location="cpu", weights_only=False)
         if "state_dict" not in payload:  # a training checkpoint: take its policy
             config = config_from_dict(payload["config"])
-            payload = {"state_dict": payload["policy"], "config": payload["config"],
-                       "network": dataclasses.asdict(network_config(config)), "steps": payload["global_step"],
-                       "seconds": payload["elapsed"]}
+            payload = {
+                "state_dict": payload["policy"],
+                "config": payload["config"],
+                "network": dataclasses.asdict(network_config(config)),
+                "steps": payload["global_step"],
+                "seconds": payload["elapsed"],
+            }
         config = config_from_dict(payload["config"])
         net_cfg = NetworkConfig(**payload["network"])
         F = human_feature_count(config.env.use_radii)
         net = CrowdNavNet(F, ROBOT_FEATURES, net_cfg, with_actor=True)
         net.load_state_dict(payload["state_dict"])
         net.eval()
-        return cls(net=net, config=config, steps=int(payload.get("steps", 0)),
-                   seconds=float(payload.get("seconds", 0.0)))
+        return cls(
+            net=net, config=config, steps=int(payload.get("steps", 0)), seconds=float(payload.get("seconds", 0.0))
+        )
 
 
 @dataclass
@@ -108,17 +113,35 @@ class RLPlanner:
     def act(self, observation: Observation) -> np.ndarray:
         env = self.policy.config.env
         pipeline = self._ensure(observation.human_mask.shape[0])
-        estimate = pipeline.update(observation.human_pos[None], observation.human_id[None],
-                                   observation.human_mask[None])
+        estimate = pipeline.update(
+            observation.human_pos[None], observation.human_id[None], observation.human_mask[None]
+        )
         self.heading = update_heading(self.heading, observation.robot_vel[None])
-        humans, mask = human_tokens(observation.robot_pos[None], observation.human_pos[None],
-                                    observation.human_mask[None], estimate.predictions, estimate.radii,
-                                    env.use_radii, env.radius_clip)
-        robot = robot_token(observation.robot_pos[None], observation.robot_vel[None], observation.robot_goal[None],
-                            float(observation.robot_radius), float(observation.robot_v_max), self.heading)
+        humans, mask = human_tokens(
+            observation.robot_pos[None],
+            observation.human_pos[None],
+            observation.human_mask[None],
+            estimate.predictions,
+            estimate.radii,
+            env.use_radii,
+            env.radius_clip,
+        )
+        robot = robot_token(
+            observation.robot_pos[None],
+            observation.robot_vel[None],
+            observation.robot_goal[None],
+            float(observation.robot_radius),
+            float(observation.robot_v_max),
+            self.heading,
+        )
         starts = torch.tensor([[self.start]])
         with torch.inference_mode():
-            mean, _, self._state = self.policy.net(torch.from_numpy(humans)[None], torch.from_numpy(mask)[None],
-                                                   torch.from_numpy(robot)[None], self._state, starts)
+            mean, _, self._state = self.policy.net(
+                torch.from_numpy(humans)[None],
+                torch.from_numpy(mask)[None],
+                torch.from_numpy(robot)[None],
+                self._state,
+                starts,
+            )
         self.start = False
         return mean[0, 0].numpy().astype(np.float64)

@@ -41,8 +41,9 @@ from .network import CrowdNavNet
 
 
 # ---------------------------------------------------------------------------------------------- math
-def gae(rewards: torch.Tensor, values: torch.Tensor, dones: torch.Tensor, last_value: torch.Tensor,
-        gamma: float, lam: float) -> tuple[torch.Tensor, torch.Tensor]:
+def gae(
+    rewards: torch.Tensor, values: torch.Tensor, dones: torch.Tensor, last_value: torch.Tensor, gamma: float, lam: float
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Generalised advantage estimates and returns, (T, B) each.
 
     ``dones[t]`` is True when the episode ended at step t (the next observation starts a new one);
@@ -76,8 +77,11 @@ def lagrange_step(multiplier: float, mean_episode_cost: float | None, limit: flo
 
 # ---------------------------------------------------------------------------------------------- helpers
 def _tensors(obs: dict[str, np.ndarray]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    return (torch.from_numpy(obs["humans"]), torch.from_numpy(np.asarray(obs["human_mask"], dtype=bool)),
-            torch.from_numpy(obs["robot"]))
+    return (
+        torch.from_numpy(obs["humans"]),
+        torch.from_numpy(np.asarray(obs["human_mask"], dtype=bool)),
+        torch.from_numpy(obs["robot"]),
+    )
 
 
 def make_networks(config: TrainConfig, env: SafeCrowdVectorEnv) -> tuple[CrowdNavNet, CrowdNavNet]:
@@ -148,12 +152,19 @@ class Trainer:
         T, B = c.num_steps, c.num_envs
         H, F = env.single_observation_space["humans"].shape
         buf = {
-            "humans": torch.zeros(T, B, H, F), "mask": torch.zeros(T, B, H, dtype=torch.bool),
+            "humans": torch.zeros(T, B, H, F),
+            "mask": torch.zeros(T, B, H, dtype=torch.bool),
             "robot": torch.zeros(T, B, env.single_observation_space["robot"].shape[0]),
-            "starts": torch.zeros(T, B, dtype=torch.bool), "actions": torch.zeros(T, B, 2),
-            "logprobs": torch.zeros(T, B), "values": torch.zeros(T, B), "cost_values": torch.zeros(T, B),
-            "rewards": torch.zeros(T, B), "costs": torch.zeros(T, B), "dones": torch.zeros(T, B, dtype=torch.bool),
-            "state": self.state.clone(), "cost_state": self.cost_state.clone(),
+            "starts": torch.zeros(T, B, dtype=torch.bool),
+            "actions": torch.zeros(T, B, 2),
+            "logprobs": torch.zeros(T, B),
+            "values": torch.zeros(T, B),
+            "cost_values": torch.zeros(T, B),
+            "rewards": torch.zeros(T, B),
+            "costs": torch.zeros(T, B),
+            "dones": torch.zeros(T, B, dtype=torch.bool),
+            "state": self.state.clone(),
+            "cost_state": self.cost_state.clone(),
         }
         for t in range(T):
             humans, mask, robot = _tensors(self.obs)
@@ -161,8 +172,9 @@ class Trainer:
             buf["humans"][t], buf["mask"][t], buf["robot"][t], buf["starts"][t] = humans, mask, robot, starts
             with torch.no_grad():
                 mean, value, state = self.policy(humans[None], mask[None], robot[None], self.state, starts[None])
-                _, cost_value, cost_state = self.cost_critic(humans[None], mask[None], robot[None], self.cost_state,
-                                                             starts[None])
+                _, cost_value, cost_state = self.cost_critic(
+                    humans[None], mask[None], robot[None], self.cost_state, starts[None]
+                )
                 dist = self.policy.distribution(mean[0])
                 action = dist.sample()
                 buf["logprobs"][t] = dist.log_prob(action).sum(-1)
@@ -198,8 +210,9 @@ class Trainer:
     def update(self, buf: dict[str, torch.Tensor]) -> dict[str, float]:
         c = self.config
         adv_r, ret_r = gae(buf["rewards"], buf["values"], buf["dones"], buf["last_value"], c.gamma, c.gae_lambda)
-        adv_c, ret_c = gae(buf["costs"], buf["cost_values"], buf["dones"], buf["last_cost_value"], c.cost_gamma,
-                           c.cost_gae_lambda)
+        adv_c, ret_c = gae(
+            buf["costs"], buf["cost_values"], buf["dones"], buf["last_cost_value"], c.cost_gamma, c.cost_gae_lambda
+        )
         adv_r = (adv_r - adv_r.mean()) / (adv_r.std() + 1e-8)
         adv_c = adv_c - adv_c.mean()
         # lambda moves first, from the costs of the episodes that just finished, then the policy follows it
@@ -220,10 +233,11 @@ class Trainer:
         for _ in range(c.epochs):
             order = torch.randperm(B)
             for start in range(0, B, per_batch):
-                envs = order[start:start + per_batch]
+                envs = order[start : start + per_batch]
                 seq = {k: buf[k][:, envs] for k in ("humans", "mask", "robot", "starts")}
-                mean, value, _ = self.policy(seq["humans"], seq["mask"], seq["robot"], buf["state"][envs],
-                                             seq["starts"])
+                mean, value, _ = self.policy(
+                    seq["humans"], seq["mask"], seq["robot"], buf["state"][envs], seq["starts"]
+                )
                 dist = self.policy.distribution(mean)
                 logprob = dist.log_prob(buf["actions"][:, envs]).sum(-1)
                 log_ratio = logprob - buf["logprobs"][:, envs]
@@ -243,8 +257,9 @@ class Trainer:
                 torch.nn.utils.clip_grad_norm_(self.policy.parameters(), c.max_grad_norm)
                 self.optimizer.step()
 
-                _, cost_value, _ = self.cost_critic(seq["humans"], seq["mask"], seq["robot"],
-                                                    buf["cost_state"][envs], seq["starts"])
+                _, cost_value, _ = self.cost_critic(
+                    seq["humans"], seq["mask"], seq["robot"], buf["cost_state"][envs], seq["starts"]
+                )
                 cost_loss = 0.5 * ((cost_value - ret_c[:, envs]) ** 2).mean()
                 self.cost_optimizer.zero_grad()
                 cost_loss.backward()
@@ -268,8 +283,12 @@ class Trainer:
         return out
 
     # ------------------------------------------------------------------ loop
-    def run(self, progress: Callable[[int, int, dict], None] | None = None, stop: Callable[[], bool] = lambda: False,
-            writer=None) -> list[dict]:
+    def run(
+        self,
+        progress: Callable[[int, int, dict], None] | None = None,
+        stop: Callable[[], bool] = lambda: False,
+        writer=None,
+    ) -> list[dict]:
         """Train until ``total_steps``; returns the per-iteration history (also in ``history.jsonl``)."""
         c = self.config
         if c.bc.rounds and not self.bc_history and self.iteration == 0:
@@ -288,8 +307,11 @@ class Trainer:
             self.elapsed += step_time
             row = self._log_row(buf, losses, rollout_time, step_time)
             if c.eval_every and (self.iteration % c.eval_every == 0 or self.iteration == c.iterations):
-                row.update(evaluate_policy(self.policy, c.env, c.eval_episodes, seed=10_000 + c.seed,
-                                           predictor=self.env.predictor))
+                row.update(
+                    evaluate_policy(
+                        self.policy, c.env, c.eval_episodes, seed=10_000 + c.seed, predictor=self.env.predictor
+                    )
+                )
             self.history.append(row)
             if writer is not None:
                 for key, value in row.items():
@@ -318,29 +340,50 @@ class Trainer:
     def _log_row(self, buf: dict, losses: dict, rollout_time: float, step_time: float) -> dict:
         c = self.config
         episodes = self.stats.take_recent()
-        row = {"iteration": self.iteration, "step": self.global_step, "lambda": float(self.multiplier),
-               "cost_limit": float(c.cost_limit), "sps": c.batch_size / step_time,
-               "rollout_sps": c.batch_size / rollout_time, "episodes": float(len(episodes)), **losses}
+        row = {
+            "iteration": self.iteration,
+            "step": self.global_step,
+            "lambda": float(self.multiplier),
+            "cost_limit": float(c.cost_limit),
+            "sps": c.batch_size / step_time,
+            "rollout_sps": c.batch_size / rollout_time,
+            "episodes": float(len(episodes)),
+            **losses,
+        }
         if episodes:
             outcomes = np.array([e["outcome"] for e in episodes])
-            row.update({
-                "episode_return": float(np.mean([e["return"] for e in episodes])),
-                "episode_cost": float(np.mean([e["cost"] for e in episodes])),
-                "episode_length": float(np.mean([e["length"] for e in episodes])),
-                "success_rate": float(np.mean(outcomes == 1)), "collision_rate": float(np.mean(outcomes == 2)),
-                "timeout_rate": float(np.mean(outcomes == 3)),
-            })
+            row.update(
+                {
+                    "episode_return": float(np.mean([e["return"] for e in episodes])),
+                    "episode_cost": float(np.mean([e["cost"] for e in episodes])),
+                    "episode_length": float(np.mean([e["length"] for e in episodes])),
+                    "success_rate": float(np.mean(outcomes == 1)),
+                    "collision_rate": float(np.mean(outcomes == 2)),
+                    "timeout_rate": float(np.mean(outcomes == 3)),
+                }
+            )
         return row
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict:
         return {
-            "config": config_to_dict(self.config), "iteration": self.iteration, "global_step": self.global_step,
-            "elapsed": self.elapsed, "multiplier": self.multiplier, "policy": self.policy.state_dict(),
-            "cost_critic": self.cost_critic.state_dict(), "optimizer": self.optimizer.state_dict(),
-            "cost_optimizer": self.cost_optimizer.state_dict(), "env": self.env.state_dict(), "obs": self.obs,
-            "starts": self.starts, "state": self.state, "cost_state": self.cost_state,
-            "episode_costs": list(self.stats.costs), "torch_rng": torch.get_rng_state(), "history": self.history,
+            "config": config_to_dict(self.config),
+            "iteration": self.iteration,
+            "global_step": self.global_step,
+            "elapsed": self.elapsed,
+            "multiplier": self.multiplier,
+            "policy": self.policy.state_dict(),
+            "cost_critic": self.cost_critic.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "cost_optimizer": self.cost_optimizer.state_dict(),
+            "env": self.env.state_dict(),
+            "obs": self.obs,
+            "starts": self.starts,
+            "state": self.state,
+            "cost_state": self.cost_state,
+            "episode_costs": list(self.stats.costs),
+            "torch_rng": torch.get_rng_state(),
+            "history": self.history,
             "bc_history": self.bc_history,
         }
 
@@ -370,8 +413,9 @@ class Trainer:
         return path
 
     @classmethod
-    def resume(cls, out_dir: str | Path, predictor=None, log: Callable[[str], None] = print,
-               threads: int | None = None) -> Trainer:
+    def resume(
+        cls, out_dir: str | Path, predictor=None, log: Callable[[str], None] = print, threads: int | None = None
+    ) -> Trainer:
         """The run saved in ``out_dir``, continuing where its checkpoint left off (``threads``: run with
         another torch thread count; the numbers then match the uninterrupted run only to rounding)."""
         path = Path(out_dir) / "checkpoint.pt"
@@ -404,14 +448,20 @@ def config_from_dict(data: dict) -> TrainConfig:
 
 def export_policy(policy: CrowdNavNet, config: TrainConfig, path: Path, steps: int, seconds: float) -> None:
     """The weights and what is needed to rebuild and run them: a small file ``rl.policy`` loads."""
-    payload = {"state_dict": policy.state_dict(), "network": dataclasses.asdict(policy.config),
-               "config": config_to_dict(config), "steps": int(steps), "seconds": float(seconds)}
+    payload = {
+        "state_dict": policy.state_dict(),
+        "network": dataclasses.asdict(policy.config),
+        "config": config_to_dict(config),
+        "steps": int(steps),
+        "seconds": float(seconds),
+    }
     with atomic_output(path) as tmp:
         torch.save(payload, tmp)
 
 
-def evaluate_policy(policy: CrowdNavNet, env_config: EnvConfig, episodes: int, seed: int, predictor=None,
-                    num_envs: int = 32) -> dict[str, float]:
+def evaluate_policy(
+    policy: CrowdNavNet, env_config: EnvConfig, episodes: int, seed: int, predictor=None, num_envs: int = 32
+) -> dict[str, float]:
     """SR, CR, TR and mean episode cost of the deterministic policy (action = mean) over ``episodes``."""
     env = SafeCrowdVectorEnv(env_config, min(num_envs, episodes), predictor=predictor)
     obs, _ = env.reset(seed=seed)
@@ -435,5 +485,9 @@ def evaluate_policy(policy: CrowdNavNet, env_config: EnvConfig, episodes: int, s
         starts = torch.from_numpy(done)
     results = results[:episodes]
     outcomes = np.array([r[0] for r in results])
-    return {"eval_success_rate": float(np.mean(outcomes == 1)), "eval_collision_rate": float(np.mean(outcomes == 2)),
-            "eval_timeout_rate": float(np.mean(outcomes == 3)), "eval_cost": float(np.mean([r[1] for r in results]))}
+    return {
+        "eval_success_rate": float(np.mean(outcomes == 1)),
+        "eval_collision_rate": float(np.mean(outcomes == 2)),
+        "eval_timeout_rate": float(np.mean(outcomes == 3)),
+        "eval_cost": float(np.mean([r[1] for r in results])),
+    }

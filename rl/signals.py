@@ -21,9 +21,19 @@ from sim.world import COLLISION, SUCCESS, StepResult
 REWARDS = ("paper", "crowdnavpp")
 
 
-def intrusion_cost(robot_pos: np.ndarray, robot_radius: float, human_pos: np.ndarray, human_radius: np.ndarray,
-                   mask: np.ndarray, predictions: np.ndarray, radii: np.ndarray, personal_space: float = 0.25,
-                   prediction_steps: int = 2, factor: float = 2.5, radius_clip: float = 1.0) -> np.ndarray:
+def intrusion_cost(
+    robot_pos: np.ndarray,
+    robot_radius: float,
+    human_pos: np.ndarray,
+    human_radius: np.ndarray,
+    mask: np.ndarray,
+    predictions: np.ndarray,
+    radii: np.ndarray,
+    personal_space: float = 0.25,
+    prediction_steps: int = 2,
+    factor: float = 2.5,
+    radius_clip: float = 1.0,
+) -> np.ndarray:
     """(B,) cost of each environment's step: ``factor`` x the largest intrusion into a conformal disk.
 
     Shapes: robot_pos (B, 2); human_pos (B, H, 2); human_radius, mask (B, H); predictions (B, H, K, 2);
@@ -31,18 +41,27 @@ def intrusion_cost(robot_pos: np.ndarray, robot_radius: float, human_pos: np.nda
     """
     K = prediction_steps
     centres = np.concatenate([human_pos[:, :, None], predictions[:, :, :K]], axis=2)  # (B, H, 1 + K, 2)
-    buffers = np.concatenate([np.full(radii.shape[:2] + (1,), personal_space),
-                              np.clip(radii[:, :, :K], 0.0, radius_clip)], axis=2)
+    buffers = np.concatenate(
+        [np.full(radii.shape[:2] + (1,), personal_space), np.clip(radii[:, :, :K], 0.0, radius_clip)], axis=2
+    )
     reach = robot_radius + human_radius[..., None] + buffers
     distance = np.linalg.norm(centres - robot_pos[:, None, None, :], axis=-1)
     intrusion = np.where(mask[..., None], np.maximum(reach - distance, 0.0), 0.0)
     return factor * intrusion.reshape(intrusion.shape[0], -1).max(axis=1, initial=0.0)
 
 
-def crowdnavpp_reward(result: StepResult, robot_pos: np.ndarray, robot_radius: float, human_pos: np.ndarray,
-                      human_radius: np.ndarray, mask: np.ndarray, predictions: np.ndarray,
-                      discomfort_dist: float = 0.25, discomfort_factor: float = 2.5,
-                      nominal_human_radius: float = 0.3) -> np.ndarray:
+def crowdnavpp_reward(
+    result: StepResult,
+    robot_pos: np.ndarray,
+    robot_radius: float,
+    human_pos: np.ndarray,
+    human_radius: np.ndarray,
+    mask: np.ndarray,
+    predictions: np.ndarray,
+    discomfort_dist: float = 0.25,
+    discomfort_factor: float = 2.5,
+    nominal_human_radius: float = 0.3,
+) -> np.ndarray:
     """(B,) CrowdNav++'s reward (module docstring)."""
     reward = rewards(result)
     gap = np.linalg.norm(human_pos - robot_pos[:, None], axis=-1) - robot_radius - human_radius

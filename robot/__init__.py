@@ -6,5 +6,17 @@ from .loop import DeployConfig, DeployLoop, GoalConfig, Odometry
 from .tracker import Tracker, TrackerConfig
 from .x3 import BodyCommand, Geometry, ReportDecoder, VelocityInterface, X3Limits, motion_frame
 
-__all__ = ["BodyCommand", "DeployConfig", "DeployLoop", "Geometry", "GoalConfig", "Odometry", "ReportDecoder",
-           "Tracker", "TrackerConfig", "VelocityInterface", "X3Limits", "motion_frame"]
+__all__ = [
+    "BodyCommand",
+    "DeployConfig",
+    "DeployLoop",
+    "Geometry",
+    "GoalConfig",
+    "Odometry",
+    "ReportDecoder",
+    "Tracker",
+    "TrackerConfig",
+    "VelocityInterface",
+    "X3Limits",
+    "motion_frame",
+]

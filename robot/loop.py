@@ -108,8 +108,13 @@ class DeployLoop:
         self.tracker = Tracker(config.tracker)
         self.interface = VelocityInterface(config.limits)
         self.slots: dict[int, int] = {}
-        self.info = EpisodeInfo(scenario="deploy", dt=1.0 / config.rate_hz, time_limit=1e6,
-                                robot_radius=config.robot_radius, v_max=config.v_max)
+        self.info = EpisodeInfo(
+            scenario="deploy",
+            dt=1.0 / config.rate_hz,
+            time_limit=1e6,
+            robot_radius=config.robot_radius,
+            v_max=config.v_max,
+        )
         planner.reset(seed, self.info)
         self._timed_pipeline = None
         self.start_time: float | None = None
@@ -129,14 +134,23 @@ class DeployLoop:
 
     def observation(self, odometry: Odometry, now: float) -> Observation:
         pos, vel, radius, ids, mask = tracks_to_slots(self.tracker.confirmed(), self.config.num_slots, self.slots)
-        return Observation(robot_pos=odometry.position, robot_vel=np.array([odometry.vx, odometry.vy]),
-                           robot_goal=self.config.goal.goal_for(odometry.position),
-                           robot_radius=np.float64(self.config.robot_radius), robot_v_max=np.float64(self.config.v_max),
-                           human_pos=pos, human_vel=vel, human_radius=radius, human_id=ids, human_mask=mask,
-                           time=np.float64(now - (self.start_time or now)))
+        return Observation(
+            robot_pos=odometry.position,
+            robot_vel=np.array([odometry.vx, odometry.vy]),
+            robot_goal=self.config.goal.goal_for(odometry.position),
+            robot_radius=np.float64(self.config.robot_radius),
+            robot_v_max=np.float64(self.config.v_max),
+            human_pos=pos,
+            human_vel=vel,
+            human_radius=radius,
+            human_id=ids,
+            human_mask=mask,
+            time=np.float64(now - (self.start_time or now)),
+        )
 
-    def step(self, detections: np.ndarray, odometry: Odometry, now: float,
-             radii: np.ndarray | None = None) -> tuple[BodyCommand, dict[str, float]]:
+    def step(
+        self, detections: np.ndarray, odometry: Odometry, now: float, radii: np.ndarray | None = None
+    ) -> tuple[BodyCommand, dict[str, float]]:
         """One control period: returns the command sent and the time (s) of each stage (:data:`STAGES`)."""
         if self.start_time is None:
             self.start_time = now

@@ -111,8 +111,9 @@ def read_bag(path: str | Path, odom_topic: str = "/odom", detections_topic: str 
         topics = {c.topic for c in reader.connections}
         missing = [t for t in (odom_topic, detections_topic) if t not in topics]
         if missing:
-            raise RecordingError(f"bag {str(path)!r} has no topic {', '.join(missing)} "
-                                 f"(topics: {', '.join(sorted(topics))})")
+            raise RecordingError(
+                f"bag {str(path)!r} has no topic {', '.join(missing)} (topics: {', '.join(sorted(topics))})"
+            )
         wanted = [c for c in reader.connections if c.topic in (odom_topic, detections_topic)]
         for connection, stamp, raw in reader.messages(connections=wanted):
             msg = reader.deserialize(raw, connection.msgtype)
@@ -147,8 +148,9 @@ def iterate(recording: Recording) -> Iterator[Frame]:
     yield from recording.frames
 
 
-def write_bag(recording: Recording, path: str | Path, odom_topic: str = "/odom",
-              detections_topic: str = "/detections") -> None:
+def write_bag(
+    recording: Recording, path: str | Path, odom_topic: str = "/odom", detections_topic: str = "/detections"
+) -> None:
     """A recording as a ROS 2 bag (sqlite3): what :func:`read_bag` reads, and what a robot would have logged.
     The odometry twist goes in the body frame, as ``nav_msgs/Odometry`` puts it (radii and truth are not
     part of these messages)."""
@@ -176,14 +178,25 @@ def write_bag(recording: Recording, path: str | Path, odom_topic: str = "/odom",
             o = f.odom
             c, s = math.cos(o.yaw), math.sin(o.yaw)
             body = Vector3(x=c * o.vx + s * o.vy, y=-s * o.vx + c * o.vy, z=0.0)
-            msg = Odom(header=header(ns), child_frame_id="base_link",
-                       pose=PoseCov(pose=Pose(position=Point(x=o.x, y=o.y, z=0.0),
-                                              orientation=Quaternion(x=0.0, y=0.0, z=math.sin(o.yaw / 2),
-                                                                     w=math.cos(o.yaw / 2))), covariance=covariance),
-                       twist=TwistCov(twist=Twist(linear=body, angular=Vector3(x=0.0, y=0.0, z=0.0)),
-                                      covariance=covariance))
+            msg = Odom(
+                header=header(ns),
+                child_frame_id="base_link",
+                pose=PoseCov(
+                    pose=Pose(
+                        position=Point(x=o.x, y=o.y, z=0.0),
+                        orientation=Quaternion(x=0.0, y=0.0, z=math.sin(o.yaw / 2), w=math.cos(o.yaw / 2)),
+                    ),
+                    covariance=covariance,
+                ),
+                twist=TwistCov(twist=Twist(linear=body, angular=Vector3(x=0.0, y=0.0, z=0.0)), covariance=covariance),
+            )
             writer.write(odom_conn, ns, store.serialize_cdr(msg, Odom.__msgtype__))
-            poses = [Pose(position=Point(x=float(x), y=float(y), z=0.0),
-                          orientation=Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)) for x, y in f.detections]
-            writer.write(det_conn, ns + 1, store.serialize_cdr(PoseArray(header=header(ns + 1), poses=poses),
-                                                                PoseArray.__msgtype__))
+            poses = [
+                Pose(position=Point(x=float(x), y=float(y), z=0.0), orientation=Quaternion(x=0.0, y=0.0, z=0.0, w=1.0))
+                for x, y in f.detections
+            ]
+            writer.write(
+                det_conn,
+                ns + 1,
+                store.serialize_cdr(PoseArray(header=header(ns + 1), poses=poses), PoseArray.__msgtype__),
+            )

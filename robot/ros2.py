@@ -17,8 +17,10 @@ import sys
 
 import numpy as np
 
-ROS_HINT = ("robot.ros2 needs ROS 2's Python client (rclpy), which does not come from pip: install ROS 2 "
-            "(https://docs.ros.org, e.g. Humble or Jazzy) and source its setup.bash, then run this again")
+ROS_HINT = (
+    "robot.ros2 needs ROS 2's Python client (rclpy), which does not come from pip: install ROS 2 "
+    "(https://docs.ros.org, e.g. Humble or Jazzy) and source its setup.bash, then run this again"
+)
 
 
 def _rclpy():
@@ -42,17 +44,39 @@ def main(argv: list[str] | None = None) -> int:
     class PlannerNode(Node):
         def __init__(self):
             super().__init__("crowdnav_planner")
-            p = {name: self.declare_parameter(name, default).value for name, default in (
-                ("planner", "mpc"), ("rate_hz", 6.0), ("v_max", 0.6), ("goal_mode", "fixed"), ("goal_x", 5.0),
-                ("goal_y", 0.0), ("lookahead", 5.0), ("heading", 0.0), ("lateral", 0.0),
-                ("use_stamped_cmd_vel", False), ("vx_limit", 0.6), ("vy_limit", 0.6), ("wz_limit", 2.0),
-                ("watchdog_timeout", 0.5))}
-            goal = GoalConfig(mode=p["goal_mode"], goal=(p["goal_x"], p["goal_y"]), lookahead=p["lookahead"],
-                              heading=p["heading"], lateral=p["lateral"])
-            limits = X3Limits(vx=p["vx_limit"], vy=p["vy_limit"], wz=p["wz_limit"],
-                              watchdog_timeout=p["watchdog_timeout"])
-            self.loop = DeployLoop(make_planner(p["planner"], {"mpc": {"realtime": True}}),
-                                   DeployConfig(rate_hz=p["rate_hz"], v_max=p["v_max"], limits=limits, goal=goal))
+            p = {
+                name: self.declare_parameter(name, default).value
+                for name, default in (
+                    ("planner", "mpc"),
+                    ("rate_hz", 6.0),
+                    ("v_max", 0.6),
+                    ("goal_mode", "fixed"),
+                    ("goal_x", 5.0),
+                    ("goal_y", 0.0),
+                    ("lookahead", 5.0),
+                    ("heading", 0.0),
+                    ("lateral", 0.0),
+                    ("use_stamped_cmd_vel", False),
+                    ("vx_limit", 0.6),
+                    ("vy_limit", 0.6),
+                    ("wz_limit", 2.0),
+                    ("watchdog_timeout", 0.5),
+                )
+            }
+            goal = GoalConfig(
+                mode=p["goal_mode"],
+                goal=(p["goal_x"], p["goal_y"]),
+                lookahead=p["lookahead"],
+                heading=p["heading"],
+                lateral=p["lateral"],
+            )
+            limits = X3Limits(
+                vx=p["vx_limit"], vy=p["vy_limit"], wz=p["wz_limit"], watchdog_timeout=p["watchdog_timeout"]
+            )
+            self.loop = DeployLoop(
+                make_planner(p["planner"], {"mpc": {"realtime": True}}),
+                DeployConfig(rate_hz=p["rate_hz"], v_max=p["v_max"], limits=limits, goal=goal),
+            )
             self.stamped = bool(p["use_stamped_cmd_vel"])
             self.publisher = self.create_publisher(TwistStamped if self.stamped else Twist, "cmd_vel", 1)
             self.create_subscription(OdometryMsg, "odom", self.on_odom, 10)
@@ -69,8 +93,9 @@ def main(argv: list[str] | None = None) -> int:
             q, v = msg.pose.pose.orientation, msg.twist.twist.linear
             yaw = math.atan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y * q.y + q.z * q.z))
             c, s = math.cos(yaw), math.sin(yaw)
-            self.odom = Odometry(msg.pose.pose.position.x, msg.pose.pose.position.y, yaw, c * v.x - s * v.y,
-                                 s * v.x + c * v.y)
+            self.odom = Odometry(
+                msg.pose.pose.position.x, msg.pose.pose.position.y, yaw, c * v.x - s * v.y, s * v.x + c * v.y
+            )
 
         def on_detections(self, msg) -> None:
             self.detections = np.array([[p.position.x, p.position.y] for p in msg.poses]).reshape(-1, 2)

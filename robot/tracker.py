@@ -76,12 +76,11 @@ class Tracker:
     def _matrices(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
         F = np.eye(4)
         F[0, 2] = F[1, 3] = dt
-        q = self.config.acceleration_noise ** 2
+        q = self.config.acceleration_noise**2
         G = np.array([[0.5 * dt * dt, 0], [0, 0.5 * dt * dt], [dt, 0], [0, dt]])
         return F, q * G @ G.T
 
-    def update(self, detections: np.ndarray, time: float | None = None,
-               radii: np.ndarray | None = None) -> list[Track]:
+    def update(self, detections: np.ndarray, time: float | None = None, radii: np.ndarray | None = None) -> list[Track]:
         """Detections (n, 2) of this frame (m, any fixed frame), at ``time`` (s); returns confirmed tracks."""
         detections = np.asarray(detections, dtype=float).reshape(-1, 2)
         if not np.isfinite(detections).all():
@@ -93,7 +92,7 @@ class Tracker:
             t.x = F @ t.x
             t.P = F @ t.P @ F.T + Q
         matches, unmatched = self._assign(detections)
-        R = np.eye(2) * self.config.position_noise ** 2
+        R = np.eye(2) * self.config.position_noise**2
         H = np.eye(2, 4)
         for ti, di in matches:
             t = self.tracks[ti]
@@ -111,7 +110,7 @@ class Tracker:
                 t.misses += 1
         self.tracks = [t for t in self.tracks if t.misses <= self.config.max_age]
         for di in unmatched:
-            P = np.diag([self.config.position_noise ** 2] * 2 + [1.0, 1.0])  # velocity unknown: 1 m/s std
+            P = np.diag([self.config.position_noise**2] * 2 + [1.0, 1.0])  # velocity unknown: 1 m/s std
             radius = float(radii[di]) if radii is not None else 0.3
             self.tracks.append(Track(self._next_id, np.concatenate([detections[di], [0.0, 0.0]]), P, radius=radius))
             self._next_id += 1

@@ -41,8 +41,15 @@ class MemoryTransport:
 class SerialTransport:
     """The board's serial protocol over pyserial."""
 
-    def __init__(self, port: str = "/dev/myserial", baudrate: int = 115200, timeout: float = 0.05,
-                 reconnect_tries: int = 3, reconnect_wait: float = 0.2, car_type: int = 1):
+    def __init__(
+        self,
+        port: str = "/dev/myserial",
+        baudrate: int = 115200,
+        timeout: float = 0.05,
+        reconnect_tries: int = 3,
+        reconnect_wait: float = 0.2,
+        car_type: int = 1,
+    ):
         try:
             import serial
         except ImportError:
@@ -59,8 +66,9 @@ class SerialTransport:
 
     def _open(self) -> None:
         try:
-            self._link = self._serial_module.Serial(self.port, self.baudrate, timeout=self.timeout,
-                                                    write_timeout=self.timeout)
+            self._link = self._serial_module.Serial(
+                self.port, self.baudrate, timeout=self.timeout, write_timeout=self.timeout
+            )
         except (self._serial_module.SerialException, OSError) as err:
             self._link = None
             raise TransportError(f"cannot open serial port {self.port!r}: {err}") from None
@@ -73,8 +81,9 @@ class SerialTransport:
                 self._link.write(frame)
                 return
             except (self._serial_module.SerialException, OSError, TransportError) as err:
-                log.warning("serial port %s failed (%s); reconnect %d of %d", self.port, err, attempt + 1,
-                            self.reconnect_tries)
+                log.warning(
+                    "serial port %s failed (%s); reconnect %d of %d", self.port, err, attempt + 1, self.reconnect_tries
+                )
                 self._close_quietly()
                 time.sleep(self.reconnect_wait)
         raise TransportError(f"serial port {self.port!r} is gone (tried {self.reconnect_tries} reconnects)")

@@ -66,17 +66,22 @@ class ORCAConfig:
 
     def __post_init__(self) -> None:
         check_finite(self, "orca.")
-        _check(self.precision in ("float32", "float64"),
-               f"orca.precision must be 'float32' or 'float64', got {self.precision!r}")
+        _check(
+            self.precision in ("float32", "float64"),
+            f"orca.precision must be 'float32' or 'float64', got {self.precision!r}",
+        )
         low, high = self.neighbor_dist_range
-        _check(0 < low <= high < math.inf,
-               f"orca.neighbor_dist must be a finite number > 0 or a (low, high) pair with 0 < low <= high, "
-               f"got {self.neighbor_dist!r}")
-        _check(self.max_neighbors == -1 or self.max_neighbors >= 0,
-               f"orca.max_neighbors must be -1 (all) or >= 0, got {self.max_neighbors!r}")
+        _check(
+            0 < low <= high < math.inf,
+            f"orca.neighbor_dist must be a finite number > 0 or a (low, high) pair with 0 < low <= high, "
+            f"got {self.neighbor_dist!r}",
+        )
+        _check(
+            self.max_neighbors == -1 or self.max_neighbors >= 0,
+            f"orca.max_neighbors must be -1 (all) or >= 0, got {self.max_neighbors!r}",
+        )
         _check(self.time_horizon > 0, f"orca.time_horizon must be > 0, got {self.time_horizon!r}")
-        _check(self.time_horizon_obst > 0,
-               f"orca.time_horizon_obst must be > 0, got {self.time_horizon_obst!r}")
+        _check(self.time_horizon_obst > 0, f"orca.time_horizon_obst must be > 0, got {self.time_horizon_obst!r}")
         _check(self.radius_padding >= 0, f"orca.radius_padding must be >= 0, got {self.radius_padding!r}")
         _check(self.safety_space >= 0, f"orca.safety_space must be >= 0, got {self.safety_space!r}")
 
@@ -144,11 +149,14 @@ class GroupConfig:
         _check(1 <= lo <= hi, f"groups.size_range must satisfy 1 <= low <= high, got {self.size_range!r}")
         _check(self.spawn_spread > 0, f"groups.spawn_spread must be > 0, got {self.spawn_spread!r}")
         _check(self.cohesion_gain >= 0, f"groups.cohesion_gain must be >= 0, got {self.cohesion_gain!r}")
-        _check(self.formation in ("cluster", "abreast"),
-               f"groups.formation must be 'cluster' or 'abreast', got {self.formation!r}")
+        _check(
+            self.formation in ("cluster", "abreast"),
+            f"groups.formation must be 'cluster' or 'abreast', got {self.formation!r}",
+        )
         _check(self.member_gap >= 0, f"groups.member_gap must be >= 0, got {self.member_gap!r}")
-        _check(self.member_safety_space >= 0,
-               f"groups.member_safety_space must be >= 0, got {self.member_safety_space!r}")
+        _check(
+            self.member_safety_space >= 0, f"groups.member_safety_space must be >= 0, got {self.member_safety_space!r}"
+        )
 
 
 @dataclass(frozen=True)
@@ -171,8 +179,9 @@ class StandingConfig:
         check_finite(self, "standing.")
         _check(0 <= self.fraction <= 1, f"standing.fraction must be in [0, 1], got {self.fraction!r}")
         lo, hi = self.cluster_size_range
-        _check(1 <= lo <= hi, f"standing.cluster_size_range must satisfy 1 <= low <= high, "
-                              f"got {self.cluster_size_range!r}")
+        _check(
+            1 <= lo <= hi, f"standing.cluster_size_range must satisfy 1 <= low <= high, got {self.cluster_size_range!r}"
+        )
         _check(self.cluster_spread >= 0, f"standing.cluster_spread must be >= 0, got {self.cluster_spread!r}")
         _check(self.area_half_size > 0, f"standing.area_half_size must be > 0, got {self.area_half_size!r}")
         _check(self.gap >= 0, f"standing.gap must be >= 0, got {self.gap!r}")
@@ -225,27 +234,33 @@ class HumanConfig:
     def __post_init__(self) -> None:
         check_finite(self, "humans.")
         _check(isinstance(self.num, int) and self.num >= 1, f"humans.num must be an integer >= 1, got {self.num!r}")
-        _check(self.policy in HUMAN_POLICIES,
-               f"humans.policy must be one of {HUMAN_POLICIES}, got {self.policy!r}")
+        _check(self.policy in HUMAN_POLICIES, f"humans.policy must be one of {HUMAN_POLICIES}, got {self.policy!r}")
         _check_range("humans.radius_range", self.radius_range)
         _check(self.radius_range[0] > 0, f"humans.radius_range must be positive, got {self.radius_range!r}")
         _check_range("humans.v_pref_range", self.v_pref_range)
-        _check(self.orca_pref_speed is None or self.orca_pref_speed > 0,
-               f"humans.orca_pref_speed must be > 0 or null, got {self.orca_pref_speed!r}")
+        _check(
+            self.orca_pref_speed is None or self.orca_pref_speed > 0,
+            f"humans.orca_pref_speed must be > 0 or null, got {self.orca_pref_speed!r}",
+        )
         _check(self.circle_radius > 0, f"humans.circle_radius must be > 0, got {self.circle_radius!r}")
         _check(self.spawn_noise >= 0, f"humans.spawn_noise must be >= 0, got {self.spawn_noise!r}")
         _check(self.goal_noise_scale >= 0, f"humans.goal_noise_scale must be >= 0, got {self.goal_noise_scale!r}")
         _check(self.spawn_margin >= 0, f"humans.spawn_margin must be >= 0, got {self.spawn_margin!r}")
-        _check(self.goal_change_interval > 0,
-               f"humans.goal_change_interval must be > 0, got {self.goal_change_interval!r}")
-        _check(0 <= self.goal_change_prob <= 1,
-               f"humans.goal_change_prob must be in [0, 1], got {self.goal_change_prob!r}")
-        _check(0 <= self.rushing_fraction <= 1,
-               f"humans.rushing_fraction must be in [0, 1], got {self.rushing_fraction!r}")
+        _check(
+            self.goal_change_interval > 0, f"humans.goal_change_interval must be > 0, got {self.goal_change_interval!r}"
+        )
+        _check(
+            0 <= self.goal_change_prob <= 1, f"humans.goal_change_prob must be in [0, 1], got {self.goal_change_prob!r}"
+        )
+        _check(
+            0 <= self.rushing_fraction <= 1, f"humans.rushing_fraction must be in [0, 1], got {self.rushing_fraction!r}"
+        )
         _check(self.rushing_speed > 0, f"humans.rushing_speed must be > 0, got {self.rushing_speed!r}")
         _check(self.max_spawn_tries >= 1, f"humans.max_spawn_tries must be >= 1, got {self.max_spawn_tries!r}")
-        _check(self.groups is None or self.standing is None,
-               "humans.groups and humans.standing cannot be combined (choose one crowd structure)")
+        _check(
+            self.groups is None or self.standing is None,
+            "humans.groups and humans.standing cannot be combined (choose one crowd structure)",
+        )
 
 
 @dataclass(frozen=True)
@@ -271,9 +286,11 @@ class RobotConfig:
         _check(self.v_max > 0, f"robot.v_max must be > 0, got {self.v_max!r}")
         _check(self.sensor_range >= 0, f"robot.sensor_range must be >= 0, got {self.sensor_range!r}")
         _check(self.arena_half_size > 0, f"robot.arena_half_size must be > 0, got {self.arena_half_size!r}")
-        _check(0 <= self.min_start_goal_dist < 2 * math.sqrt(2) * self.arena_half_size,
-               f"robot.min_start_goal_dist must be in [0, {2 * math.sqrt(2) * self.arena_half_size:.3g}), "
-               f"got {self.min_start_goal_dist!r}")
+        _check(
+            0 <= self.min_start_goal_dist < 2 * math.sqrt(2) * self.arena_half_size,
+            f"robot.min_start_goal_dist must be in [0, {2 * math.sqrt(2) * self.arena_half_size:.3g}), "
+            f"got {self.min_start_goal_dist!r}",
+        )
 
 
 COLLISION_CHECKS = ("discrete", "swept")
@@ -299,10 +316,13 @@ class WorldConfig:
     def __post_init__(self) -> None:
         check_finite(self, "")
         _check(0 < self.dt < math.inf, f"dt must be a finite number > 0, got {self.dt!r}")
-        _check(self.dt <= self.time_limit < math.inf,
-               f"time_limit must be a finite number >= dt, got {self.time_limit!r}")
-        _check(self.collision_check in COLLISION_CHECKS,
-               f"collision_check must be one of {COLLISION_CHECKS}, got {self.collision_check!r}")
+        _check(
+            self.dt <= self.time_limit < math.inf, f"time_limit must be a finite number >= dt, got {self.time_limit!r}"
+        )
+        _check(
+            self.collision_check in COLLISION_CHECKS,
+            f"collision_check must be one of {COLLISION_CHECKS}, got {self.collision_check!r}",
+        )
 
     @property
     def max_steps(self) -> int:

@@ -64,29 +64,48 @@ def _resolve(scenario: str | Scenario) -> Scenario:
 def observation_space(scenario: Scenario) -> spaces.Dict:
     """The single-environment observation space of a scenario."""
     H = scenario.config.humans.num
-    v = float(max(scenario.config.robot.v_max, scenario.config.humans.v_pref_range[1],
-                  scenario.config.humans.rushing_speed))
+    v = float(
+        max(scenario.config.robot.v_max, scenario.config.humans.v_pref_range[1], scenario.config.humans.rushing_speed)
+    )
     inf = np.float32(np.inf)
-    return spaces.Dict({
-        "robot_pos": spaces.Box(-inf, inf, (2,), np.float32),
-        "robot_vel": spaces.Box(-v, v, (2,), np.float32),
-        "robot_goal": spaces.Box(-inf, inf, (2,), np.float32),
-        "human_pos": spaces.Box(-inf, inf, (H, 2), np.float32),
-        "human_vel": spaces.Box(-inf, inf, (H, 2), np.float32),
-        "human_radius": spaces.Box(0.0, inf, (H,), np.float32),
-        "human_id": spaces.Box(-1, np.iinfo(np.int32).max, (H,), np.int32),
-        "human_mask": spaces.MultiBinary(H),
-    })
+    return spaces.Dict(
+        {
+            "robot_pos": spaces.Box(-inf, inf, (2,), np.float32),
+            "robot_vel": spaces.Box(-v, v, (2,), np.float32),
+            "robot_goal": spaces.Box(-inf, inf, (2,), np.float32),
+            "human_pos": spaces.Box(-inf, inf, (H, 2), np.float32),
+            "human_vel": spaces.Box(-inf, inf, (H, 2), np.float32),
+            "human_radius": spaces.Box(0.0, inf, (H,), np.float32),
+            "human_id": spaces.Box(-1, np.iinfo(np.int32).max, (H,), np.int32),
+            "human_mask": spaces.MultiBinary(H),
+        }
+    )
 
 
-OBSERVATION_KEYS = ("robot_pos", "robot_vel", "robot_goal", "human_pos", "human_vel", "human_radius", "human_id",
-                    "human_mask")
+OBSERVATION_KEYS = (
+    "robot_pos",
+    "robot_vel",
+    "robot_goal",
+    "human_pos",
+    "human_vel",
+    "human_radius",
+    "human_id",
+    "human_mask",
+)
 
 
 def gym_observations(world: CrowdWorld) -> dict[str, np.ndarray]:
     """The batched gym observation dictionary of every environment of ``world``."""
-    arrays = gym_observation(world.robot_pos, world.robot_vel, world.robot_goal, world.human_pos, world.human_vel,
-                             world.human_radius, world.human_id, world.observed)
+    arrays = gym_observation(
+        world.robot_pos,
+        world.robot_vel,
+        world.robot_goal,
+        world.human_pos,
+        world.human_vel,
+        world.human_radius,
+        world.human_id,
+        world.observed,
+    )
     return dict(zip(OBSERVATION_KEYS, arrays))
 
 
@@ -99,8 +118,10 @@ def rewards(result: StepResult) -> np.ndarray:
 
 def _ground_truth(world: CrowdWorld) -> dict[str, np.ndarray]:
     return {
-        "human_pos": world.human_pos.copy(), "human_vel": world.human_vel.copy(),
-        "human_radius": world.human_radius.copy(), "human_id": world.human_id.copy(),
+        "human_pos": world.human_pos.copy(),
+        "human_vel": world.human_vel.copy(),
+        "human_radius": world.human_radius.copy(),
+        "human_id": world.human_id.copy(),
         "human_goal": world.human_goal.copy(),
     }
 
@@ -148,10 +169,16 @@ class CrowdNavEnv(gym.Env):
 
         w = self.world
         snapshot = Trajectory(
-            robot_pos=w.robot_pos[:1].copy(), robot_vel=w.robot_vel[:1].copy(), human_pos=w.human_pos[:1].copy(),
-            human_radius=w.human_radius[:1].copy(), human_id=w.human_id[:1].copy(),
-            human_visible=w.observed[:1].copy(), goal=w.robot_goal[0].copy(), robot_radius=self.config.robot.radius,
-            dt=self.config.dt, outcome=OUTCOMES[w.outcome[0]],
+            robot_pos=w.robot_pos[:1].copy(),
+            robot_vel=w.robot_vel[:1].copy(),
+            human_pos=w.human_pos[:1].copy(),
+            human_radius=w.human_radius[:1].copy(),
+            human_id=w.human_id[:1].copy(),
+            human_visible=w.observed[:1].copy(),
+            goal=w.robot_goal[0].copy(),
+            robot_radius=self.config.robot.radius,
+            dt=self.config.dt,
+            outcome=OUTCOMES[w.outcome[0]],
         )
         return next(render_frames(snapshot, sensor_range=self.config.robot.sensor_range))
 
@@ -165,8 +192,13 @@ class CrowdNavVectorEnv(VectorEnv):
     from ``SeedSequence(seed, spawn_key=(i,))``, so results do not depend on ``num_envs``.
     """
 
-    def __init__(self, num_envs: int, scenario: str | Scenario = "default",
-                 autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP, render_mode: str | None = None):
+    def __init__(
+        self,
+        num_envs: int,
+        scenario: str | Scenario = "default",
+        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+        render_mode: str | None = None,
+    ):
         self.scenario = _resolve(scenario)
         self.config = self.scenario.config
         self.num_envs = int(num_envs)
@@ -174,8 +206,11 @@ class CrowdNavVectorEnv(VectorEnv):
         self.autoreset_mode = AutoresetMode(autoreset_mode)
         if self.autoreset_mode == AutoresetMode.DISABLED:
             raise ValueError("CrowdNavVectorEnv supports NEXT_STEP and SAME_STEP autoreset")
-        self.metadata = {"autoreset_mode": self.autoreset_mode, "render_modes": [],
-                         "render_fps": int(round(1.0 / self.config.dt))}
+        self.metadata = {
+            "autoreset_mode": self.autoreset_mode,
+            "render_modes": [],
+            "render_fps": int(round(1.0 / self.config.dt)),
+        }
         self.render_mode = render_mode
         v = np.float32(self.config.robot.v_max)
         self.single_action_space = spaces.Box(-v, v, (2,), np.float32)
@@ -239,5 +274,6 @@ class CrowdNavVectorEnv(VectorEnv):
 def register_envs() -> None:
     """Register ``CrowdNav-v0`` (idempotent); importing ``sim`` does this."""
     if "CrowdNav-v0" not in gym.registry:
-        gym.register(id="CrowdNav-v0", entry_point="sim.env:CrowdNavEnv",
-                     vector_entry_point="sim.env:CrowdNavVectorEnv")
+        gym.register(
+            id="CrowdNav-v0", entry_point="sim.env:CrowdNavEnv", vector_entry_point="sim.env:CrowdNavVectorEnv"
+        )

@@ -44,10 +44,14 @@ class ORCAHumans:
         if self._buffers is None or self._buffers["key"] != key:
             self._buffers = {
                 "key": key,
-                "pos": np.zeros((n_envs, n_agents, 2), dtype), "vel": np.zeros((n_envs, n_agents, 2), dtype),
-                "radius": np.zeros((n_envs, n_agents), dtype), "pref": np.zeros((n_envs, n_agents, 2), dtype),
-                "vmax": np.zeros((n_envs, n_agents), dtype), "out": np.zeros((n_envs, n_agents, 2), dtype),
-                "present": np.zeros((n_envs, n_agents), bool), "compute": np.zeros((n_envs, n_agents), bool),
+                "pos": np.zeros((n_envs, n_agents, 2), dtype),
+                "vel": np.zeros((n_envs, n_agents, 2), dtype),
+                "radius": np.zeros((n_envs, n_agents), dtype),
+                "pref": np.zeros((n_envs, n_agents, 2), dtype),
+                "vmax": np.zeros((n_envs, n_agents), dtype),
+                "out": np.zeros((n_envs, n_agents, 2), dtype),
+                "present": np.zeros((n_envs, n_agents), bool),
+                "compute": np.zeros((n_envs, n_agents), bool),
                 "group": np.full((n_envs, n_agents), -1, np.int64),
                 "neighbor_dist": np.zeros((n_envs, n_agents), dtype),
             }
@@ -80,8 +84,11 @@ class ORCAHumans:
         sums = np.zeros((B, H, 2))
         np.add.at(sums, (rows, g.ravel()), np.where(in_group[..., None], c.vel, 0.0).reshape(-1, 2))
         group_vel = sums / np.maximum(counts, 1)[..., None]
-        own = lambda grouped, alone: np.where(in_group[..., None] if grouped.ndim == 3 else in_group,  # noqa: E731
-                                              grouped, alone)
+        own = lambda grouped, alone: np.where(
+            in_group[..., None] if grouped.ndim == 3 else in_group,  # noqa: E731
+            grouped,
+            alone,
+        )
         pos = own(centre, c.pos)
         vel = own(np.take_along_axis(group_vel, g[..., None], axis=1), c.vel)
         radius = own(np.take_along_axis(group_extent, g, axis=1), c.radius)
@@ -104,15 +111,27 @@ class ORCAHumans:
             a_rad[:, H] = cfg.robot.radius + cfg.orca.padding
             a_present[:, H] = True
         out = np.zeros((B, n, 2), dtype)
-        orca_velocities(cast(a_pos), cast(a_vel), cast(a_rad), cast(a_pref), cast(a_vmax), a_present, a_compute,
-                        cast(a_nd), cfg.orca.max_neighbors, cfg.orca.time_horizon, cfg.dt, out,
-                        np.full((B, n), -1, np.int64), 0.0)
+        orca_velocities(
+            cast(a_pos),
+            cast(a_vel),
+            cast(a_rad),
+            cast(a_pref),
+            cast(a_vmax),
+            a_present,
+            a_compute,
+            cast(a_nd),
+            cfg.orca.max_neighbors,
+            cfg.orca.time_horizon,
+            cfg.dt,
+            out,
+            np.full((B, n), -1, np.int64),
+            0.0,
+        )
         new = out[:, :H].astype(np.float64)
         group_new = np.zeros((B, H, 2))
         np.add.at(group_new, (rows, g.ravel()), np.where(leader[..., None], new, 0.0).reshape(-1, 2))
         slot = centre + c.offset
-        members = np.take_along_axis(group_new, g[..., None], axis=1) + \
-            cfg.humans.groups.cohesion_gain * (slot - c.pos)
+        members = np.take_along_axis(group_new, g[..., None], axis=1) + cfg.humans.groups.cohesion_gain * (slot - c.pos)
         speed = np.linalg.norm(members, axis=-1, keepdims=True)
         cap = c.v_max[..., None]
         members = members * np.where(speed > cap, cap / np.maximum(speed, 1e-12), 1.0)
@@ -126,12 +145,40 @@ class ORCAHumans:
         shrink = 0.0
         if cfg.humans.groups is not None:
             shrink = max(0.0, 2.0 * (cfg.orca.safety_space - cfg.humans.groups.member_safety_space))
-        gather_agents(world.crowd, world.preferred_velocities(), world.robot_pos, world.robot_vel, cfg.robot.radius,
-                      visible, cfg.orca.padding, a["pos"], a["vel"], a["radius"], a["pref"], a["vmax"], a["present"],
-                      a["compute"], a["group"], a["neighbor_dist"])
-        orca_velocities(a["pos"], a["vel"], a["radius"], a["pref"], a["vmax"], a["present"], a["compute"],
-                        a["neighbor_dist"], cfg.orca.max_neighbors, cfg.orca.time_horizon, cfg.dt, a["out"],
-                        a["group"], shrink)
+        gather_agents(
+            world.crowd,
+            world.preferred_velocities(),
+            world.robot_pos,
+            world.robot_vel,
+            cfg.robot.radius,
+            visible,
+            cfg.orca.padding,
+            a["pos"],
+            a["vel"],
+            a["radius"],
+            a["pref"],
+            a["vmax"],
+            a["present"],
+            a["compute"],
+            a["group"],
+            a["neighbor_dist"],
+        )
+        orca_velocities(
+            a["pos"],
+            a["vel"],
+            a["radius"],
+            a["pref"],
+            a["vmax"],
+            a["present"],
+            a["compute"],
+            a["neighbor_dist"],
+            cfg.orca.max_neighbors,
+            cfg.orca.time_horizon,
+            cfg.dt,
+            a["out"],
+            a["group"],
+            shrink,
+        )
         return a["out"][:, :n_humans].astype(np.float64)
 
 
@@ -144,8 +191,19 @@ class SocialForceHumans:
         n_humans = world.num_humans
         sf = cfg.social_force
         velocities = social_force_velocities(
-            world.human_pos, world.human_vel, world.human_radius, world.preferred_velocities(social_force=True),
-            world.human_v_max, pos, radius, present, cfg.dt, sf.A, sf.B, sf.KI, exclude_self=True,
+            world.human_pos,
+            world.human_vel,
+            world.human_radius,
+            world.preferred_velocities(social_force=True),
+            world.human_v_max,
+            pos,
+            radius,
+            present,
+            cfg.dt,
+            sf.A,
+            sf.B,
+            sf.KI,
+            exclude_self=True,
         )[:, :n_humans]
         return np.where(world.human_standing[..., None], 0.0, velocities)  # the standing stay put
 

@@ -45,8 +45,9 @@ class EpisodeMetrics:
         return self.danger_steps / self.steps if self.steps else 0.0
 
 
-def danger_steps(traj: Trajectory, horizon: int = 5, true_radius: bool = False,
-                 nominal_radius: float = NOMINAL_HUMAN_RADIUS) -> tuple[np.ndarray, np.ndarray]:
+def danger_steps(
+    traj: Trajectory, horizon: int = 5, true_radius: bool = False, nominal_radius: float = NOMINAL_HUMAN_RADIUS
+) -> tuple[np.ndarray, np.ndarray]:
     """Per decision step t < T: whether it is a danger step (T,) and its smallest intruding distance
     (T,) (NaN where not a danger step)."""
     T = traj.steps
@@ -74,8 +75,12 @@ def episode_metrics(traj: Trajectory, horizon: int = 5, true_radius: bool = Fals
     is_danger, closest = danger_steps(traj, horizon, true_radius)
     path = float(np.linalg.norm(np.diff(traj.robot_pos, axis=0), axis=1).sum())
     return EpisodeMetrics(
-        outcome=traj.outcome, steps=traj.steps, time=traj.steps * traj.dt, path_length=path,
-        danger_steps=int(is_danger.sum()), danger_distances=tuple(float(d) for d in closest[is_danger]),
+        outcome=traj.outcome,
+        steps=traj.steps,
+        time=traj.steps * traj.dt,
+        path_length=path,
+        danger_steps=int(is_danger.sum()),
+        danger_distances=tuple(float(d) for d in closest[is_danger]),
     )
 
 

@@ -66,17 +66,22 @@ class Observation:
         batched = pos.ndim == 2
         shape = pos.shape[:1] if batched else ()
         return cls(
-            robot_pos=pos, robot_vel=np.asarray(obs["robot_vel"], dtype=np.float64),
+            robot_pos=pos,
+            robot_vel=np.asarray(obs["robot_vel"], dtype=np.float64),
             robot_goal=np.asarray(obs["robot_goal"], dtype=np.float64),
-            robot_radius=np.full(shape, float(robot_radius)), robot_v_max=np.full(shape, float(v_max)),
+            robot_radius=np.full(shape, float(robot_radius)),
+            robot_v_max=np.full(shape, float(v_max)),
             human_pos=np.asarray(obs["human_pos"], dtype=np.float64),
             human_vel=np.asarray(obs["human_vel"], dtype=np.float64),
             human_radius=np.asarray(obs["human_radius"], dtype=np.float64),
-            human_id=np.asarray(obs["human_id"], dtype=np.int64), human_mask=np.asarray(obs["human_mask"]).astype(bool),
-            time=np.full(shape, float(time)))
+            human_id=np.asarray(obs["human_id"], dtype=np.int64),
+            human_mask=np.asarray(obs["human_mask"]).astype(bool),
+            time=np.full(shape, float(time)),
+        )
 
     @staticmethod
     def stack(observations: list[Observation]) -> Observation:
         """Batch single-environment observations."""
-        return Observation(**{f.name: np.stack([getattr(o, f.name) for o in observations])
-                              for f in fields(Observation)})
+        return Observation(
+            **{f.name: np.stack([getattr(o, f.name) for o in observations]) for f in fields(Observation)}
+        )

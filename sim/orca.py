@@ -153,9 +153,7 @@ def linear_program_3(pt, dr, n_lines, begin_line, radius, rx, ry, proj_pt, proj_
                 proj_dr[n_proj, 1] = uy * inv_norm
                 n_proj += 1
 
-            fail, nx, ny = linear_program_2(
-                proj_pt, proj_dr, n_proj, radius, -dr[i, 1], dr[i, 0], True, c
-            )
+            fail, nx, ny = linear_program_2(proj_pt, proj_dr, n_proj, radius, -dr[i, 1], dr[i, 0], True, c)
             # Failure here can only come from rounding: the current result is kept then.
             if fail >= n_proj:
                 rx, ry = nx, ny
@@ -164,8 +162,19 @@ def linear_program_3(pt, dr, n_lines, begin_line, radius, rx, ry, proj_pt, proj_
 
 
 @numba.njit(cache=True)
-def orca_half_plane(rel_pos_x, rel_pos_y, rel_vel_x, rel_vel_y, vel_x, vel_y, combined_radius,
-                    inv_time_horizon, inv_time_step, responsibility, c):
+def orca_half_plane(
+    rel_pos_x,
+    rel_pos_y,
+    rel_vel_x,
+    rel_vel_y,
+    vel_x,
+    vel_y,
+    combined_radius,
+    inv_time_horizon,
+    inv_time_step,
+    responsibility,
+    c,
+):
     """The ORCA half-plane of one agent against one neighbour.
 
     ``rel_pos`` is neighbour minus agent, ``rel_vel`` agent minus neighbour. Returns the line as
@@ -254,8 +263,27 @@ def _sorted_neighbours(b, i, pos, present, n_agents, range_sq, max_neighbours, n
 
 
 @numba.njit(cache=True)
-def _orca_env(b, pos, vel, radius, pref_vel, max_speed, present, compute, neighbour_dist, max_neighbours,
-              inv_tau, inv_dt, shrink, c, out, group, lines, nb_idx, nb_dist):
+def _orca_env(
+    b,
+    pos,
+    vel,
+    radius,
+    pref_vel,
+    max_speed,
+    present,
+    compute,
+    neighbour_dist,
+    max_neighbours,
+    inv_tau,
+    inv_dt,
+    shrink,
+    c,
+    out,
+    group,
+    lines,
+    nb_idx,
+    nb_dist,
+):
     """ORCA velocities of every computed agent of environment b. Scratch space (``lines``: half-planes
     and projected lines; neighbour indices and distances) is per environment, so environments can
     run on different threads."""
@@ -278,15 +306,24 @@ def _orca_env(b, pos, vel, radius, pref_vel, max_speed, present, compute, neighb
             if group[b, i] >= 0 and group[b, i] == group[b, j]:
                 combined -= shrink
             px, py, dx, dy, defined = orca_half_plane(
-                pos[b, j, 0] - pos[b, i, 0], pos[b, j, 1] - pos[b, i, 1],
-                vel[b, i, 0] - vel[b, j, 0], vel[b, i, 1] - vel[b, j, 1],
-                vel[b, i, 0], vel[b, i, 1], combined, inv_tau, inv_dt, half, c,
+                pos[b, j, 0] - pos[b, i, 0],
+                pos[b, j, 1] - pos[b, i, 1],
+                vel[b, i, 0] - vel[b, j, 0],
+                vel[b, i, 1] - vel[b, j, 1],
+                vel[b, i, 0],
+                vel[b, i, 1],
+                combined,
+                inv_tau,
+                inv_dt,
+                half,
+                c,
             )
             if defined:
                 pt[n_lines, 0], pt[n_lines, 1], dr[n_lines, 0], dr[n_lines, 1] = px, py, dx, dy
                 n_lines += 1
-        fail, rx, ry = linear_program_2(pt, dr, n_lines, max_speed[b, i], pref_vel[b, i, 0], pref_vel[b, i, 1],
-                                        False, c)
+        fail, rx, ry = linear_program_2(
+            pt, dr, n_lines, max_speed[b, i], pref_vel[b, i, 0], pref_vel[b, i, 1], False, c
+        )
         if fail < n_lines:
             rx, ry = linear_program_3(pt, dr, n_lines, fail, max_speed[b, i], rx, ry, proj_pt, proj_dr, c)
         out[b, i, 0] = rx
@@ -313,24 +350,92 @@ def _orca_setup(pos, max_neighbours, time_horizon, time_step, same_group_shrink)
 # Two drivers with their own names, not one function compiled twice: numba's on-disk cache keys a
 # function by name and signature, not by the parallel flag, so the second build would load the first.
 @numba.njit(cache=True, parallel=True)
-def _orca_parallel(pos, vel, radius, pref_vel, max_speed, present, compute, neighbour_dist, max_neighbours,
-                   time_horizon, time_step, out, group, same_group_shrink):
+def _orca_parallel(
+    pos,
+    vel,
+    radius,
+    pref_vel,
+    max_speed,
+    present,
+    compute,
+    neighbour_dist,
+    max_neighbours,
+    time_horizon,
+    time_step,
+    out,
+    group,
+    same_group_shrink,
+):
     max_nb, c, inv_tau, inv_dt, shrink, lines, nb_idx, nb_dist = _orca_setup(
-        pos, max_neighbours, time_horizon, time_step, same_group_shrink)
+        pos, max_neighbours, time_horizon, time_step, same_group_shrink
+    )
     for b in numba.prange(pos.shape[0]):
-        _orca_env(b, pos, vel, radius, pref_vel, max_speed, present, compute, neighbour_dist, max_nb,
-                  inv_tau, inv_dt, shrink, c, out, group, lines, nb_idx, nb_dist)
+        _orca_env(
+            b,
+            pos,
+            vel,
+            radius,
+            pref_vel,
+            max_speed,
+            present,
+            compute,
+            neighbour_dist,
+            max_nb,
+            inv_tau,
+            inv_dt,
+            shrink,
+            c,
+            out,
+            group,
+            lines,
+            nb_idx,
+            nb_dist,
+        )
     return out
 
 
 @numba.njit(cache=True)
-def _orca_serial(pos, vel, radius, pref_vel, max_speed, present, compute, neighbour_dist, max_neighbours,
-                 time_horizon, time_step, out, group, same_group_shrink):
+def _orca_serial(
+    pos,
+    vel,
+    radius,
+    pref_vel,
+    max_speed,
+    present,
+    compute,
+    neighbour_dist,
+    max_neighbours,
+    time_horizon,
+    time_step,
+    out,
+    group,
+    same_group_shrink,
+):
     max_nb, c, inv_tau, inv_dt, shrink, lines, nb_idx, nb_dist = _orca_setup(
-        pos, max_neighbours, time_horizon, time_step, same_group_shrink)
+        pos, max_neighbours, time_horizon, time_step, same_group_shrink
+    )
     for b in range(pos.shape[0]):
-        _orca_env(b, pos, vel, radius, pref_vel, max_speed, present, compute, neighbour_dist, max_nb,
-                  inv_tau, inv_dt, shrink, c, out, group, lines, nb_idx, nb_dist)
+        _orca_env(
+            b,
+            pos,
+            vel,
+            radius,
+            pref_vel,
+            max_speed,
+            present,
+            compute,
+            neighbour_dist,
+            max_nb,
+            inv_tau,
+            inv_dt,
+            shrink,
+            c,
+            out,
+            group,
+            lines,
+            nb_idx,
+            nb_dist,
+        )
     return out
 
 
@@ -341,8 +446,22 @@ kept for very large batches. Set the environment variable to change it; ``NUMBA_
 thread count."""
 
 
-def orca_velocities(pos, vel, radius, pref_vel, max_speed, present, compute, neighbour_dist, max_neighbours,
-                    time_horizon, time_step, out, group, same_group_shrink):
+def orca_velocities(
+    pos,
+    vel,
+    radius,
+    pref_vel,
+    max_speed,
+    present,
+    compute,
+    neighbour_dist,
+    max_neighbours,
+    time_horizon,
+    time_step,
+    out,
+    group,
+    same_group_shrink,
+):
     """New ORCA velocities for every agent with ``compute`` set; others get their current velocity.
 
     Shapes: pos, vel, pref_vel, out (B, N, 2); radius, max_speed, neighbour_dist (B, N); present,
@@ -356,13 +475,40 @@ def orca_velocities(pos, vel, radius, pref_vel, max_speed, present, compute, nei
     thread count or on the batch.
     """
     kernel = _orca_parallel if pos.shape[0] >= PARALLEL_MIN_ENVS else _orca_serial
-    return kernel(pos, vel, radius, pref_vel, max_speed, present, compute, neighbour_dist, max_neighbours,
-                  time_horizon, time_step, out, group, same_group_shrink)
+    return kernel(
+        pos,
+        vel,
+        radius,
+        pref_vel,
+        max_speed,
+        present,
+        compute,
+        neighbour_dist,
+        max_neighbours,
+        time_horizon,
+        time_step,
+        out,
+        group,
+        same_group_shrink,
+    )
 
 
-
-def run_orca(pos, vel, radius, pref_vel, max_speed, present, compute, neighbour_dist, max_neighbours,
-             time_horizon, time_step, precision="float32", group=None, same_group_shrink=0.0):
+def run_orca(
+    pos,
+    vel,
+    radius,
+    pref_vel,
+    max_speed,
+    present,
+    compute,
+    neighbour_dist,
+    max_neighbours,
+    time_horizon,
+    time_step,
+    precision="float32",
+    group=None,
+    same_group_shrink=0.0,
+):
     """:func:`orca_velocities` on float64 arrays, computed in ``precision``; returns float64 (B, N, 2).
 
     ``neighbour_dist`` is one distance for every agent or an array (B, N) of per-agent distances."""
@@ -372,10 +518,22 @@ def run_orca(pos, vel, radius, pref_vel, max_speed, present, compute, neighbour_
     if group is None:
         group = np.full(radius.shape, -1, dtype=np.int64)
     out = np.empty(pos.shape, dtype=dtype)
-    orca_velocities(cast(pos), cast(vel), cast(radius), cast(pref_vel), cast(max_speed),
-                    np.ascontiguousarray(present, dtype=bool), np.ascontiguousarray(compute, dtype=bool),
-                    cast(neighbour_dist), int(max_neighbours), float(time_horizon), float(time_step), out,
-                    np.ascontiguousarray(group, dtype=np.int64), float(same_group_shrink))
+    orca_velocities(
+        cast(pos),
+        cast(vel),
+        cast(radius),
+        cast(pref_vel),
+        cast(max_speed),
+        np.ascontiguousarray(present, dtype=bool),
+        np.ascontiguousarray(compute, dtype=bool),
+        cast(neighbour_dist),
+        int(max_neighbours),
+        float(time_horizon),
+        float(time_step),
+        out,
+        np.ascontiguousarray(group, dtype=np.int64),
+        float(same_group_shrink),
+    )
     return out.astype(np.float64)
 
 

@@ -68,11 +68,14 @@ def _legend(ax: plt.Axes, traj: Trajectory, sensor_range: float | None, animated
     from matplotlib.lines import Line2D
     from matplotlib.patches import Patch
 
-    handles = [Patch(color=SEEN_COLOR, label="person, observed"), Patch(color=UNSEEN_COLOR, label="person, unseen"),
-               Patch(color=ROBOT_COLOR, label="robot"),
-               Line2D([], [], color=ROBOT_COLOR, lw=2, label="robot path"),
-               Line2D([], [], color=ROBOT_COLOR, ls="--", marker="o", fillstyle="none", lw=0, label="start"),
-               Line2D([], [], color=GOAL_COLOR, marker="*", ms=10, lw=0, label="goal")]
+    handles = [
+        Patch(color=SEEN_COLOR, label="person, observed"),
+        Patch(color=UNSEEN_COLOR, label="person, unseen"),
+        Patch(color=ROBOT_COLOR, label="robot"),
+        Line2D([], [], color=ROBOT_COLOR, lw=2, label="robot path"),
+        Line2D([], [], color=ROBOT_COLOR, ls="--", marker="o", fillstyle="none", lw=0, label="start"),
+        Line2D([], [], color=GOAL_COLOR, marker="*", ms=10, lw=0, label="goal"),
+    ]
     if animated and sensor_range is not None:
         handles.append(Line2D([], [], color=UNSEEN_COLOR, ls=":", label=f"sensing range ({sensor_range:g} m)"))
     if animated and "disk_centers" in traj.extras:
@@ -116,23 +119,28 @@ def _save_figure(fig, path: Path) -> None:
         plt.close(fig)
 
 
-def render_frames(traj: Trajectory, label: str = "", overlays: tuple[Overlay, ...] = (),
-                  sensor_range: float | None = 5.0, stride: int = 1):
+def render_frames(
+    traj: Trajectory,
+    label: str = "",
+    overlays: tuple[Overlay, ...] = (),
+    sensor_range: float | None = 5.0,
+    stride: int = 1,
+):
     """Yield one RGB frame (uint8 array) per ``stride`` recorded states (the last state always)."""
     fig, ax = _axes(traj)
     H = traj.human_pos.shape[1]
     humans = [ax.add_patch(Circle((0, 0), 0.3, alpha=0.85)) for _ in range(H)]
     labels = [ax.text(0, 0, "", ha="center", va="center", fontsize=6) for _ in range(H)]
     trails = [ax.plot([], [], color=SEEN_COLOR, alpha=0.4, lw=1)[0] for _ in range(H)]
-    robot_path, = ax.plot([], [], color=ROBOT_COLOR, lw=2)
-    robot = ax.add_patch(Circle((0, 0), traj.robot_radius, facecolor=ROBOT_COLOR, edgecolor=ROBOT_COLOR, lw=2,
-                                zorder=5))
+    (robot_path,) = ax.plot([], [], color=ROBOT_COLOR, lw=2)
+    robot = ax.add_patch(
+        Circle((0, 0), traj.robot_radius, facecolor=ROBOT_COLOR, edgecolor=ROBOT_COLOR, lw=2, zorder=5)
+    )
     ax.add_patch(Circle(traj.robot_pos[0], traj.robot_radius, fill=False, color=ROBOT_COLOR, ls="--"))
     intervened = traj.extras.get("intervened")
     sensor = None
     if sensor_range is not None:
-        sensor = ax.add_patch(Circle((0, 0), sensor_range + traj.robot_radius, fill=False,
-                                     color=UNSEEN_COLOR, ls=":"))
+        sensor = ax.add_patch(Circle((0, 0), sensor_range + traj.robot_radius, fill=False, color=UNSEEN_COLOR, ls=":"))
     ax.plot(*traj.goal, marker="*", color=GOAL_COLOR, ms=16, ls="none")
     _legend(ax, traj, sensor_range, animated=True)
     title = ax.set_title("", fontsize=9)
@@ -150,14 +158,14 @@ def render_frames(traj: Trajectory, label: str = "", overlays: tuple[Overlay, ..
                 labels[h].set_position(traj.human_pos[t, h])
                 labels[h].set_text(str(traj.human_id[t, h]))
                 lo = max(0, t - TRAIL_STEPS)
-                same = traj.human_id[lo:t + 1, h] == traj.human_id[t, h]
-                trails[h].set_data(*traj.human_pos[lo:t + 1, h][same].T)
+                same = traj.human_id[lo : t + 1, h] == traj.human_id[t, h]
+                trails[h].set_data(*traj.human_pos[lo : t + 1, h][same].T)
             robot.center = traj.robot_pos[t]
             driving = intervened is not None and t < len(intervened) and bool(intervened[t])
             robot.set_edgecolor(TAKEOVER_COLOR if driving else ROBOT_COLOR)
             if sensor is not None:
                 sensor.center = traj.robot_pos[t]
-            robot_path.set_data(*traj.robot_pos[:t + 1].T)
+            robot_path.set_data(*traj.robot_pos[: t + 1].T)
             title.set_text(_title(traj, t, label))
             fig.canvas.draw()
             yield np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
@@ -165,9 +173,17 @@ def render_frames(traj: Trajectory, label: str = "", overlays: tuple[Overlay, ..
         plt.close(fig)
 
 
-def animate_trajectory(traj: Trajectory, gif_path: str | Path | None = None, mp4_path: str | Path | None = None,
-                       fps: float | None = None, label: str = "", overlays: tuple[Overlay, ...] = (),
-                       stride: int = 1, colors: int = 32, sensor_range: float | None = 5.0) -> None:
+def animate_trajectory(
+    traj: Trajectory,
+    gif_path: str | Path | None = None,
+    mp4_path: str | Path | None = None,
+    fps: float | None = None,
+    label: str = "",
+    overlays: tuple[Overlay, ...] = (),
+    stride: int = 1,
+    colors: int = 32,
+    sensor_range: float | None = 5.0,
+) -> None:
     """Write the episode as a GIF and/or an MP4, each atomically. Real time by default (``fps`` = 1 / dt
     per ``stride`` steps); GIF size: ``stride`` (keep every k-th state) and ``colors`` (palette size)."""
     import imageio.v2 as imageio
@@ -183,11 +199,13 @@ def animate_trajectory(traj: Trajectory, gif_path: str | Path | None = None, mp4
         for target in targets:
             tmp = stack.enter_context(atomic_output(target))
             if target.suffix.lower() == ".gif":
-                writer = imageio.get_writer(tmp, mode="I", duration=1.0 / fps, loop=0, palettesize=colors,
-                                            subrectangles=True)
+                writer = imageio.get_writer(
+                    tmp, mode="I", duration=1.0 / fps, loop=0, palettesize=colors, subrectangles=True
+                )
             else:
-                writer = imageio.get_writer(tmp, fps=fps, codec="libx264", macro_block_size=16, quality=7,
-                                            ffmpeg_log_level="error")
+                writer = imageio.get_writer(
+                    tmp, fps=fps, codec="libx264", macro_block_size=16, quality=7, ffmpeg_log_level="error"
+                )
             writers.append(stack.enter_context(contextlib.closing(writer)))
         for frame in render_frames(traj, label, overlays, sensor_range=sensor_range, stride=stride):
             for writer in writers:
@@ -219,8 +237,9 @@ def disk_overlay(ax: plt.Axes, traj: Trajectory, t: int) -> list:
     for h in np.flatnonzero(mask[t]) if mask is not None else range(centers.shape[1]):
         for k in range(K):
             r = traj.human_radius[min(t + k + 1, traj.steps), h] + radii[t, h, k]
-            artists.append(ax.add_patch(Circle(centers[t, h, k], r, color=DISK_COLOR, alpha=0.18 * (1 - k / (K + 1)),
-                                               lw=0)))
+            artists.append(
+                ax.add_patch(Circle(centers[t, h, k], r, color=DISK_COLOR, alpha=0.18 * (1 - k / (K + 1)), lw=0))
+            )
     return artists
 
 

@@ -47,8 +47,11 @@ class Scenario:
     def with_visible_robot(self) -> Scenario:
         """The same scenario with humans reacting to the robot."""
         robot = dataclasses.replace(self.config.robot, visible=True)
-        return Scenario(f"{self.name}+visible", self.description + " The robot is visible to humans.",
-                        dataclasses.replace(self.config, robot=robot))
+        return Scenario(
+            f"{self.name}+visible",
+            self.description + " The robot is visible to humans.",
+            dataclasses.replace(self.config, robot=robot),
+        )
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-data form (for run metadata)."""
@@ -72,8 +75,9 @@ def get_scenario(spec: str, visible: bool = False) -> Scenario:
     elif Path(spec).suffix.lower() in (".yaml", ".yml", ".toml") or Path(spec).exists():
         scenario = load_scenario_file(spec)
     else:
-        raise ScenarioError(f"unknown scenario {spec!r}; built-in: {', '.join(builtin_scenarios())} "
-                            "(or give a .yaml/.toml file)")
+        raise ScenarioError(
+            f"unknown scenario {spec!r}; built-in: {', '.join(builtin_scenarios())} (or give a .yaml/.toml file)"
+        )
     return scenario.with_visible_robot() if visible else scenario
 
 
@@ -86,11 +90,14 @@ def load_scenario_file(path: str | Path) -> Scenario:
         text = path.read_text()
         data = tomllib.loads(text) if path.suffix.lower() == ".toml" else yaml.safe_load(text)
     except (yaml.YAMLError, tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
-        raise ScenarioError(f"scenario file {str(path)!r} is not valid {path.suffix[1:].upper()}: "
-                            f"{_parse_error(err)}") from None
+        raise ScenarioError(
+            f"scenario file {str(path)!r} is not valid {path.suffix[1:].upper()}: {_parse_error(err)}"
+        ) from None
     if data is None or data == {}:
-        raise ScenarioError(f"scenario file {str(path)!r} is empty; it must hold at least a name or "
-                            "a config value (e.g. 'base: default')")
+        raise ScenarioError(
+            f"scenario file {str(path)!r} is empty; it must hold at least a name or "
+            "a config value (e.g. 'base: default')"
+        )
     if not isinstance(data, dict):
         raise ScenarioError(f"scenario file {str(path)!r} must hold a mapping, got {type(data).__name__}")
     data = dict(data)
@@ -102,8 +109,10 @@ def load_scenario_file(path: str | Path) -> Scenario:
     config = WorldConfig()
     if base is not None:
         if base not in builtin_scenarios() or path.resolve() == (BUILTIN_DIR / f"{base}.yaml").resolve():
-            raise ScenarioError(f"scenario file {str(path)!r}: unknown base scenario {base!r}; "
-                                f"built-in: {', '.join(builtin_scenarios())}")
+            raise ScenarioError(
+                f"scenario file {str(path)!r}: unknown base scenario {base!r}; "
+                f"built-in: {', '.join(builtin_scenarios())}"
+            )
         config = get_scenario(base).config
     try:
         config = apply_overrides(config, data)
@@ -192,4 +201,5 @@ def _type_name(option: Any) -> str:
         args = typing.get_args(option)
         return "a list of numbers" if Ellipsis in args else f"a list of {len(args)} numbers"
     return {bool: "true or false", int: "an integer", float: "a number", str: "a string"}.get(
-        option, getattr(option, "__name__", str(option)))
+        option, getattr(option, "__name__", str(option))
+    )

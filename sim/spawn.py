@@ -341,8 +341,9 @@ def change_goals(rng, b, crowd, robots, rules):
                 crowd.goal[b, h, 1] = gy + crowd.offset[b, h, 1]
 
 
-def partition_into_groups(rng: np.random.Generator, n_humans: int, size_lo: int, size_hi: int,
-                          first: int = 0) -> list[np.ndarray]:
+def partition_into_groups(
+    rng: np.random.Generator, n_humans: int, size_lo: int, size_hi: int, first: int = 0
+) -> list[np.ndarray]:
     """Split slots first..first+n-1 into consecutive groups with sizes in [size_lo, size_hi].
 
     Sizes are drawn uniformly; the last group absorbs the remainder so no group falls below

@@ -30,8 +30,24 @@ def goal_directed_into(pos, goal, speed, out):
 
 
 @numba.njit(cache=True)
-def gather_agents(crowd, human_pref, robot_pos, robot_vel, robot_radius, include_robot, padding,
-                  pos, vel, radius, pref, vmax, present, compute, group, neighbor_dist):
+def gather_agents(
+    crowd,
+    human_pref,
+    robot_pos,
+    robot_vel,
+    robot_radius,
+    include_robot,
+    padding,
+    pos,
+    vel,
+    radius,
+    pref,
+    vmax,
+    present,
+    compute,
+    group,
+    neighbor_dist,
+):
     """Fill ORCA's agent arrays (any float dtype) from the :class:`~sim.spawn.Crowd`: humans, then the
     robot when it is visible.
 
@@ -189,6 +205,13 @@ def masked_humans(human_pos, human_vel, human_radius, human_id, observed):
 def gym_observation(robot_pos, robot_vel, robot_goal, human_pos, human_vel, human_radius, human_id, observed):
     """The gym observation arrays (float32, int32 ids, int8 mask) with unobserved humans zeroed."""
     pos, vel, radius, ids = masked_humans(human_pos, human_vel, human_radius, human_id, observed)
-    return (robot_pos.astype(np.float32), robot_vel.astype(np.float32), robot_goal.astype(np.float32),
-            pos.astype(np.float32), vel.astype(np.float32), radius.astype(np.float32), ids.astype(np.int32),
-            observed.astype(np.int8))
+    return (
+        robot_pos.astype(np.float32),
+        robot_vel.astype(np.float32),
+        robot_goal.astype(np.float32),
+        pos.astype(np.float32),
+        vel.astype(np.float32),
+        radius.astype(np.float32),
+        ids.astype(np.int32),
+        observed.astype(np.int8),
+    )

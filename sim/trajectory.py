@@ -28,8 +28,18 @@ from common import atomic_output
 
 from .world import OUTCOMES, CrowdWorld
 
-_CORE = ("robot_pos", "robot_vel", "human_pos", "human_radius", "human_id", "human_visible", "goal",
-         "robot_radius", "dt", "outcome")
+_CORE = (
+    "robot_pos",
+    "robot_vel",
+    "human_pos",
+    "human_radius",
+    "human_id",
+    "human_visible",
+    "goal",
+    "robot_radius",
+    "dt",
+    "outcome",
+)
 
 
 @dataclass
@@ -64,12 +74,18 @@ class Trajectory:
     def load(cls, path: str | Path) -> Trajectory:
         with np.load(path, allow_pickle=False) as data:
             core = {name: data[name] for name in _CORE}
-            extras = {k[len("extra_"):]: data[k] for k in data.files if k.startswith("extra_")}
+            extras = {k[len("extra_") :]: data[k] for k in data.files if k.startswith("extra_")}
         return cls(
-            robot_pos=core["robot_pos"], robot_vel=core["robot_vel"], human_pos=core["human_pos"],
-            human_radius=core["human_radius"], human_id=core["human_id"],
-            human_visible=core["human_visible"].astype(bool), goal=core["goal"],
-            robot_radius=float(core["robot_radius"]), dt=float(core["dt"]), outcome=str(core["outcome"]),
+            robot_pos=core["robot_pos"],
+            robot_vel=core["robot_vel"],
+            human_pos=core["human_pos"],
+            human_radius=core["human_radius"],
+            human_id=core["human_id"],
+            human_visible=core["human_visible"].astype(bool),
+            goal=core["goal"],
+            robot_radius=float(core["robot_radius"]),
+            dt=float(core["dt"]),
+            outcome=str(core["outcome"]),
             extras=extras,
         )
 
@@ -115,9 +131,14 @@ class TrajectoryRecorder:
         n = self.t[b] + 1
         w = self.world
         return Trajectory(
-            robot_pos=self.robot_pos[:n, b].copy(), robot_vel=self.robot_vel[:n, b].copy(),
-            human_pos=self.human_pos[:n, b].copy(), human_radius=self.human_radius[:n, b].copy(),
-            human_id=self.human_id[:n, b].copy(), human_visible=self.human_visible[:n, b].copy(),
-            goal=w.robot_goal[b].copy(), robot_radius=w.config.robot.radius, dt=w.config.dt,
+            robot_pos=self.robot_pos[:n, b].copy(),
+            robot_vel=self.robot_vel[:n, b].copy(),
+            human_pos=self.human_pos[:n, b].copy(),
+            human_radius=self.human_radius[:n, b].copy(),
+            human_id=self.human_id[:n, b].copy(),
+            human_visible=self.human_visible[:n, b].copy(),
+            goal=w.robot_goal[b].copy(),
+            robot_radius=w.config.robot.radius,
+            dt=w.config.dt,
             outcome=OUTCOMES[w.outcome[b]],
         )

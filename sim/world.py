@@ -55,18 +55,29 @@ def _spawn_rules(config: WorldConfig) -> spawn.SpawnRules:
     standing = hc.standing
     nd_lo, nd_hi = config.orca.neighbor_dist_range
     return spawn.SpawnRules(
-        robot_radius=config.robot.radius, circle_radius=hc.circle_radius, spawn_noise=hc.spawn_noise,
-        margin=hc.spawn_margin, radius_lo=hc.radius_range[0], radius_hi=hc.radius_range[1],
-        vpref_lo=hc.v_pref_range[0], vpref_hi=hc.v_pref_range[1],
+        robot_radius=config.robot.radius,
+        circle_radius=hc.circle_radius,
+        spawn_noise=hc.spawn_noise,
+        margin=hc.spawn_margin,
+        radius_lo=hc.radius_range[0],
+        radius_hi=hc.radius_range[1],
+        vpref_lo=hc.v_pref_range[0],
+        vpref_hi=hc.v_pref_range[1],
         orca_pref_speed=-1.0 if hc.orca_pref_speed is None else float(hc.orca_pref_speed),
-        rushing_fraction=hc.rushing_fraction, rushing_speed=hc.rushing_speed, nd_lo=nd_lo, nd_hi=nd_hi,
+        rushing_fraction=hc.rushing_fraction,
+        rushing_speed=hc.rushing_speed,
+        nd_lo=nd_lo,
+        nd_hi=nd_hi,
         group_spread=hc.groups.spawn_spread if hc.groups is not None else 0.0,
         group_abreast=hc.groups is not None and hc.groups.formation == "abreast",
         group_gap=hc.groups.member_gap if hc.groups is not None else 0.0,
-        goal_noise_scale=hc.goal_noise_scale, goal_change_prob=hc.goal_change_prob,
+        goal_noise_scale=hc.goal_noise_scale,
+        goal_change_prob=hc.goal_change_prob,
         standing_spread=standing.cluster_spread if standing is not None else 0.0,
         standing_area=standing.area_half_size if standing is not None else 0.0,
-        standing_gap=standing.gap if standing is not None else 0.0, max_tries=hc.max_spawn_tries)
+        standing_gap=standing.gap if standing is not None else 0.0,
+        max_tries=hc.max_spawn_tries,
+    )
 
 
 def episode_seed(seed: int, episode: int) -> np.random.SeedSequence:
@@ -143,16 +154,32 @@ class CrowdWorld:
         self._seeded = np.zeros(B, dtype=bool)
         # the kernels' named views of the arrays above (the same arrays, updated in place)
         self.crowd = spawn.Crowd(
-            pos=self.human_pos, vel=self.human_vel, goal=self.human_goal, radius=self.human_radius,
-            v_max=self.human_v_max, pref_speed=self.human_pref_speed, rushing=self.human_rushing,
-            neighbor_dist=self.human_neighbor_dist, id=self.human_id, group=self.human_group,
-            offset=self.human_offset, active=self.human_active, standing=self.human_standing, next_id=self._next_id,
-            group_goal=self.group_goal)
+            pos=self.human_pos,
+            vel=self.human_vel,
+            goal=self.human_goal,
+            radius=self.human_radius,
+            v_max=self.human_v_max,
+            pref_speed=self.human_pref_speed,
+            rushing=self.human_rushing,
+            neighbor_dist=self.human_neighbor_dist,
+            id=self.human_id,
+            group=self.human_group,
+            offset=self.human_offset,
+            active=self.human_active,
+            standing=self.human_standing,
+            next_id=self._next_id,
+            group_goal=self.group_goal,
+        )
         self.robots = spawn.Robots(pos=self.robot_pos, goal=self.robot_goal)
         self.rules = _spawn_rules(config)
-        self.step_rules = StepRules(v_max=config.robot.v_max, dt=config.dt, robot_radius=config.robot.radius,
-                                    max_steps=config.max_steps, swept=config.collision_check == "swept",
-                                    goal_change_every=config.goal_change_every)
+        self.step_rules = StepRules(
+            v_max=config.robot.v_max,
+            dt=config.dt,
+            robot_radius=config.robot.radius,
+            max_steps=config.max_steps,
+            swept=config.collision_check == "swept",
+            goal_change_every=config.goal_change_every,
+        )
 
     # ------------------------------------------------------------------ reset
     def reset(self, seeds: Sequence[SeedLike], env_indices: Sequence[int] | None = None) -> None:
@@ -199,12 +226,14 @@ class CrowdWorld:
         self._spawn_individuals(b, np.arange(standing, self.num_humans))
 
     def _spawn_individuals(self, b: int, slots: np.ndarray) -> None:
-        self.relaxed_spawns += spawn.spawn_individuals(self.rngs[b], b, slots.astype(np.int64), self.crowd,
-                                                       self.robots, self.rules)
+        self.relaxed_spawns += spawn.spawn_individuals(
+            self.rngs[b], b, slots.astype(np.int64), self.crowd, self.robots, self.rules
+        )
 
     def _spawn_group(self, b: int, group: int, members: np.ndarray) -> None:
-        self.relaxed_spawns += spawn.spawn_group(self.rngs[b], b, members.astype(np.int64), group, self.crowd,
-                                                 self.robots, self.rules)
+        self.relaxed_spawns += spawn.spawn_group(
+            self.rngs[b], b, members.astype(np.int64), group, self.crowd, self.robots, self.rules
+        )
 
     # ------------------------------------------------------------------ step
     def step(self, actions: np.ndarray) -> StepResult:
@@ -222,10 +251,23 @@ class CrowdWorld:
             raise ValueError(f"actions must be finite; environment(s) {bad.tolist()} got {actions[bad].tolist()}")
         new_human_vel = self.human_policy.velocities(self)
         B, H = self.num_envs, self.num_humans
-        flags = StepFlags(progress=np.zeros(B), done=np.zeros(B, dtype=bool), goal_change_due=np.zeros(B, dtype=bool),
-                          at_goal=np.zeros((B, H), dtype=bool))
-        advance(actions, self.robot_vel, self.robots, self.crowd, new_human_vel, self.step_count, self.outcome,
-                self.step_rules, flags)
+        flags = StepFlags(
+            progress=np.zeros(B),
+            done=np.zeros(B, dtype=bool),
+            goal_change_due=np.zeros(B, dtype=bool),
+            at_goal=np.zeros((B, H), dtype=bool),
+        )
+        advance(
+            actions,
+            self.robot_vel,
+            self.robots,
+            self.crowd,
+            new_human_vel,
+            self.step_count,
+            self.outcome,
+            self.step_rules,
+            flags,
+        )
         self._crowd_events(flags.goal_change_due, flags.at_goal, live=(self.outcome == RUNNING))
         self._update_observed()
         return StepResult(outcome=self.outcome.copy(), done=flags.done, progress=flags.progress)
@@ -248,7 +290,7 @@ class CrowdWorld:
                 self._spawn_individuals(b, np.flatnonzero(at_goal[b]))
             return
         centroids, counts = self.group_centroids()
-        arrived_groups = (np.linalg.norm(centroids - self.group_goal, axis=-1) < hc.groups.spawn_spread)
+        arrived_groups = np.linalg.norm(centroids - self.group_goal, axis=-1) < hc.groups.spawn_spread
         arrived_groups &= (counts > 0) & live[:, None]
         for b, g in zip(*np.nonzero(arrived_groups)):
             self._spawn_group(b, g, self.group_members[b][g])
@@ -258,9 +300,12 @@ class CrowdWorld:
         """Everything that decides the following steps, as plain data (arrays, generator states): a
         checkpoint that survives changes to the class."""
         arrays = {k: v.copy() for k, v in vars(self).items() if isinstance(v, np.ndarray)}
-        return {"arrays": arrays, "rngs": [rng.bit_generator.state for rng in self.rngs],
-                "group_members": [[m.copy() for m in g] for g in self.group_members],
-                "relaxed_spawns": self.relaxed_spawns}
+        return {
+            "arrays": arrays,
+            "rngs": [rng.bit_generator.state for rng in self.rngs],
+            "group_members": [[m.copy() for m in g] for g in self.group_members],
+            "relaxed_spawns": self.relaxed_spawns,
+        }
 
     def load_state_dict(self, state: dict) -> None:
         """Restore :meth:`state_dict` in place (the kernels' named views keep pointing at the arrays)."""
@@ -308,8 +353,9 @@ class CrowdWorld:
         if social_force:
             pref = desired_velocity(self.human_pos, self.human_goal, self.human_v_max)
         else:
-            pref = goal_directed_into(self.human_pos, self.human_goal, self.human_pref_speed,
-                                      np.empty_like(self.human_pos))
+            pref = goal_directed_into(
+                self.human_pos, self.human_goal, self.human_pref_speed, np.empty_like(self.human_pos)
+            )
         groups = self.config.humans.groups
         if groups is None:
             return pref
@@ -336,8 +382,15 @@ class CrowdWorld:
 
     def _update_observed(self) -> None:
         rc = self.config.robot
-        sense(self.robot_pos, self.human_pos, self.human_radius, self.human_active, rc.radius, rc.sensor_range,
-              self.observed)
+        sense(
+            self.robot_pos,
+            self.human_pos,
+            self.human_radius,
+            self.human_active,
+            rc.radius,
+            rc.sensor_range,
+            self.observed,
+        )
 
     @property
     def done(self) -> np.ndarray:
@@ -351,8 +404,9 @@ class CrowdWorld:
     def observe(self) -> Observation:
         """The robot's observation of every environment (unobserved humans zeroed, id -1)."""
         B = self.num_envs
-        pos, vel, radius, ids = masked_humans(self.human_pos, self.human_vel, self.human_radius, self.human_id,
-                                              self.observed)
+        pos, vel, radius, ids = masked_humans(
+            self.human_pos, self.human_vel, self.human_radius, self.human_id, self.observed
+        )
         return Observation(
             robot_pos=self.robot_pos.copy(),
             robot_vel=self.robot_vel.copy(),

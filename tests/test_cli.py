@@ -17,8 +17,22 @@ import pytest
 from harness.cli import main
 from harness.records import EpisodeLog
 
-BASE = ["--method", "orca", "sf", "--scenario", "default", "rushing", "--episodes", "6", "--seeds", "0", "1",
-        "--quiet", "--batch-size", "4"]
+BASE = [
+    "--method",
+    "orca",
+    "sf",
+    "--scenario",
+    "default",
+    "rushing",
+    "--episodes",
+    "6",
+    "--seeds",
+    "0",
+    "1",
+    "--quiet",
+    "--batch-size",
+    "4",
+]
 
 
 def run_cli(args, capsys=None):
@@ -72,30 +86,33 @@ def test_summary_is_identical_for_any_worker_count(tmp_path):
     assert (one / "summary.csv").read_text() == (two / "summary.csv").read_text()
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--method", "teleport"], "unknown method 'teleport'"),
-    (["--method", "orca", "--scenario", "moon"], "unknown scenario 'moon'"),
-    (["--method", "orca", "--episodes", "0"], "--episodes must be positive"),
-    (["--method", "orca", "--episodes", "-3"], "--episodes must be positive"),
-    (["--method", "orca", "--episodes", "many"], "invalid int value"),
-    (["--method", "orca", "--workers", "0"], "--workers must be positive"),
-    (["--method"], "expected at least one argument"),
-    ([], "--method is required"),
-    (["--method", "orca", "--frobnicate"], "unrecognized arguments"),
-    (["--method", "orca", "--seeds", "-1"], "--seeds must be >= 0"),
-    (["--method", "mpc", "--mpc-option", "horizon=1"], "horizon must be >= 2"),
-    (["--method", "mpc", "--mpc-option", "horizon=0"], "horizon must be >= 2"),
-    (["--method", "mpc", "--mpc-option", "foo=1"], "unknown key 'mpc.foo'"),
-    (["--method", "mpc", "--mpc-option", "solver=clarabl"], "not an installed QP solver"),
-    (["--method", "mpc", "--mpc-option", "time_limit=.inf"], "time_limit must be finite"),
-    (["--method", "orca", "--batch-size", "0"], "--batch-size must be positive"),
-    (["--method", "orca", "--render", "-1"], "--render must be >= 0"),
-    (["--method", "orca", "orca"], "lists a method twice"),
-    (["--method", "orca", "--seeds", "1", "1"], "lists a seed twice"),
-    (["--method", "rl"], "--method rl needs --checkpoint"),
-    (["--method", "orca", "--checkpoint", "x.pt"], "--checkpoint is only for --method rl"),
-    (["--method", "orca", "--max-failure-rate", "2"], "--max-failure-rate must lie in [0, 1]"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--method", "teleport"], "unknown method 'teleport'"),
+        (["--method", "orca", "--scenario", "moon"], "unknown scenario 'moon'"),
+        (["--method", "orca", "--episodes", "0"], "--episodes must be positive"),
+        (["--method", "orca", "--episodes", "-3"], "--episodes must be positive"),
+        (["--method", "orca", "--episodes", "many"], "invalid int value"),
+        (["--method", "orca", "--workers", "0"], "--workers must be positive"),
+        (["--method"], "expected at least one argument"),
+        ([], "--method is required"),
+        (["--method", "orca", "--frobnicate"], "unrecognized arguments"),
+        (["--method", "orca", "--seeds", "-1"], "--seeds must be >= 0"),
+        (["--method", "mpc", "--mpc-option", "horizon=1"], "horizon must be >= 2"),
+        (["--method", "mpc", "--mpc-option", "horizon=0"], "horizon must be >= 2"),
+        (["--method", "mpc", "--mpc-option", "foo=1"], "unknown key 'mpc.foo'"),
+        (["--method", "mpc", "--mpc-option", "solver=clarabl"], "not an installed QP solver"),
+        (["--method", "mpc", "--mpc-option", "time_limit=.inf"], "time_limit must be finite"),
+        (["--method", "orca", "--batch-size", "0"], "--batch-size must be positive"),
+        (["--method", "orca", "--render", "-1"], "--render must be >= 0"),
+        (["--method", "orca", "orca"], "lists a method twice"),
+        (["--method", "orca", "--seeds", "1", "1"], "lists a seed twice"),
+        (["--method", "rl"], "--method rl needs --checkpoint"),
+        (["--method", "orca", "--checkpoint", "x.pt"], "--checkpoint is only for --method rl"),
+        (["--method", "orca", "--max-failure-rate", "2"], "--max-failure-rate must lie in [0, 1]"),
+    ],
+)
 def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, args, message):
     out = tmp_path / "never"
     code, captured = run_cli(args + ["--out", out], capsys)
@@ -130,8 +147,9 @@ def test_existing_run_needs_resume_and_resume_must_match(tmp_path, capsys):
     assert code == 2 and "--resume" in captured.err
     code, captured = run_cli(["--method", "sf", "--episodes", "2", "--quiet", "--out", out, "--resume"], capsys)
     assert code == 2 and "methods" in captured.err
-    code, captured = run_cli(["--method", "orca", "--episodes", "2", "--quiet", "--out", tmp_path / "x", "--resume"],
-                             capsys)
+    code, captured = run_cli(
+        ["--method", "orca", "--episodes", "2", "--quiet", "--out", tmp_path / "x", "--resume"], capsys
+    )
     assert code == 2 and "nothing to resume" in captured.err
 
 
@@ -150,11 +168,26 @@ def test_resume_after_a_torn_write_gives_the_uninterrupted_result(tmp_path):
 
 def test_killed_run_keeps_complete_lines_and_resumes(tmp_path):
     out = tmp_path / "killed"
-    args = [sys.executable, "-m", "harness.cli", "--method", "orca", "--scenario", "default", "--episodes", "400",
-            "--quiet", "--batch-size", "8", "--out", str(out)]
+    args = [
+        sys.executable,
+        "-m",
+        "harness.cli",
+        "--method",
+        "orca",
+        "--scenario",
+        "default",
+        "--episodes",
+        "400",
+        "--quiet",
+        "--batch-size",
+        "8",
+        "--out",
+        str(out),
+    ]
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    proc = subprocess.Popen(args, cwd=Path(__file__).parents[1], env=env, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE)
+    proc = subprocess.Popen(
+        args, cwd=Path(__file__).parents[1], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+    )
     log = out / "episodes.jsonl"
     deadline = time.time() + 120
     while time.time() < deadline and (not log.exists() or log.read_text().count("\n") < 20):
@@ -184,8 +217,20 @@ def _children(pid: int) -> list[int]:
 @pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="reads child processes from Linux's /proc")
 def test_workers_exit_when_the_parent_is_killed(tmp_path):
     out = tmp_path / "orphans"
-    args = [sys.executable, "-m", "harness.cli", "--method", "orca", "--episodes", "4000", "--workers", "2",
-            "--quiet", "--out", str(out)]
+    args = [
+        sys.executable,
+        "-m",
+        "harness.cli",
+        "--method",
+        "orca",
+        "--episodes",
+        "4000",
+        "--workers",
+        "2",
+        "--quiet",
+        "--out",
+        str(out),
+    ]
     proc = subprocess.Popen(args, cwd=Path(__file__).parents[1], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     log = out / "episodes.jsonl"
     deadline = time.time() + 120
@@ -195,6 +240,7 @@ def test_workers_exit_when_the_parent_is_killed(tmp_path):
     assert len(workers) == 2
     proc.kill()  # SIGKILL: no chance to stop them
     proc.wait(timeout=30)
+
     def running(pid: int) -> bool:
         try:
             return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
@@ -211,8 +257,11 @@ def test_render_writes_png_gif_mp4(tmp_path):
     out = tmp_path / "render"
     assert main(["--method", "orca", "--episodes", "2", "--render", "1", "--quiet", "--out", str(out)]) == 0
     names = sorted(p.name for p in (out / "renders").iterdir())
-    assert names == ["orca__default__seed0__ep00000.gif", "orca__default__seed0__ep00000.mp4",
-                     "orca__default__seed0__ep00000.png"]
+    assert names == [
+        "orca__default__seed0__ep00000.gif",
+        "orca__default__seed0__ep00000.mp4",
+        "orca__default__seed0__ep00000.png",
+    ]
     assert all((out / "renders" / n).stat().st_size > 1000 for n in names)
 
 
@@ -229,8 +278,12 @@ def test_missing_extras_are_one_line_before_anything_is_written(tmp_path, capsys
 
     monkeypatch.setitem(common.extras.EXTRAS, "rl", ("no_such_module_for_rl",))
     monkeypatch.setitem(common.extras.EXTRAS, "mpc", ("no_such_module_for_mpc",))
-    for args, extra in ((["--method", "mpc"], "[mpc]"), (["--method", "orca+fallback"], "[mpc]"),
-                        (["--method", "ours-cv"], "[rl]"), (["--method", "orca", "--predictor", "gst"], "[rl]")):
+    for args, extra in (
+        (["--method", "mpc"], "[mpc]"),
+        (["--method", "orca+fallback"], "[mpc]"),
+        (["--method", "ours-cv"], "[rl]"),
+        (["--method", "orca", "--predictor", "gst"], "[rl]"),
+    ):
         out = tmp_path / "never"
         code, captured = run_cli(args + ["--out", out], capsys)
         lines = captured.err.strip().splitlines()
@@ -267,10 +320,18 @@ def test_frames_hide_the_outcome_until_reached_and_show_who_drives():
     from sim.trajectory import Trajectory
 
     T = 4
-    traj = Trajectory(robot_pos=np.zeros((T + 1, 2)), robot_vel=np.zeros((T + 1, 2)),
-                      human_pos=np.zeros((T + 1, 1, 2)), human_radius=np.full((T + 1, 1), 0.3),
-                      human_id=np.zeros((T + 1, 1), int), human_visible=np.ones((T + 1, 1), bool),
-                      goal=np.ones(2), robot_radius=0.3, dt=0.25, outcome="collision")
+    traj = Trajectory(
+        robot_pos=np.zeros((T + 1, 2)),
+        robot_vel=np.zeros((T + 1, 2)),
+        human_pos=np.zeros((T + 1, 1, 2)),
+        human_radius=np.full((T + 1, 1), 0.3),
+        human_id=np.zeros((T + 1, 1), int),
+        human_visible=np.ones((T + 1, 1), bool),
+        goal=np.ones(2),
+        robot_radius=0.3,
+        dt=0.25,
+        outcome="collision",
+    )
     assert "collision" not in _title(traj, 2, "") and "running" in _title(traj, 2, "")
     assert "collision" in _title(traj, T, "")
     traj.extras["intervened"] = np.array([False, True, True, False])
@@ -279,8 +340,24 @@ def test_frames_hide_the_outcome_until_reached_and_show_who_drives():
 
 def test_tables_fit_80_columns_with_every_number_whole(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("COLUMNS", "80")
-    assert main(["--method", "orca", "orca+fallback", "--episodes", "3", "--seeds", "0", "1", "--quiet",
-                 "--out", str(tmp_path / "o")]) == 0
+    assert (
+        main(
+            [
+                "--method",
+                "orca",
+                "orca+fallback",
+                "--episodes",
+                "3",
+                "--seeds",
+                "0",
+                "1",
+                "--quiet",
+                "--out",
+                str(tmp_path / "o"),
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     lines = [line for line in out.splitlines() if "±" in line]
     assert lines and max(len(line) for line in out.splitlines()) <= 80
@@ -291,15 +368,17 @@ def test_tables_fit_80_columns_with_every_number_whole(tmp_path, monkeypatch, ca
     assert any(line.startswith(" " * 10) for line in listed)  # wrapped descriptions hang under their text
 
 
-@pytest.mark.parametrize("command", ["evaluate", "coverage-report", "gst-data", "gst-eval", "gst-train", "train",
-                                     "deploy"])
+@pytest.mark.parametrize(
+    "command", ["evaluate", "coverage-report", "gst-data", "gst-eval", "gst-train", "train", "deploy"]
+)
 def test_every_option_of_every_command_is_described_in_plain_text(command):
     import shutil
 
     exe = shutil.which(command)
     assert exe, f"{command} is not installed as a console script"
-    result = subprocess.run([exe, "--help"], capture_output=True, text=True, timeout=120,
-                            env={**os.environ, "COLUMNS": "200"})
+    result = subprocess.run(
+        [exe, "--help"], capture_output=True, text=True, timeout=120, env={**os.environ, "COLUMNS": "200"}
+    )
     assert result.returncode == 0, result.stderr
     assert "``" not in result.stdout and ":class:" not in result.stdout
     lines = result.stdout.splitlines()

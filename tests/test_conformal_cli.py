@@ -12,8 +12,21 @@ from harness.cli import main as evaluate
 
 
 def test_coverage_report_writes_json_and_plot(tmp_path, capsys):
-    code = coverage.main(["--scenario", "default", "--predictor", "cv", "--loss", "quantile", "paper",
-                          "--episodes", "6", "--out", str(tmp_path)])
+    code = coverage.main(
+        [
+            "--scenario",
+            "default",
+            "--predictor",
+            "cv",
+            "--loss",
+            "quantile",
+            "paper",
+            "--episodes",
+            "6",
+            "--out",
+            str(tmp_path),
+        ]
+    )
     assert code == 0
     out = capsys.readouterr().out
     assert "DtACI coverage" in out and "loss=paper" in out
@@ -25,12 +38,15 @@ def test_coverage_report_writes_json_and_plot(tmp_path, capsys):
     assert (tmp_path / "trace__default__cv__quantile.png").stat().st_size > 1000
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--episodes", "0"], "--episodes must be positive"),
-    (["--predictor", "oracle"], "unknown predictor"),
-    (["--scenario", "moon"], "unknown scenario"),
-    (["--alpha", "1.5"], "--alpha"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--episodes", "0"], "--episodes must be positive"),
+        (["--predictor", "oracle"], "unknown predictor"),
+        (["--scenario", "moon"], "unknown scenario"),
+        (["--alpha", "1.5"], "--alpha"),
+    ],
+)
 def test_coverage_report_bad_input(capsys, args, message):
     assert coverage.main(args) == 2
     assert message in capsys.readouterr().err
@@ -46,8 +62,21 @@ def test_gst_data_writes_windows(tmp_path):
 
 
 def test_evaluate_mpc_methods(tmp_path, capsys):
-    code = evaluate(["--method", "mpc", "orca+fallback", "--episodes", "3", "--quiet", "--out", str(tmp_path / "r"),
-                     "--mpc-option", "horizon=6", "--save-trajectories"])
+    code = evaluate(
+        [
+            "--method",
+            "mpc",
+            "orca+fallback",
+            "--episodes",
+            "3",
+            "--quiet",
+            "--out",
+            str(tmp_path / "r"),
+            "--mpc-option",
+            "horizon=6",
+            "--save-trajectories",
+        ]
+    )
     assert code == 0, capsys.readouterr().err
     records = [json.loads(line) for line in (tmp_path / "r" / "episodes.jsonl").read_text().splitlines()]
     assert {r["method"] for r in records} == {"mpc", "orca+fallback"}
@@ -79,8 +108,22 @@ def test_mpc_methods_pick_their_back_end_and_options_still_override():
 
 
 def test_mpc_summaries_do_not_depend_on_the_worker_count(tmp_path):
-    base = ["--method", "mpc", "mpc-fatrop", "mpc-gst", "--scenario", "rushing", "--episodes", "3", "--seeds", "0", "1",
-            "--quiet", "--batch-size", "2"]
+    base = [
+        "--method",
+        "mpc",
+        "mpc-fatrop",
+        "mpc-gst",
+        "--scenario",
+        "rushing",
+        "--episodes",
+        "3",
+        "--seeds",
+        "0",
+        "1",
+        "--quiet",
+        "--batch-size",
+        "2",
+    ]
     assert evaluate(base + ["--out", str(tmp_path / "one"), "--workers", "1"]) == 0
     assert evaluate(base + ["--out", str(tmp_path / "two"), "--workers", "2"]) == 0
     one, two = (json.loads((tmp_path / d / "summary.json").read_text()) for d in ("one", "two"))

@@ -58,8 +58,9 @@ def test_matches_per_stream_loop(loss):
         expected_w = np.array([[ref[s][k].w for k in range(K)] for s in range(S)])
         np.testing.assert_allclose(vec.experts, expected_d, rtol=0, atol=1e-12)
         np.testing.assert_allclose(vec.weights, expected_w, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(vec.radius("mean"), [[ref[s][k].mean() for k in range(K)] for s in range(S)],
-                                   atol=1e-12)
+        np.testing.assert_allclose(
+            vec.radius("mean"), [[ref[s][k].mean() for k in range(K)] for s in range(S)], atol=1e-12
+        )
 
 
 def test_shapes_and_summaries():
@@ -108,11 +109,20 @@ def test_long_run_coverage_is_near_one_minus_alpha():
     assert abs(np.mean(covered[200:]) - 0.9) < 0.01
 
 
-@pytest.mark.parametrize("kwargs, message", [
-    ({"alpha": 0.0}, "alpha"), ({"alpha": 1.5}, "alpha"), ({"gammas": ()}, "gammas"),
-    ({"gammas": (0.1, -0.1)}, "gammas"), ({"init": (0.1, 0.2)}, "init"), ({"loss": "hinge"}, "loss"),
-    ({"sigma": 2.0}, "sigma"), ({"eta": 0.0}, "eta"), ({"horizon": 0}, "horizon"),
-])
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"alpha": 0.0}, "alpha"),
+        ({"alpha": 1.5}, "alpha"),
+        ({"gammas": ()}, "gammas"),
+        ({"gammas": (0.1, -0.1)}, "gammas"),
+        ({"init": (0.1, 0.2)}, "init"),
+        ({"loss": "hinge"}, "loss"),
+        ({"sigma": 2.0}, "sigma"),
+        ({"eta": 0.0}, "eta"),
+        ({"horizon": 0}, "horizon"),
+    ],
+)
 def test_bad_arguments_name_themselves(kwargs, message):
     with pytest.raises(ValueError, match=message):
         DtACI(3, **kwargs)
@@ -159,8 +169,13 @@ def test_weights_sum_to_one_for_huge_and_mixed_scores(sigma):
     # a plain exp(-eta * loss) underflows: the weights summed to 0.99998 at 300 m and divided by zero at 400 m
     d = DtACI(4, 5, sigma=sigma)
     rng = np.random.default_rng(0)
-    for scores in (np.full((4, 5), 400.0), np.full((4, 5), 1e6), rng.uniform(0, 1e5, (4, 5)),
-                   np.array([[1e300, 0.0, 3.0, 1e-9, 250.0]] * 4), rng.uniform(0, 1, (4, 5))):
+    for scores in (
+        np.full((4, 5), 400.0),
+        np.full((4, 5), 1e6),
+        rng.uniform(0, 1e5, (4, 5)),
+        np.array([[1e300, 0.0, 3.0, 1e-9, 250.0]] * 4),
+        rng.uniform(0, 1, (4, 5)),
+    ):
         experts, weights = d.experts.copy(), d.weights.copy()
         d.update(scores)
         np.testing.assert_allclose(d.weights.sum(axis=-1), 1.0, rtol=1e-12)

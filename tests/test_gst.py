@@ -78,8 +78,13 @@ def test_short_training_run_learns_and_resumes(tmp_path):
     scenario = get_scenario("default")
     for name, seed in (("train", 1), ("val", 2)):
         save_npz(tmp_path / f"{name}.npz", collect(scenario, 4, seed, stride=4), {"scenario": scenario.to_dict()})
-    cfg = TrainConfig(train=str(tmp_path / "train.npz"), val=str(tmp_path / "val.npz"), run=str(tmp_path / "run"),
-                      epochs=2, batch_size=32)
+    cfg = TrainConfig(
+        train=str(tmp_path / "train.npz"),
+        val=str(tmp_path / "val.npz"),
+        run=str(tmp_path / "run"),
+        epochs=2,
+        batch_size=32,
+    )
     first = train(cfg)
     assert (tmp_path / "run" / "checkpoint.pt").exists() and (tmp_path / "run" / "gst.pt").exists()
     assert first["history"][1]["train_nll"] < first["history"][0]["train_nll"]

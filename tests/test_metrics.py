@@ -18,9 +18,18 @@ def make_traj(robot_xy, humans_xy, ids=None, visible=None, radius=0.3, outcome="
     ids = np.tile(np.arange(H), (T1, 1)) if ids is None else np.asarray(ids)
     visible = np.ones((T1, H), bool) if visible is None else np.asarray(visible, bool)
     vel = np.vstack([np.zeros((1, 2)), np.diff(robot_xy, axis=0) / 0.25])
-    return Trajectory(robot_pos=robot_xy, robot_vel=vel, human_pos=humans_xy, human_radius=np.full((T1, H), radius),
-                      human_id=ids, human_visible=visible, goal=np.asarray(goal), robot_radius=0.3, dt=0.25,
-                      outcome=outcome)
+    return Trajectory(
+        robot_pos=robot_xy,
+        robot_vel=vel,
+        human_pos=humans_xy,
+        human_radius=np.full((T1, H), radius),
+        human_id=ids,
+        human_visible=visible,
+        goal=np.asarray(goal),
+        robot_radius=0.3,
+        dt=0.25,
+        outcome=outcome,
+    )
 
 
 def test_straight_run_past_a_standing_human():
@@ -117,7 +126,17 @@ def test_trajectory_file_round_trip(tmp_path):
     np.testing.assert_array_equal(back.human_pos, traj.human_pos)
     np.testing.assert_array_equal(back.extras["plan"], traj.extras["plan"])
     with np.load(path) as data:
-        for key in ("robot_pos", "robot_vel", "human_pos", "human_radius", "human_id", "human_visible", "goal",
-                    "robot_radius", "dt", "outcome"):
+        for key in (
+            "robot_pos",
+            "robot_vel",
+            "human_pos",
+            "human_radius",
+            "human_id",
+            "human_visible",
+            "goal",
+            "robot_radius",
+            "dt",
+            "outcome",
+        ):
             assert key in data.files
     assert [p.name for p in tmp_path.iterdir()] == ["ep.npz"]  # no temporary left behind

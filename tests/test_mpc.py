@@ -25,8 +25,11 @@ from sim.world import CrowdWorld, episode_seed
 INFO = EpisodeInfo("default", dt=0.25, time_limit=50.0, robot_radius=0.3, v_max=1.0)
 CONFIG = MPCConfig()
 # a generous time limit: these tests are about the solution, and a loaded machine must not make it "late"
-SOLVERS = [("osqp", MPCConfig(time_limit=30.0)), ("casadi", MPCConfig(time_limit=30.0)),
-           ("casadi", MPCConfig(nlp_solver="fatrop", time_limit=30.0))]
+SOLVERS = [
+    ("osqp", MPCConfig(time_limit=30.0)),
+    ("casadi", MPCConfig(time_limit=30.0)),
+    ("casadi", MPCConfig(nlp_solver="fatrop", time_limit=30.0)),
+]
 SOLVER_IDS = ["osqp", "casadi-ipopt", "casadi-fatrop"]
 # every disk priced in full (the default decays the price of far steps, which makes them advisory): the
 # constructed scenes below check the model's disks at every step
@@ -44,16 +47,22 @@ def scene(rng, n_humans=20, active=None, spread=3.0):
     radii = np.tile([0.1, 0.15, 0.2, 0.25, 0.3], (n_humans, 1))
     centers, grown = extend_predictions(predictions, radii, N)
     reach = 0.3 + rng.uniform(0.3, 0.5, (n_humans, 1))
-    return StepData(position=position, velocity=rng.uniform(-0.5, 0.5, 2),
-                    reference=reference_path(position, goal, 1.0, 0.25, N),
-                    centers=np.concatenate([now[:, None], centers], axis=1),
-                    clearance=np.concatenate([reach + CONFIG.personal_space, reach + grown + CONFIG.margin], axis=1),
-                    steps=disk_steps(CONFIG), active=np.ones(n_humans, bool) if active is None else active,
-                    dt=0.25, v_max=1.0)
+    return StepData(
+        position=position,
+        velocity=rng.uniform(-0.5, 0.5, 2),
+        reference=reference_path(position, goal, 1.0, 0.25, N),
+        centers=np.concatenate([now[:, None], centers], axis=1),
+        clearance=np.concatenate([reach + CONFIG.personal_space, reach + grown + CONFIG.margin], axis=1),
+        steps=disk_steps(CONFIG),
+        active=np.ones(n_humans, bool) if active is None else active,
+        dt=0.25,
+        v_max=1.0,
+    )
 
 
 def test_qp_matches_an_independent_cvxpy_solve():
     import cvxpy as cp
+
     rng = np.random.default_rng(0)
     solver = make_solver("osqp", MPCConfig(), 20, 0.25, 1.0)
     solver._solver.update_settings(eps_abs=1e-6, eps_rel=1e-6, max_iter=20000)
@@ -105,12 +114,24 @@ def standing_scene(humans, radii, deltas, goal=(6.0, 0.0), config=CONFIG):
     radii = np.asarray(radii, float)[:, None]
     deltas = np.asarray(deltas, float)[:, None]
     centers = np.repeat(humans[:, None], N + 1, axis=1)
-    clearance = np.concatenate([np.full((len(humans), 1), 0.3) + radii + config.personal_space,
-                                np.repeat(0.3 + radii + deltas + config.margin, N, axis=1)], axis=1)
-    return StepData(position=np.zeros(2), velocity=np.zeros(2),
-                    reference=reference_path(np.zeros(2), np.asarray(goal, float), 1.0, 0.25, N), centers=centers,
-                    clearance=clearance, steps=disk_steps(config), active=np.ones(len(humans), bool), dt=0.25,
-                    v_max=1.0)
+    clearance = np.concatenate(
+        [
+            np.full((len(humans), 1), 0.3) + radii + config.personal_space,
+            np.repeat(0.3 + radii + deltas + config.margin, N, axis=1),
+        ],
+        axis=1,
+    )
+    return StepData(
+        position=np.zeros(2),
+        velocity=np.zeros(2),
+        reference=reference_path(np.zeros(2), np.asarray(goal, float), 1.0, 0.25, N),
+        centers=centers,
+        clearance=clearance,
+        steps=disk_steps(config),
+        active=np.ones(len(humans), bool),
+        dt=0.25,
+        v_max=1.0,
+    )
 
 
 @pytest.mark.parametrize("backend, config", HARD, ids=SOLVER_IDS)
@@ -142,8 +163,10 @@ def test_plan_takes_a_gap_wide_enough_and_only_then(backend, config):
     through = (narrow.positions[:, 0] >= 2.0) & (np.abs(narrow.positions[:, 1]) < 0.7)
     assert not through.any()
     # (this symmetric scene is a local minimum: the plan stops at the gap's mouth, 0.75 m from both)
-    assert np.linalg.norm(narrow.positions[-1] - [2.0, 0.7]) == pytest.approx(0.75, abs=0.03) or \
-        np.abs(narrow.positions[:, 1]).max() > 0.3
+    assert (
+        np.linalg.norm(narrow.positions[-1] - [2.0, 0.7]) == pytest.approx(0.75, abs=0.03)
+        or np.abs(narrow.positions[:, 1]).max() > 0.3
+    )
 
 
 @pytest.mark.parametrize("backend, config", HARD, ids=SOLVER_IDS)
@@ -182,10 +205,16 @@ def test_step_data_clearances_by_hand():
     obs = dataclasses.replace(obs, human_vel=np.where(np.arange(H)[:, None] == first, 0.0, [0.6, -0.3]))
     radii = np.tile([0.1, 0.2, 0.25, 0.35, 0.4], (H, 1))
     predictions = obs.human_pos[:, None] + np.arange(1, 6)[None, :, None] * np.array([0.2, 0.0])
-    estimate = UncertaintyEstimate(predictions=predictions[None], radii=radii[None], mask=obs.human_mask[None],
-                                   scores=np.zeros((1, H, 5)), score_valid=np.zeros((1, H, 5), bool),
-                                   radii_before=radii[None], radii_at_pred=radii[None],
-                                   covered_prob=np.zeros((1, H, 5)))
+    estimate = UncertaintyEstimate(
+        predictions=predictions[None],
+        radii=radii[None],
+        mask=obs.human_mask[None],
+        scores=np.zeros((1, H, 5)),
+        score_valid=np.zeros((1, H, 5), bool),
+        radii_before=radii[None],
+        radii_at_pred=radii[None],
+        covered_prob=np.zeros((1, H, 5)),
+    )
     data = mpc.step_data(obs, estimate)
     r = 0.3 + obs.human_radius
     standing = obs.human_mask & (np.linalg.norm(obs.human_vel, axis=1) < 0.1)
@@ -226,7 +255,7 @@ def test_osqp_objective_plus_its_constant_is_plan_cost():
         s[1] = 0.3
         z_s = np.concatenate([controls.ravel(), s])
         extra = 0.5 * z_s @ _full(qp["P"]) @ z_s + qp["q"] @ z_s + constant - value
-        price = CONFIG.slack_decay ** 0  # disk 1 (the first predicted step) of human 0 constrains step 1
+        price = CONFIG.slack_decay**0  # disk 1 (the first predicted step) of human 0 constrains step 1
         assert extra == pytest.approx(price * (CONFIG.w_slack_l1 * 0.3 + CONFIG.w_slack_l2 * 0.09))
 
 
@@ -339,8 +368,9 @@ def test_fatrop_and_ipopt_solve_the_same_problem():
         data = scene(rng, spread=3.0)  # crowded: slacks are active at the optimum
         a, b = ipopt.solve(data), fatrop.solve(data)
         assert a.ok and b.ok, (a.status, b.status)
-        assert plan_cost(CONFIG, data, b.controls) == pytest.approx(plan_cost(CONFIG, data, a.controls), rel=0.02,
-                                                                   abs=0.05)
+        assert plan_cost(CONFIG, data, b.controls) == pytest.approx(
+            plan_cost(CONFIG, data, a.controls), rel=0.02, abs=0.05
+        )
 
 
 @pytest.mark.parametrize("backend, config", SOLVERS, ids=SOLVER_IDS)
@@ -350,9 +380,17 @@ def test_boxed_in_robot_gets_slacks_not_an_exception(backend, config):
     ring = 0.75 * np.stack([np.cos(angles), np.sin(angles)], axis=1)  # 8 people shoulder to shoulder
     centers = np.repeat(ring[:, None], N + 1, axis=1)
     reference = reference_path(np.zeros(2), np.array([5.0, 0]), 1.0, 0.25, N)
-    data = StepData(position=np.zeros(2), velocity=np.zeros(2), reference=reference, centers=centers,
-                    clearance=np.full((8, N + 1), 0.7), steps=disk_steps(CONFIG), active=np.ones(8, bool), dt=0.25,
-                    v_max=1.0)
+    data = StepData(
+        position=np.zeros(2),
+        velocity=np.zeros(2),
+        reference=reference,
+        centers=centers,
+        clearance=np.full((8, N + 1), 0.7),
+        steps=disk_steps(CONFIG),
+        active=np.ones(8, bool),
+        dt=0.25,
+        v_max=1.0,
+    )
     result = make_solver(backend, config, 8, 0.25, 1.0).solve(data)
     assert result.ok, result.status
     assert result.slacks.max() > 0.01
@@ -405,7 +443,7 @@ def test_late_solve_uses_the_previous_plan_then_brakes():
     action = planner.act(obs[1])
     assert not planner.last.ok and planner.last.safe_action == "previous plan"
     np.testing.assert_allclose(action, good.controls[1])
-    for o in obs[2:2 + CONFIG.horizon]:
+    for o in obs[2 : 2 + CONFIG.horizon]:
         action = planner.act(o)
     assert planner.last.safe_action == "brake" and np.all(action == 0)
     assert planner.diagnostics["status"].startswith("late")
@@ -443,10 +481,19 @@ def one_person(robot, person, t, goal=(8.0, 0.0), radius=0.3, person_id=7):
     human_pos = np.zeros((H, 2))
     human_pos[0] = person
     mask = np.arange(H) == 0
-    return Observation(robot_pos=np.asarray(robot, float), robot_vel=np.zeros(2), robot_goal=np.asarray(goal, float),
-                       robot_radius=np.float64(0.3), robot_v_max=np.float64(1.0), human_pos=human_pos,
-                       human_vel=np.zeros((H, 2)), human_radius=np.where(mask, radius, 0.0),
-                       human_id=np.where(mask, person_id, -1), human_mask=mask, time=np.float64(t * 0.25))
+    return Observation(
+        robot_pos=np.asarray(robot, float),
+        robot_vel=np.zeros(2),
+        robot_goal=np.asarray(goal, float),
+        robot_radius=np.float64(0.3),
+        robot_v_max=np.float64(1.0),
+        human_pos=human_pos,
+        human_vel=np.zeros((H, 2)),
+        human_radius=np.where(mask, radius, 0.0),
+        human_id=np.where(mask, person_id, -1),
+        human_mask=mask,
+        time=np.float64(t * 0.25),
+    )
 
 
 def drive(fallback, person, steps, start=(0.0, 0.0)):
@@ -485,8 +532,9 @@ def test_fallback_check_steps_boundary():
     # disks of radius 0.65 + delta >= 0.95 only for delta >= 0.3, i.e. horizon >= 3)
     person = np.array([1.95, 0.0])
     for check_steps, expected in ((3, False), (4, True)):
-        fallback = SafetyFallback(Straight([1.0, 0.0]), mpc=ConformalMPC(config=MPCConfig(time_limit=30.0)),
-                                  check_steps=check_steps)
+        fallback = SafetyFallback(
+            Straight([1.0, 0.0]), mpc=ConformalMPC(config=MPCConfig(time_limit=30.0)), check_steps=check_steps
+        )
         fallback.reset(0, INFO)
         fallback.act(one_person([0.0, 0.0], person, 0))
         assert fallback.last_intervened == expected, check_steps
@@ -571,8 +619,13 @@ def test_unknown_or_missing_qp_solver_is_rejected_when_the_config_is_made():
 
 def test_fallback_takes_over_a_policy_that_froze_and_hands_back():
     # a policy that stands still, nobody around: safe, but stuck; the MPC drives for takeover_steps
-    fallback = SafetyFallback(Straight([0.0, 0.0]), mpc=ConformalMPC(config=MPCConfig(time_limit=30.0)),
-                              stuck_steps=8, stuck_progress=0.5, takeover_steps=6)
+    fallback = SafetyFallback(
+        Straight([0.0, 0.0]),
+        mpc=ConformalMPC(config=MPCConfig(time_limit=30.0)),
+        stuck_steps=8,
+        stuck_progress=0.5,
+        takeover_steps=6,
+    )
     positions, intervened = drive(fallback, person=np.array([50.0, 50.0]), steps=30)
     assert not intervened[:8].any()  # the first window is still filling: the policy keeps the wheel
     assert intervened[8:14].all() and not intervened[14]  # stuck at step 9: six MPC steps, then back

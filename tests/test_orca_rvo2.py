@@ -30,21 +30,42 @@ def rvo2_velocities(pos, vel, radius, pref, max_speed, neighbor_dist=NEIGHBOR_DI
     dists = np.broadcast_to(np.asarray(neighbor_dist, dtype=np.float64), (n,))
     sim = pyrvo.RVOSimulator(DT, float(dists[0]), max_neighbors, TIME_HORIZON, TIME_HORIZON, 0.3, 1.0)
     for p, v, r, s, nd in zip(pos, vel, radius, max_speed, dists):
-        sim.add_agent((float(p[0]), float(p[1])), float(nd), max_neighbors, TIME_HORIZON, TIME_HORIZON,
-                      float(r), float(s), (float(v[0]), float(v[1])))
+        sim.add_agent(
+            (float(p[0]), float(p[1])),
+            float(nd),
+            max_neighbors,
+            TIME_HORIZON,
+            TIME_HORIZON,
+            float(r),
+            float(s),
+            (float(v[0]), float(v[1])),
+        )
     for i, q in enumerate(pref):
         sim.set_agent_pref_velocity(i, (float(q[0]), float(q[1])))
     sim.do_step()
     return np.array([sim.get_agent_velocity(i).to_tuple() for i in range(n)])
 
 
-def kernel_velocities(pos, vel, radius, pref, max_speed, neighbor_dist=NEIGHBOR_DIST, max_neighbors=-1,
-                      precision="float32"):
+def kernel_velocities(
+    pos, vel, radius, pref, max_speed, neighbor_dist=NEIGHBOR_DIST, max_neighbors=-1, precision="float32"
+):
     n = len(pos)
     everyone = np.ones((1, n), bool)
     dists = np.broadcast_to(np.asarray(neighbor_dist, dtype=np.float64), (n,))[None]
-    return run_orca(pos[None], vel[None], radius[None], pref[None], max_speed[None], everyone, everyone,
-                    dists, max_neighbors, TIME_HORIZON, DT, precision)[0]
+    return run_orca(
+        pos[None],
+        vel[None],
+        radius[None],
+        pref[None],
+        max_speed[None],
+        everyone,
+        everyone,
+        dists,
+        max_neighbors,
+        TIME_HORIZON,
+        DT,
+        precision,
+    )[0]
 
 
 def _place(rng, n, half, radius, allow_overlap):
@@ -107,9 +128,11 @@ def _agreement(precision):
     n = sum(total.values())
     rate = sum(agree.values()) / n
     report = ", ".join(f"{k} {agree[k] / total[k]:.4f}" for k in KINDS)
-    print(f"\nORCA ({precision}) vs RVO2: {n} agents in {sum(KINDS.values())} scenes, agreement {rate:.4f} "
-          f"({report}), bit-identical {exact / n:.4f}; {overlap_total} overlapping agents, "
-          f"branch flips among them {1 - overlap_agree / max(overlap_total, 1):.4f}")
+    print(
+        f"\nORCA ({precision}) vs RVO2: {n} agents in {sum(KINDS.values())} scenes, agreement {rate:.4f} "
+        f"({report}), bit-identical {exact / n:.4f}; {overlap_total} overlapping agents, "
+        f"branch flips among them {1 - overlap_agree / max(overlap_total, 1):.4f}"
+    )
     assert sum(KINDS.values()) >= 1000
     assert overlap_total > 100, "the scene mix must exercise overlapping agents"
     return rate, report

@@ -37,6 +37,7 @@ def test_protocols_and_single_matches_batch(planner):
 
 def test_orca_planner_matches_rvo2_robot_query():
     import pyrvo
+
     obs = observations(n_envs=8, steps=30, seed=3)
     planner = ORCAPlanner()
     planner.reset(0, INFO)
@@ -48,8 +49,16 @@ def test_orca_planner_matches_rvo2_robot_query():
         sim = pyrvo.RVOSimulator(0.25, 10.0, len(seen), 5.0, 5.0, 0.3, 1.0)
         sim.add_agent(tuple(obs.robot_pos[b]), 10.0, len(seen), 5.0, 5.0, f32(0.3 + pad), 1.0, tuple(obs.robot_vel[b]))
         for h in seen:
-            sim.add_agent(tuple(obs.human_pos[b, h]), 10.0, len(seen), 5.0, 5.0, f32(obs.human_radius[b, h] + pad),
-                          1.0, tuple(obs.human_vel[b, h]))
+            sim.add_agent(
+                tuple(obs.human_pos[b, h]),
+                10.0,
+                len(seen),
+                5.0,
+                5.0,
+                f32(obs.human_radius[b, h] + pad),
+                1.0,
+                tuple(obs.human_vel[b, h]),
+            )
         offset = obs.robot_goal[b] - obs.robot_pos[b]
         dist = np.linalg.norm(offset)
         sim.set_agent_pref_velocity(0, tuple(offset / dist if dist > 1 else offset))  # CrowdNav's rule
@@ -61,8 +70,7 @@ def test_planners_ignore_unobserved_humans():
     obs = observations(steps=10)
     unseen = ~obs.human_mask
     assert unseen.any()
-    moved = dataclasses.replace(obs, human_pos=np.where(unseen[..., None], obs.robot_pos[:, None] + 0.1,
-                                                        obs.human_pos))
+    moved = dataclasses.replace(obs, human_pos=np.where(unseen[..., None], obs.robot_pos[:, None] + 0.1, obs.human_pos))
     for planner in (ORCAPlanner(), SocialForcePlanner()):
         planner.reset(0, INFO)
         np.testing.assert_array_equal(planner.act_batch(obs), planner.act_batch(moved))
@@ -101,6 +109,6 @@ def test_extrapolated_humans():
     wide = with_extrapolated_humans(obs, steps=5, dt=0.25)
     H = obs.human_mask.shape[1]
     assert wide.human_pos.shape == (2, 6 * H, 2)
-    np.testing.assert_allclose(wide.human_pos[:, 3 * H:4 * H], obs.human_pos + 0.75 * obs.human_vel)
-    np.testing.assert_array_equal(wide.human_mask[:, 5 * H:], obs.human_mask)
+    np.testing.assert_allclose(wide.human_pos[:, 3 * H : 4 * H], obs.human_pos + 0.75 * obs.human_vel)
+    np.testing.assert_array_equal(wide.human_mask[:, 5 * H :], obs.human_mask)
     assert with_extrapolated_humans(obs, 0, 0.25) is obs

@@ -48,10 +48,31 @@ def test_a_lost_worker_is_retried_without_duplicate_or_missing_episodes(tmp_path
 
 def test_a_killed_driver_resumes_without_losing_episodes(tmp_path):
     out = tmp_path / "killed"
-    args = [sys.executable, "-m", "harness.cli", "--method", "orca", "--episodes", "200", "--seeds", "0",
-            "--backend", "ray", "--workers", "2", "--quiet", "--out", str(out)]
-    proc = subprocess.Popen(args, cwd=Path(__file__).parents[1], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL, start_new_session=True)
+    args = [
+        sys.executable,
+        "-m",
+        "harness.cli",
+        "--method",
+        "orca",
+        "--episodes",
+        "200",
+        "--seeds",
+        "0",
+        "--backend",
+        "ray",
+        "--workers",
+        "2",
+        "--quiet",
+        "--out",
+        str(out),
+    ]
+    proc = subprocess.Popen(
+        args,
+        cwd=Path(__file__).parents[1],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
     log = out / "episodes.jsonl"
     deadline = time.time() + 240
     while time.time() < deadline and (not log.exists() or log.read_text().count("\n") < 16):

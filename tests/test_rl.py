@@ -39,14 +39,18 @@ def test_intrusion_cost_against_hand_computed_disks():
     # radii above the 1 m clip count as 1 m: a prediction 1.5 m away with radius 5 -> 0.3 + 0.4 + 1 - 1.5 = 0.2
     pred2 = np.full((1, 1, 5, 2), 50.0)
     pred2[0, 0, 1] = [1.5, 0.0]
-    cost2 = intrusion_cost(robot[:1], 0.3, np.array([[[9.0, 0.0]]]), np.array([[0.4]]), np.array([[True]]), pred2,
-                           np.full((1, 1, 5), 5.0))
+    cost2 = intrusion_cost(
+        robot[:1], 0.3, np.array([[[9.0, 0.0]]]), np.array([[0.4]]), np.array([[True]]), pred2, np.full((1, 1, 5), 5.0)
+    )
     np.testing.assert_allclose(cost2, [2.5 * 0.2])
 
 
 def test_crowdnavpp_reward_discomfort_and_prediction_penalty():
-    result = StepResult(outcome=np.array([RUNNING, RUNNING, SUCCESS]), done=np.array([False, False, True]),
-                        progress=np.array([0.2, 0.2, 0.1]))
+    result = StepResult(
+        outcome=np.array([RUNNING, RUNNING, SUCCESS]),
+        done=np.array([False, False, True]),
+        progress=np.array([0.2, 0.2, 0.1]),
+    )
     robot = np.zeros((3, 2))
     # env 0: human boundary 0.1 m away (centre 0.8, radii 0.3 + 0.4): 2.5 * (0.1 - 0.25) replaces progress
     # env 1: free, but the step-2 prediction is 0.5 m away (< 0.6): -20 / 2^3 = -2.5 on top of 2 * 0.2
@@ -85,8 +89,9 @@ def test_human_tokens_sorted_masked_and_filled():
 
 
 def test_robot_token_layout():
-    token = robot_token(np.array([[1.0, 2.0]]), np.array([[0.5, -0.5]]), np.array([[4.0, 6.0]]), 0.3, 1.0,
-                        np.array([0.25]))
+    token = robot_token(
+        np.array([[1.0, 2.0]]), np.array([[0.5, -0.5]]), np.array([[4.0, 6.0]]), 0.3, 1.0, np.array([0.25])
+    )
     np.testing.assert_allclose(token[0], [0.5, -0.5, 1.0, 2.0, 0.3, 3.0, 4.0, 1.0, 0.25])
 
 
@@ -137,7 +142,7 @@ def test_pipeline_update_of_a_subset_equals_separate_pipelines():
         envs = np.array([0, 2]) if step % 3 == 1 else np.arange(3)
         est = full.update(pos[envs], ids[envs], mask[envs], envs)
         for row, b in enumerate(envs):
-            ref = alone[b].update(pos[b:b + 1], ids[b:b + 1], mask[b:b + 1])
+            ref = alone[b].update(pos[b : b + 1], ids[b : b + 1], mask[b : b + 1])
             np.testing.assert_allclose(est.predictions[row], ref.predictions[0])
             np.testing.assert_allclose(est.radii[row], ref.radii[0])
 
@@ -189,13 +194,15 @@ def test_gru_restart_inside_a_sequence_equals_a_fresh_start():
     starts[5, 1] = True  # env 1 starts a new episode at step 5
     state = torch.randn(B, net.config.gru_hidden)
     mean, value, _ = net(humans, mask, robot, state, starts)
-    fresh_mean, fresh_value, _ = net(humans[5:, 1:2], mask[5:, 1:2], robot[5:, 1:2], net.initial_state(1),
-                                     torch.zeros(T - 5, 1, dtype=torch.bool))
+    fresh_mean, fresh_value, _ = net(
+        humans[5:, 1:2], mask[5:, 1:2], robot[5:, 1:2], net.initial_state(1), torch.zeros(T - 5, 1, dtype=torch.bool)
+    )
     torch.testing.assert_close(mean[5:, 1:2], fresh_mean)
     torch.testing.assert_close(value[5:, 1:2], fresh_value)
     # the other envs did carry their state through (the restart is local)
-    carried, *_ = net(humans[5:, 0:1], mask[5:, 0:1], robot[5:, 0:1], net.initial_state(1),
-                      torch.zeros(T - 5, 1, dtype=torch.bool))
+    carried, *_ = net(
+        humans[5:, 0:1], mask[5:, 0:1], robot[5:, 0:1], net.initial_state(1), torch.zeros(T - 5, 1, dtype=torch.bool)
+    )
     assert not torch.allclose(mean[5:, 0:1], carried)
     # masked human slots do not change the output
     humans2 = humans.clone()
@@ -205,8 +212,17 @@ def test_gru_restart_inside_a_sequence_equals_a_fresh_start():
 
 
 def _tiny_config(**changes) -> TrainConfig:
-    base = TrainConfig(num_envs=8, num_steps=16, minibatches=2, epochs=2, total_steps=8 * 16 * 4, eval_every=0,
-                       torch_threads=1, checkpoint_minutes=1e6, seed=3)
+    base = TrainConfig(
+        num_envs=8,
+        num_steps=16,
+        minibatches=2,
+        epochs=2,
+        total_steps=8 * 16 * 4,
+        eval_every=0,
+        torch_threads=1,
+        checkpoint_minutes=1e6,
+        seed=3,
+    )
     return dataclasses.replace(base, **changes)
 
 
@@ -243,8 +259,9 @@ def test_checkpoint_and_resume_continue_the_same_run(tmp_path):
     for (name, p), q in zip(straight.policy.state_dict().items(), resumed.policy.state_dict().values()):
         torch.testing.assert_close(p, q, msg=name)
     assert resumed.multiplier == straight.multiplier
-    assert [r["episode_cost"] for r in resumed.history if "episode_cost" in r] == \
-        [r["episode_cost"] for r in straight.history if "episode_cost" in r]
+    assert [r["episode_cost"] for r in resumed.history if "episode_cost" in r] == [
+        r["episode_cost"] for r in straight.history if "episode_cost" in r
+    ]
 
 
 def test_rl_planner_sees_what_the_policy_saw_in_training(tmp_path):
@@ -264,8 +281,13 @@ def test_rl_planner_sees_what_the_policy_saw_in_training(tmp_path):
     trained_actions = []
     for _ in range(40):
         with torch.no_grad():
-            mean, _, state = policy(torch.from_numpy(obs["humans"])[None], torch.from_numpy(obs["human_mask"])[None],
-                                    torch.from_numpy(obs["robot"])[None], state, start)
+            mean, _, state = policy(
+                torch.from_numpy(obs["humans"])[None],
+                torch.from_numpy(obs["human_mask"])[None],
+                torch.from_numpy(obs["robot"])[None],
+                state,
+                start,
+            )
         start = torch.zeros(1, 1, dtype=torch.bool)
         trained_actions.append(mean[0, 0].numpy().astype(np.float64))
         obs, _, terminated, truncated, _ = env.step(mean[0].numpy())
@@ -287,9 +309,22 @@ TINY = str(Path(__file__).with_name("data") / "tiny.yaml")  # 6 people in a smal
 
 
 def test_a_short_training_run_on_a_tiny_scenario_lowers_the_episode_cost(tmp_path):
-    config = TrainConfig(env=EnvConfig(scenario=TINY), num_envs=16, num_steps=16, minibatches=2, epochs=4, lr=1e-3,
-                         total_steps=16 * 16 * 60, eval_every=0, torch_threads=1, checkpoint_minutes=1e9, seed=0,
-                         cost_limit=0.0, lambda_init=1.0, lambda_lr=0.2)
+    config = TrainConfig(
+        env=EnvConfig(scenario=TINY),
+        num_envs=16,
+        num_steps=16,
+        minibatches=2,
+        epochs=4,
+        lr=1e-3,
+        total_steps=16 * 16 * 60,
+        eval_every=0,
+        torch_threads=1,
+        checkpoint_minutes=1e9,
+        seed=0,
+        cost_limit=0.0,
+        lambda_init=1.0,
+        lambda_lr=0.2,
+    )
     history = Trainer(config, tmp_path).run()
     costs = [r["episode_cost"] for r in history if r.get("episode_cost") is not None]
     first, last = np.mean(costs[:10]), np.mean(costs[-10:])
@@ -301,9 +336,26 @@ def test_a_short_training_run_on_a_tiny_scenario_lowers_the_episode_cost(tmp_pat
 def test_train_sweep_makes_one_resumable_run_per_combination(tmp_path, backend):
     from rl.cli import main
 
-    base = ["--method", "rl-noaci", "--threads", "1", "--set", f"env.scenario={TINY}", "num_envs=4", "num_steps=8",
-            "minibatches=2", "epochs=1", "total_steps=64", "eval_every=0", "--sweep", "seed=0,1", "--out",
-            str(tmp_path / "sweep"), "--backend", backend]
+    base = [
+        "--method",
+        "rl-noaci",
+        "--threads",
+        "1",
+        "--set",
+        f"env.scenario={TINY}",
+        "num_envs=4",
+        "num_steps=8",
+        "minibatches=2",
+        "epochs=1",
+        "total_steps=64",
+        "eval_every=0",
+        "--sweep",
+        "seed=0,1",
+        "--out",
+        str(tmp_path / "sweep"),
+        "--backend",
+        backend,
+    ]
     assert main(base) == 0
     runs = sorted(p.name for p in (tmp_path / "sweep").iterdir())
     assert runs == ["rl-noaci__seed=0", "rl-noaci__seed=1"]

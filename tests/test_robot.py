@@ -28,11 +28,14 @@ from robot.x3 import (
 
 
 # ------------------------------------------------------------------ frames
-@pytest.mark.parametrize("command, frame", [
-    ((0.5, 0.0, 0.0), "ff fc 0a 12 01 f4 01 00 00 00 00 12"),
-    ((0.0, 0.0, 0.0), "ff fc 0a 12 01 00 00 00 00 00 00 1d"),
-    ((-0.2, 0.1, 1.0), "ff fc 0a 12 01 38 ff 64 00 e8 03 a3"),
-])
+@pytest.mark.parametrize(
+    "command, frame",
+    [
+        ((0.5, 0.0, 0.0), "ff fc 0a 12 01 f4 01 00 00 00 00 12"),
+        ((0.0, 0.0, 0.0), "ff fc 0a 12 01 00 00 00 00 00 00 1d"),
+        ((-0.2, 0.1, 1.0), "ff fc 0a 12 01 38 ff 64 00 e8 03 a3"),
+    ],
+)
 def test_motion_frames_byte_for_byte(command, frame):
     assert motion_frame(*command).hex(" ") == frame
 
@@ -52,7 +55,7 @@ def test_decoder_rejects_bad_checksums_and_resynchronises_on_garbage():
     decoder = ReportDecoder()
     reports = []
     for i in range(0, len(stream), 5):  # bytes arrive in pieces
-        reports += decoder.feed(stream[i:i + 5])
+        reports += decoder.feed(stream[i : i + 5])
     assert [r.kind for r in reports] == ["speed", "speed"]
     assert reports[0].values == pytest.approx({"vx": 0.25, "vy": -0.1, "wz": 0.5, "battery": 12.3})
     assert decoder.bad_checksums == 1 and decoder.skipped >= 4
@@ -224,8 +227,10 @@ def test_bag_replay_gives_the_jsonl_replays_commands(recorded, tmp_path):
     write_bag(read_jsonl(recorded), bag)
     goal = read_jsonl(recorded).goal
     for source, out in ((str(recorded), tmp_path / "j"), (str(bag), tmp_path / "b")):
-        assert main(["--planner", "orca", "--replay", source, "--goal", str(goal[0]), str(goal[1]),
-                     "--out", str(out)]) == 0
+        assert (
+            main(["--planner", "orca", "--replay", source, "--goal", str(goal[0]), str(goal[1]), "--out", str(out)])
+            == 0
+        )
     from_json = [json.loads(line) for line in (tmp_path / "j" / "commands_orca.jsonl").read_text().splitlines()]
     from_bag = [json.loads(line) for line in (tmp_path / "b" / "commands_orca.jsonl").read_text().splitlines()]
     assert len(from_bag) == len(from_json) == len(read_jsonl(recorded).frames)

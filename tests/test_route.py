@@ -54,10 +54,19 @@ def test_mpc_reference_follows_the_route_only_when_enabled(route_on):
     pos = np.zeros((H, 2))
     pos[0] = [1.2, 0.0]  # standing right on the line to the goal
     mask = np.arange(H) == 0
-    obs = Observation(robot_pos=np.zeros(2), robot_vel=np.zeros(2), robot_goal=np.array([6.0, 0.0]),
-                      robot_radius=np.float64(0.3), robot_v_max=np.float64(1.0), human_pos=pos,
-                      human_vel=np.zeros((H, 2)), human_radius=np.where(mask, 0.4, 0.0),
-                      human_id=np.where(mask, 3, -1), human_mask=mask, time=np.float64(0.0))
+    obs = Observation(
+        robot_pos=np.zeros(2),
+        robot_vel=np.zeros(2),
+        robot_goal=np.array([6.0, 0.0]),
+        robot_radius=np.float64(0.3),
+        robot_v_max=np.float64(1.0),
+        human_pos=pos,
+        human_vel=np.zeros((H, 2)),
+        human_radius=np.where(mask, 0.4, 0.0),
+        human_id=np.where(mask, 3, -1),
+        human_mask=mask,
+        time=np.float64(0.0),
+    )
     ref = mpc.reference(obs)
     off_line = np.abs(ref[:, 1]).max()
     assert (off_line > 0.3) if route_on in (None, True) else (off_line == 0.0)

@@ -29,8 +29,9 @@ def test_visible_flag_on_any_scenario():
 
 def test_user_yaml_and_toml(tmp_path):
     yaml_file = tmp_path / "dense.yaml"
-    yaml_file.write_text("name: dense\ndescription: many people\nbase: rushing\n"
-                         "humans:\n  num: 30\nrobot: {visible: true}\n")
+    yaml_file.write_text(
+        "name: dense\ndescription: many people\nbase: rushing\nhumans:\n  num: 30\nrobot: {visible: true}\n"
+    )
     s = get_scenario(str(yaml_file))
     assert s.name == "dense" and s.config.humans.num == 30 and s.config.robot.visible
     assert s.config.humans.rushing_fraction == 0.2  # from the base
@@ -40,19 +41,22 @@ def test_user_yaml_and_toml(tmp_path):
     assert t.config.dt == 0.1 and t.config.humans.v_pref_range == (0.2, 0.4)
 
 
-@pytest.mark.parametrize("text, message", [
-    ("humans: {nmu: 3}", "unknown key 'humans.nmu'"),
-    ("colour: red", "unknown key 'colour'"),
-    ("humans: {num: 2.5}", "humans.num must be an integer"),
-    ("humans: {num: 0}", "humans.num must be an integer >= 1"),
-    ("dt: -1", "dt must be a finite number > 0"),
-    ("humans: {radius_range: [0.3]}", "humans.radius_range must be a list of 2 numbers"),
-    ("robot: {visible: 3}", "robot.visible must be true or false"),
-    ("humans: {policy: teleport}", "humans.policy must be one of"),
-    ("base: nowhere", "unknown base scenario 'nowhere'"),
-    ("- just\n- a list", "must hold a mapping"),
-    ("humans: [1, 2", "is not valid YAML"),
-])
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("humans: {nmu: 3}", "unknown key 'humans.nmu'"),
+        ("colour: red", "unknown key 'colour'"),
+        ("humans: {num: 2.5}", "humans.num must be an integer"),
+        ("humans: {num: 0}", "humans.num must be an integer >= 1"),
+        ("dt: -1", "dt must be a finite number > 0"),
+        ("humans: {radius_range: [0.3]}", "humans.radius_range must be a list of 2 numbers"),
+        ("robot: {visible: 3}", "robot.visible must be true or false"),
+        ("humans: {policy: teleport}", "humans.policy must be one of"),
+        ("base: nowhere", "unknown base scenario 'nowhere'"),
+        ("- just\n- a list", "must hold a mapping"),
+        ("humans: [1, 2", "is not valid YAML"),
+    ],
+)
 def test_bad_files_name_the_problem(tmp_path, text, message):
     path = tmp_path / "bad.yaml"
     path.write_text(text)

@@ -127,9 +127,10 @@ def test_success_collision_timeout_outcomes():
 
 def _lonely_world(time_limit: float) -> CrowdWorld:
     """One env whose single human walks far away from a robot that starts 19.85 m from its goal."""
-    cfg = dataclasses.replace(WorldConfig(time_limit=time_limit),
-                              humans=dataclasses.replace(WorldConfig().humans, num=1, replace_at_goal=False,
-                                                         goal_change_prob=0.0))
+    cfg = dataclasses.replace(
+        WorldConfig(time_limit=time_limit),
+        humans=dataclasses.replace(WorldConfig().humans, num=1, replace_at_goal=False, goal_change_prob=0.0),
+    )
     w = CrowdWorld(cfg, 1)
     w.reset([0])
     w.robot_pos[0], w.robot_goal[0] = [0.0, 0.0], [19.85, 0.0]
@@ -211,7 +212,8 @@ def test_invisible_robot_is_ignored_and_visible_robot_is_avoided():
         w.reset([episode_seed(2, 0)])
         # put the robot in the path of human 0
         w.robot_pos[0] = w.human_pos[0, 0] + 2.0 * (w.human_goal[0, 0] - w.human_pos[0, 0]) / np.linalg.norm(
-            w.human_goal[0, 0] - w.human_pos[0, 0])
+            w.human_goal[0, 0] - w.human_pos[0, 0]
+        )
         w.robot_goal[0] = w.robot_pos[0] + [30.0, 30.0]
         traj = run(w, 12, actions=np.zeros((1, 2)))
         paths[visible] = traj[:, 0, 0]
@@ -240,8 +242,13 @@ def test_social_force_humans_follow_crowdnav_formula():
     cfg = get_scenario("sf").config
     w = CrowdWorld(cfg, 1)
     w.reset([0])
-    pos, vel, radius, goal, vmax = (w.human_pos[0].copy(), w.human_vel[0].copy(), w.human_radius[0].copy(),
-                                     w.human_goal[0].copy(), w.human_v_max[0].copy())
+    pos, vel, radius, goal, vmax = (
+        w.human_pos[0].copy(),
+        w.human_vel[0].copy(),
+        w.human_radius[0].copy(),
+        w.human_goal[0].copy(),
+        w.human_v_max[0].copy(),
+    )
     w.step(np.zeros((1, 2)))
     sf, dt = cfg.social_force, cfg.dt
     for i in range(3):  # written out per human, as CrowdNav's SOCIAL_FORCE.predict does
@@ -271,11 +278,15 @@ def test_groups_share_goals_and_stay_together(name, sizes, people):
         for g, m in enumerate(members):
             centre = w.human_pos[b, m].mean(axis=0)
             assert np.all(np.linalg.norm(w.human_pos[b, m] - centre, axis=-1) < 2.5)
-            np.testing.assert_allclose(w.human_goal[b, m] - w.human_offset[b, m],
-                                       np.broadcast_to(w.group_goal[b, g], (len(m), 2)))
+            np.testing.assert_allclose(
+                w.human_goal[b, m] - w.human_offset[b, m], np.broadcast_to(w.group_goal[b, g], (len(m), 2))
+            )
             assert len(set(w.human_v_max[b, m])) == 1
-    initial = [np.linalg.norm(w.human_pos[b, m] - w.human_pos[b, m].mean(axis=0), axis=-1).max()
-               for b in range(8) for m in w.group_members[b]]
+    initial = [
+        np.linalg.norm(w.human_pos[b, m] - w.human_pos[b, m].mean(axis=0), axis=-1).max()
+        for b in range(8)
+        for m in w.group_members[b]
+    ]
     run(w, 40, actions=np.zeros((8, 2)))
     spreads = []
     for b in range(8):

@@ -72,8 +72,14 @@ class SpatialLayer(nn.Module):
         self.key, self.key_rel = nn.Linear(d, d), nn.Linear(2, d, bias=False)
         self.value, self.value_rel = nn.Linear(d, d), nn.Linear(2, d, bias=False)
         self.out = nn.Linear(d, d)
-        self.ff = nn.Sequential(nn.LayerNorm(d), nn.Linear(d, cfg.feedforward), nn.ReLU(), nn.Dropout(cfg.dropout),
-                                nn.Linear(cfg.feedforward, d), nn.Dropout(cfg.dropout))
+        self.ff = nn.Sequential(
+            nn.LayerNorm(d),
+            nn.Linear(d, cfg.feedforward),
+            nn.ReLU(),
+            nn.Dropout(cfg.dropout),
+            nn.Linear(cfg.feedforward, d),
+            nn.Dropout(cfg.dropout),
+        )
         self.dropout = nn.Dropout(cfg.dropout)
 
     def forward(self, x: torch.Tensor, rel: torch.Tensor, mask: torch.Tensor, tau: float) -> torch.Tensor:
@@ -87,14 +93,14 @@ class SpatialLayer(nn.Module):
         # q_i . (K h_j + K_rel r_ij) = q_i . K h_j + (K_rel^T q_i) . r_ij: never build per-pair vectors
         q_rel = torch.einsum("snhc,hcr->snhr", q, self.key_rel.weight.view(H, hd, 2))
         logits = torch.einsum("sihc,sjhc->sijh", q, k) + torch.einsum("sihr,sijr->sijh", q_rel, rel)
-        logits = logits / hd ** 0.5
+        logits = logits / hd**0.5
         allowed = (mask[:, None, :] & mask[:, :, None])[..., None]  # j visible to i, both present
         allowed = allowed | torch.eye(N, dtype=torch.bool, device=x.device)[None, :, :, None]
         logits = logits.masked_fill(~allowed, float("-inf"))
         attn = torch.softmax(logits, dim=2)
         if self.edge_heads:
             picked = _gumbel_pick(logits[..., : self.edge_heads], tau, self.training)
-            attn = torch.cat([picked, attn[..., self.edge_heads:]], dim=-1)
+            attn = torch.cat([picked, attn[..., self.edge_heads :]], dim=-1)
         mixed = torch.einsum("sijh,sjhc->sihc", attn, v)
         mixed_rel = torch.einsum("sijh,sijr->sihr", attn, rel)  # attention-weighted relative position
         mixed = mixed + torch.einsum("sihr,hcr->sihc", mixed_rel, self.value_rel.weight.view(H, hd, 2))
@@ -173,6 +179,6 @@ def gaussian_nll(mean: torch.Tensor, log_std: torch.Tensor, corr: torch.Tensor, 
     """Negative log-likelihood of ``target`` (..., 2) under bivariate Gaussians (elementwise over ...)."""
     std = log_std.exp()
     z = (target - mean) / std
-    one_minus = 1.0 - corr ** 2
+    one_minus = 1.0 - corr**2
     quad = (z[..., 0] ** 2 - 2 * corr * z[..., 0] * z[..., 1] + z[..., 1] ** 2) / (2 * one_minus)
     return quad + log_std.sum(-1) + 0.5 * torch.log(one_minus)

@@ -66,8 +66,9 @@ class TrainConfig:
 
 def load_windows(path: str) -> dict[str, torch.Tensor]:
     with np.load(path) as data:
-        return {k: torch.from_numpy(np.ascontiguousarray(data[k])) for k in ("obs_pos", "obs_valid", "fut_pos",
-                                                                            "fut_valid")}
+        return {
+            k: torch.from_numpy(np.ascontiguousarray(data[k])) for k in ("obs_pos", "obs_valid", "fut_pos", "fut_valid")
+        }
 
 
 def data_meta(path: str) -> dict:
@@ -111,7 +112,7 @@ def evaluate(model: GumbelSocialTransformer, data: dict[str, torch.Tensor], batc
     ade, fde, cv_ade, cv_fde, nll, batches = [], [], [], [], 0.0, 0
     with torch.no_grad():
         for start in range(0, len(data["obs_pos"]), batch_size):
-            batch = {k: v[start:start + batch_size] for k, v in data.items()}
+            batch = {k: v[start : start + batch_size] for k, v in data.items()}
             _, loss, pred = loss_terms(model, batch, tau=0.1)
             nll += float(loss)
             batches += 1
@@ -119,8 +120,14 @@ def evaluate(model: GumbelSocialTransformer, data: dict[str, torch.Tensor], batc
             ca, cf = displacement_errors(constant_velocity(batch, model.cfg.pred_len), batch)
             ade.append(a), fde.append(f), cv_ade.append(ca), cv_fde.append(cf)
     cat = lambda xs: float(torch.cat(xs).mean())  # noqa: E731
-    return {"nll": nll / max(batches, 1), "ade": cat(ade), "fde": cat(fde), "cv_ade": cat(cv_ade),
-            "cv_fde": cat(cv_fde), "tracks": int(sum(len(a) for a in ade))}
+    return {
+        "nll": nll / max(batches, 1),
+        "ade": cat(ade),
+        "fde": cat(fde),
+        "cv_ade": cat(cv_ade),
+        "cv_fde": cat(cv_fde),
+        "tracks": int(sum(len(a) for a in ade)),
+    }
 
 
 def save_atomic(obj, path: Path) -> None:
@@ -170,7 +177,7 @@ def train(cfg: TrainConfig) -> dict:
             order = torch.randperm(n)
             total, total_error, batches, started = 0.0, 0.0, 0, time.time()
             for start in range(0, n, cfg.batch_size):
-                idx = order[start:start + cfg.batch_size]
+                idx = order[start : start + cfg.batch_size]
                 batch = {k: v[idx] for k, v in train_data.items()}
                 position_error, nll, _ = loss_terms(model, batch, tau)
                 loss = position_error + nll
@@ -182,9 +189,13 @@ def train(cfg: TrainConfig) -> dict:
                 total_error += float(position_error.detach()) * model.cfg.displacement_scale
                 batches += 1
             schedule.step()
-            metrics = {"epoch": epoch + 1, "train_nll": total / batches, "train_ade": total_error / batches,
-                       "seconds": time.time() - started,
-                       **{f"val_{k}": v for k, v in evaluate(model, val_data).items()}}
+            metrics = {
+                "epoch": epoch + 1,
+                "train_nll": total / batches,
+                "train_ade": total_error / batches,
+                "seconds": time.time() - started,
+                **{f"val_{k}": v for k, v in evaluate(model, val_data).items()},
+            }
             history.append(metrics)
             if writer is not None:
                 for key, value in metrics.items():
@@ -192,18 +203,36 @@ def train(cfg: TrainConfig) -> dict:
                         writer.add_scalar(key, value, epoch + 1)
             if metrics["val_ade"] < best:
                 best = metrics["val_ade"]
-                save_atomic({"config": model.cfg.to_dict(), "state_dict": model.state_dict(), "dt": dt,
-                             "metrics": metrics, "train_config": asdict(cfg),
-                             "data": {k: v for k, v in meta.items() if k != "scenario"} | {
-                                 "scenario": meta.get("scenario", {}).get("name")}}, export)
-            save_atomic({"model": model.state_dict(), "optimizer": optimizer.state_dict(),
-                         "schedule": schedule.state_dict(), "epoch": epoch + 1, "best": best, "history": history,
-                         "rng": torch.get_rng_state()}, checkpoint)
+                save_atomic(
+                    {
+                        "config": model.cfg.to_dict(),
+                        "state_dict": model.state_dict(),
+                        "dt": dt,
+                        "metrics": metrics,
+                        "train_config": asdict(cfg),
+                        "data": {k: v for k, v in meta.items() if k != "scenario"}
+                        | {"scenario": meta.get("scenario", {}).get("name")},
+                    },
+                    export,
+                )
+            save_atomic(
+                {
+                    "model": model.state_dict(),
+                    "optimizer": optimizer.state_dict(),
+                    "schedule": schedule.state_dict(),
+                    "epoch": epoch + 1,
+                    "best": best,
+                    "history": history,
+                    "rng": torch.get_rng_state(),
+                },
+                checkpoint,
+            )
             progress.console.print(
                 f"epoch {epoch + 1:3d}  train ADE {metrics['train_ade']:.4f} nll {metrics['train_nll']:.3f}  "
                 f"val nll {metrics['val_nll']:.3f}  "
                 f"ADE {metrics['val_ade']:.4f} (CV {metrics['val_cv_ade']:.4f})  FDE {metrics['val_fde']:.4f} "
-                f"(CV {metrics['val_cv_fde']:.4f})  {metrics['seconds']:.0f}s")
+                f"(CV {metrics['val_cv_fde']:.4f})  {metrics['seconds']:.0f}s"
+            )
             progress.advance(task)
     if writer is not None:
         writer.close()
@@ -215,8 +244,12 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="gst-train", description=plain(__doc__.split("\n\n")[0]))
     parser.add_argument("--version", action="version", version=version())
     for f in fields(TrainConfig):
-        parser.add_argument(f"--{f.name.replace('_', '-')}", type=type(f.default), default=f.default,
-                            help=field_help(TrainConfig, f.name))
+        parser.add_argument(
+            f"--{f.name.replace('_', '-')}",
+            type=type(f.default),
+            default=f.default,
+            help=field_help(TrainConfig, f.name),
+        )
     args = parser.parse_args(argv)
     cfg = TrainConfig(**vars(args))
     for path in (cfg.train, cfg.val):

@@ -89,8 +89,7 @@ class Layout:
 
 def flat_layout(N: int, H: int, D: int) -> Layout:
     """The condensed form: vec(U) then vec(S), column-major as ``ca.vec`` orders them."""
-    return Layout(controls=np.arange(2 * N).reshape(N, 2),
-                  slacks=2 * N + np.arange(H * D).reshape(D, H).T)
+    return Layout(controls=np.arange(2 * N).reshape(N, 2), slacks=2 * N + np.arange(H * D).reshape(D, H).T)
 
 
 def _symbolic_parameters(N: int, H: int, D: int):
@@ -123,7 +122,7 @@ def build_staged_nlp(config: MPCConfig, num_humans: int, dt: float, v_max: float
         g.append(ca.sumsqr(u))
         lbg.append(-ca.inf), ubg.append(v_max**2)
         for a, j in enumerate(disks_at[k]):
-            slack = U[k][2 + a * H: 2 + (a + 1) * H]
+            slack = U[k][2 + a * H : 2 + (a + 1) * H]
             for h in range(H):
                 g.append(ca.sqrt(ca.sumsqr(position - centres[:, h * D + j]) + EPS) + slack[h] - clearance[h, j])
                 lbg.append(0.0), ubg.append(ca.inf)
@@ -152,8 +151,9 @@ def step_parameters(data: StepData) -> np.ndarray:
     H, D = data.clearance.shape
     centres = data.centers.reshape(H * D, 2).T  # column h * D + j
     clearance = np.where(data.active[:, None], data.clearance, 0.0)
-    return np.concatenate([data.position, data.velocity, data.reference.ravel(), centres.ravel(order="F"),
-                           clearance.ravel(order="F")])
+    return np.concatenate(
+        [data.position, data.velocity, data.reference.ravel(), centres.ravel(order="F"), clearance.ravel(order="F")]
+    )
 
 
 class CasadiMPC:
@@ -166,20 +166,33 @@ class CasadiMPC:
         max_iter = min(config.max_iter, 200)
         if config.nlp_solver == "fatrop":
             x, params, cost, g, self.lbg, self.ubg, self.lbx, self.ubx, self.layout = build_staged_nlp(
-                config, self.H, self.dt, self.v_max)
-            options = {"structure_detection": "auto", "equality": [bool(e) for e in self.lbg == self.ubg],
-                       "print_time": False, "fatrop.print_level": 0, "fatrop.max_iter": max_iter,
-                       "fatrop.tol": 1e-4, "fatrop.mu_init": 1e-1}
+                config, self.H, self.dt, self.v_max
+            )
+            options = {
+                "structure_detection": "auto",
+                "equality": [bool(e) for e in self.lbg == self.ubg],
+                "print_time": False,
+                "fatrop.print_level": 0,
+                "fatrop.max_iter": max_iter,
+                "fatrop.tol": 1e-4,
+                "fatrop.mu_init": 1e-1,
+            }
         else:
             x, params, cost, g, self.lbg, self.ubg, self.lbx, self.ubx = build_nlp(config, self.H, self.dt, self.v_max)
             self.layout = flat_layout(self.N, self.H, self.D)
-            options = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": max_iter,
-                       "ipopt.tol": 1e-5, "ipopt.acceptable_tol": 1e-3, "ipopt.warm_start_init_point": "yes",
-                       "ipopt.mu_init": 1e-2}
+            options = {
+                "ipopt.print_level": 0,
+                "print_time": False,
+                "ipopt.sb": "yes",
+                "ipopt.max_iter": max_iter,
+                "ipopt.tol": 1e-5,
+                "ipopt.acceptable_tol": 1e-3,
+                "ipopt.warm_start_init_point": "yes",
+                "ipopt.mu_init": 1e-2,
+            }
             if config.realtime:
                 options["ipopt.max_cpu_time"] = config.time_limit * 5
-        self.solver = ca.nlpsol("conformal_mpc", config.nlp_solver, {"x": x, "p": params, "f": cost, "g": g},
-                                options)
+        self.solver = ca.nlpsol("conformal_mpc", config.nlp_solver, {"x": x, "p": params, "f": cost, "g": g}, options)
         self._x_size = x.shape[0]
         self._lam_g = None
 
@@ -198,8 +211,12 @@ class CasadiMPC:
         status, iterations, slowest = "unsolved", 0, 0.0
         for i, path in enumerate(start_plans(self.config, data, guess)):
             elapsed = time.perf_counter() - start
-            if i > 0 and (best is not None and not cuts_near_disk(self.config, data, plan_positions(data, best))
-                          or self.config.realtime and elapsed + 2 * slowest > self.config.time_limit):
+            if i > 0 and (
+                best is not None
+                and not cuts_near_disk(self.config, data, plan_positions(data, best))
+                or self.config.realtime
+                and elapsed + 2 * slowest > self.config.time_limit
+            ):
                 break  # the plan is clear, or another (cold, so slower) start would likely make the step late
             run_status, its, controls, slacks, duals = self._solve_from(path, params, data, warm_duals=i == 0)
             slowest = max(slowest, time.perf_counter() - start - elapsed)
@@ -218,9 +235,17 @@ class CasadiMPC:
         self._lam_g = best_duals
         positions = plan_positions(data, best)
         slacks = np.where(data.active[:, None], np.maximum(best_slacks, 0.0), 0.0)
-        return MPCResult(action=clip_speed(best[0], self.v_max), controls=best, positions=positions, slacks=slacks,
-                         violation=disk_violation(positions, data), status=status, ok=True, iterations=iterations,
-                         solve_time=elapsed)
+        return MPCResult(
+            action=clip_speed(best[0], self.v_max),
+            controls=best,
+            positions=positions,
+            slacks=slacks,
+            violation=disk_violation(positions, data),
+            status=status,
+            ok=True,
+            iterations=iterations,
+            solve_time=elapsed,
+        )
 
     def _solve_from(self, path: np.ndarray, params: np.ndarray, data: StepData, warm_duals: bool):
         """One NLP solve started from the controls that follow ``path``: (status, iterations,
@@ -246,5 +271,10 @@ class CasadiMPC:
         z = np.asarray(solution["x"]).ravel()
         if status not in ACCEPTED and not stats.get("success", False) or not np.all(np.isfinite(z)):
             return status, iterations, None, None, None
-        return (status, iterations, z[self.layout.controls], z[self.layout.slacks],
-                np.asarray(solution["lam_g"]).ravel())
+        return (
+            status,
+            iterations,
+            z[self.layout.controls],
+            z[self.layout.slacks],
+            np.asarray(solution["lam_g"]).ravel(),
+        )

@@ -64,10 +64,22 @@ class OSQPMPC:
         self._solver = osqp.OSQP()
         # copies: OSQP keeps and overwrites the arrays it is given, and its data scaling is computed here,
         # so a solver set up from mutated data would round differently from a fresh one
-        self._solver.setup(self.P.copy(), self._q0.copy(), self.A.copy(), self._l0.copy(), self._u0.copy(),
-                           verbose=False, warm_starting=True, polishing=False, eps_abs=1e-3, eps_rel=1e-3,
-                           max_iter=config.max_iter, time_limit=config.time_limit if config.realtime else 1e10,
-                           adaptive_rho=True, check_termination=10)
+        self._solver.setup(
+            self.P.copy(),
+            self._q0.copy(),
+            self.A.copy(),
+            self._l0.copy(),
+            self._u0.copy(),
+            verbose=False,
+            warm_starting=True,
+            polishing=False,
+            eps_abs=1e-3,
+            eps_rel=1e-3,
+            max_iter=config.max_iter,
+            time_limit=config.time_limit if config.realtime else 1e10,
+            adaptive_rho=True,
+            check_termination=10,
+        )
 
     # ---------------------------------------------------------------- structure, built once
     def _build_cost(self) -> None:
@@ -75,8 +87,7 @@ class OSQPMPC:
         w = np.repeat(step_weights(c), 2)
         diff = np.eye(2 * N) - np.eye(2 * N, k=-2)  # u_k - u_{k-1}
         self.diff = diff
-        Puu = (2 * (self.L.T @ (w[:, None] * self.L)) + 2 * c.w_effort * np.eye(2 * N)
-               + 2 * c.w_smooth * diff.T @ diff)
+        Puu = 2 * (self.L.T @ (w[:, None] * self.L)) + 2 * c.w_effort * np.eye(2 * N) + 2 * c.w_smooth * diff.T @ diff
         self.slack_scale = np.tile(slack_weights(c), self.H)  # slack of disk j of human h sits at h * D + j
         Pss = sp.diags(2 * c.w_slack_l2 * self.slack_scale)
         self.P = sp.block_diag([sp.csc_matrix(np.triu(Puu)), Pss], format="csc")
@@ -122,12 +133,20 @@ class OSQPMPC:
         entries = np.array(self._disk_entries)
         row_start = np.cumsum([0] + row_lengths)[:-1]
         # index of each disk u entry within _values, in construction order
-        self._disk_u_index = np.array([row_start[h * D + j] + 2 * i + axis for h in range(H) for j in range(D)
-                                       for i in range(int(self.steps[j])) for axis in (0, 1)])
+        self._disk_u_index = np.array(
+            [
+                row_start[h * D + j] + 2 * i + axis
+                for h in range(H)
+                for j in range(D)
+                for i in range(int(self.steps[j]))
+                for axis in (0, 1)
+            ]
+        )
         self._disk_h, self._disk_k, self._disk_axis = entries[:, 0], entries[:, 1], entries[:, 2]
         assert len(self._disk_u_index) == n_disk_u
-        self.A = sp.csc_matrix((self._values[self._csc_from_entry], tagged.indices, tagged.indptr),
-                               shape=(self.m, self.n))
+        self.A = sp.csc_matrix(
+            (self._values[self._csc_from_entry], tagged.indices, tagged.indptr), shape=(self.m, self.n)
+        )
         speed_bound = self.v_max * np.cos(np.pi / sides)
         self._l0 = np.concatenate([np.full(H * D, -np.inf), np.full(N * sides, -np.inf), np.zeros(self.ns)])
         self._u0 = np.concatenate([np.full(H * D, np.inf), np.full(N * sides, speed_bound), np.full(self.ns, np.inf)])
@@ -140,8 +159,11 @@ class OSQPMPC:
         dist = np.linalg.norm(offset, axis=-1, keepdims=True)
         fallback = data.position[None, None] - data.centers  # coincident point: push away from the robot side
         fallback_dist = np.linalg.norm(fallback, axis=-1, keepdims=True)
-        normal = np.where(dist > 1e-6, offset / np.maximum(dist, 1e-12),
-                          np.where(fallback_dist > 1e-6, fallback / np.maximum(fallback_dist, 1e-12), [1.0, 0.0]))
+        normal = np.where(
+            dist > 1e-6,
+            offset / np.maximum(dist, 1e-12),
+            np.where(fallback_dist > 1e-6, fallback / np.maximum(fallback_dist, 1e-12), [1.0, 0.0]),
+        )
         lower = data.clearance + np.sum(normal * (data.centers - data.position), axis=-1)
         lower = np.where(data.active[:, None], lower, -np.inf)
         return normal, lower
@@ -157,7 +179,7 @@ class OSQPMPC:
         d = np.zeros(2 * self.N)
         d[:2] = data.velocity
         q[: self.nu] = 2 * self.L.T @ (self.w * (p0 - data.reference.ravel())) - 2 * c.w_smooth * self.diff.T @ d
-        q[self.nu:] = c.w_slack_l1 * self.slack_scale
+        q[self.nu :] = c.w_slack_l1 * self.slack_scale
         l, u = self._l0.copy(), self._u0.copy()
         l[: self.H * self.D] = lower.ravel()
         return {"P": self.P, "q": q, "Ax": values[self._csc_from_entry], "l": l, "u": u}
@@ -185,7 +207,7 @@ class OSQPMPC:
             controls = z[: self.nu].reshape(self.N, 2)
             cost = plan_cost(self.config, data, controls)
             if cost < best_cost:
-                best, best_slacks, best_cost, status, best_start = controls, z[self.nu:], cost, run_status, i
+                best, best_slacks, best_cost, status, best_start = controls, z[self.nu :], cost, run_status, i
         if best is not None and best_start > 0 and self.config.sqp_iterations > 1:
             around = plan_positions(data, best)
             run_status, z, its = self._sqp(data, around, passes=self.config.sqp_iterations - 1)
@@ -193,7 +215,7 @@ class OSQPMPC:
             if run_status in ACCEPTED and z is not None and np.all(np.isfinite(z)):
                 refined = z[: self.nu].reshape(self.N, 2)
                 if plan_cost(self.config, data, refined) < best_cost:
-                    best, best_slacks = refined, z[self.nu:]
+                    best, best_slacks = refined, z[self.nu :]
         elapsed = time.perf_counter() - start
         if best is None:
             return failed_result(status, iterations, elapsed, self.N, self.H)
@@ -203,9 +225,17 @@ class OSQPMPC:
             return failed_result(f"late ({elapsed * 1e3:.1f} ms)", iterations, elapsed, self.N, self.H)
         action = clip_speed(controls[0], self.v_max)
         slacks = np.where(data.active[:, None], np.maximum(best_slacks.reshape(self.H, self.D), 0.0), 0.0)
-        return MPCResult(action=action, controls=controls, positions=positions, slacks=slacks,
-                         violation=disk_violation(positions, data), status=status, ok=True,
-                         iterations=iterations, solve_time=elapsed)
+        return MPCResult(
+            action=action,
+            controls=controls,
+            positions=positions,
+            slacks=slacks,
+            violation=disk_violation(positions, data),
+            status=status,
+            ok=True,
+            iterations=iterations,
+            solve_time=elapsed,
+        )
 
     def _sqp(self, data: StepData, around: np.ndarray, passes: int | None = None) -> tuple[str, np.ndarray | None, int]:
         """``passes`` (default ``sqp_iterations``) QPs, each linearised around the previous one's plan."""

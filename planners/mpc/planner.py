@@ -95,8 +95,9 @@ class ConformalMPC:
         key = (num_humans, info.dt, info.v_max)
         if self._key != key:
             self._solver = make_solver(self.backend, self.config, num_humans, info.dt, info.v_max)
-            self.pipeline = UncertaintyPipeline(1, num_humans, self.predictor, info.dt, dtaci=self.dtaci,
-                                                seed=self._seed)
+            self.pipeline = UncertaintyPipeline(
+                1, num_humans, self.predictor, info.dt, dtaci=self.dtaci, seed=self._seed
+            )
             self._key = key
 
     def forget_plan(self) -> None:
@@ -110,8 +111,9 @@ class ConformalMPC:
         what advances the planner's step count."""
         self._ensure(observation.human_mask.shape[0])
         self._step += 1
-        self.estimate = self.pipeline.update(observation.human_pos[None], observation.human_id[None],
-                                             observation.human_mask[None])
+        self.estimate = self.pipeline.update(
+            observation.human_pos[None], observation.human_id[None], observation.human_mask[None]
+        )
         return self.estimate
 
     def standing(self, observation: Observation) -> np.ndarray:
@@ -133,8 +135,9 @@ class ConformalMPC:
         if not c.route or not standing.any():
             return straight
         clearance = info.robot_radius + observation.human_radius[standing] + c.standing_personal_space + c.margin
-        waypoints = route(observation.robot_pos, observation.robot_goal, observation.human_pos[standing], clearance,
-                          cell=c.route_cell)
+        waypoints = route(
+            observation.robot_pos, observation.robot_goal, observation.human_pos[standing], clearance, cell=c.route_cell
+        )
         return straight if len(waypoints) == 2 else walk(waypoints, info.v_max, info.dt, c.horizon)
 
     def step_data(self, observation: Observation, estimate: UncertaintyEstimate) -> StepData:
@@ -142,12 +145,19 @@ class ConformalMPC:
         N = self.config.horizon
         centers, radii = extend_predictions(estimate.predictions[0], estimate.radii[0], N)
         reach = info.robot_radius + observation.human_radius[:, None]
-        return StepData(position=observation.robot_pos, velocity=observation.robot_vel,
-                        reference=self.reference(observation),
-                        centers=np.concatenate([observation.human_pos[:, None], centers], axis=1),
-                        clearance=np.concatenate([reach + self.personal_space(observation)[:, None],
-                                                  reach + radii + self.config.margin], axis=1),
-                        steps=disk_steps(self.config), active=estimate.mask[0].copy(), dt=info.dt, v_max=info.v_max)
+        return StepData(
+            position=observation.robot_pos,
+            velocity=observation.robot_vel,
+            reference=self.reference(observation),
+            centers=np.concatenate([observation.human_pos[:, None], centers], axis=1),
+            clearance=np.concatenate(
+                [reach + self.personal_space(observation)[:, None], reach + radii + self.config.margin], axis=1
+            ),
+            steps=disk_steps(self.config),
+            active=estimate.mask[0].copy(),
+            dt=info.dt,
+            v_max=info.v_max,
+        )
 
     def act(self, observation: Observation) -> np.ndarray:
         estimate = self.observe(observation)
@@ -176,11 +186,18 @@ class ConformalMPC:
         age = self._step - self._plan_step
         if self._plan_controls is not None and 0 < age < self.config.horizon:
             unknown = np.full((age, 2), np.nan)  # the rest of the old plan, padded to N rows
-            return MPCResult(action=self._plan_controls[age], controls=np.vstack([self._plan_controls[age:], unknown]),
-                             positions=np.vstack([self._plan[age:], unknown]), slacks=result.slacks,
-                             violation=result.violation,
-                             status=result.status, ok=False, iterations=result.iterations,
-                             solve_time=result.solve_time, safe_action="previous plan")
+            return MPCResult(
+                action=self._plan_controls[age],
+                controls=np.vstack([self._plan_controls[age:], unknown]),
+                positions=np.vstack([self._plan[age:], unknown]),
+                slacks=result.slacks,
+                violation=result.violation,
+                status=result.status,
+                ok=False,
+                iterations=result.iterations,
+                solve_time=result.solve_time,
+                safe_action="previous plan",
+            )
         return result
 
     def _record(self, result: MPCResult) -> None:
@@ -200,21 +217,35 @@ class ConformalMPC:
         r = self.last
         if r is None:
             return {}
-        return {"status": r.status, "ok": r.ok, "safe_action": r.safe_action, "iterations": r.iterations,
-                "solve_time": r.solve_time, "max_slack": float(r.slacks.max(initial=0.0)),
-                "max_violation": float(r.violation.max(initial=0.0))}
+        return {
+            "status": r.status,
+            "ok": r.ok,
+            "safe_action": r.safe_action,
+            "iterations": r.iterations,
+            "solve_time": r.solve_time,
+            "max_slack": float(r.slacks.max(initial=0.0)),
+            "max_violation": float(r.violation.max(initial=0.0)),
+        }
 
     def episode_diagnostics(self) -> dict:
         """Per-episode summary for ``episodes.jsonl``."""
         s = self._stats
         steps = max(s["steps"], 1)
-        return {"mpc_failure_rate": s["failures"] / steps, "mpc_mean_solve_ms": 1e3 * s["solve_time"] / steps,
-                "mpc_max_solve_ms": 1e3 * s["max_solve_time"], "mpc_slack_rate": s["slack_steps"] / steps,
-                "mpc_late_rate": s["late_steps"] / steps}
+        return {
+            "mpc_failure_rate": s["failures"] / steps,
+            "mpc_mean_solve_ms": 1e3 * s["solve_time"] / steps,
+            "mpc_max_solve_ms": 1e3 * s["max_solve_time"],
+            "mpc_slack_rate": s["slack_steps"] / steps,
+            "mpc_late_rate": s["late_steps"] / steps,
+        }
 
     def step_record(self) -> dict[str, np.ndarray]:
         """Arrays to keep with the trajectory for renders: the plan, and every disk of this step."""
         if self.last is None or self.estimate is None:
             return {}
-        return {"plan": self.last.positions, "disk_centers": self.estimate.predictions[0],
-                "disk_radii": self.estimate.radii[0], "disk_mask": self.estimate.mask[0]}
+        return {
+            "plan": self.last.positions,
+            "disk_centers": self.estimate.predictions[0],
+            "disk_radii": self.estimate.radii[0],
+            "disk_mask": self.estimate.mask[0],
+        }

@@ -140,8 +140,9 @@ class MPCConfig:
         if self.time_limit <= 0:
             raise ValueError(f"mpc.time_limit must be > 0, got {self.time_limit!r}")
         if not 0 <= self.standing_personal_space <= self.personal_space:
-            raise ValueError(f"mpc.standing_personal_space must lie in [0, personal_space], "
-                             f"got {self.standing_personal_space!r}")
+            raise ValueError(
+                f"mpc.standing_personal_space must lie in [0, personal_space], got {self.standing_personal_space!r}"
+            )
         if self.standing_speed < 0:
             raise ValueError(f"mpc.standing_speed must be >= 0, got {self.standing_speed!r}")
         if not 0.01 <= self.route_cell <= 1.0:
@@ -149,8 +150,10 @@ class MPCConfig:
         if self.nlp_solver not in NLP_SOLVERS:
             raise ValueError(f"mpc.nlp_solver must be one of {NLP_SOLVERS}, got {self.nlp_solver!r}")
         if not isinstance(self.solver, str) or self.solver not in qp_solver_names():
-            raise ValueError(f"mpc.solver {self.solver!r} is not an installed QP solver; installed: "
-                             f"{', '.join(qp_solver_names())} (qpsolvers lists more it can use once installed)")
+            raise ValueError(
+                f"mpc.solver {self.solver!r} is not an installed QP solver; installed: "
+                f"{', '.join(qp_solver_names())} (qpsolvers lists more it can use once installed)"
+            )
 
 
 def disk_steps(config: MPCConfig) -> np.ndarray:
@@ -269,9 +272,18 @@ def cuts_near_disk(config: MPCConfig, data: StepData, positions: np.ndarray) -> 
 def failed_result(status: str, iterations: int, elapsed: float, horizon: int, num_humans: int) -> MPCResult:
     """A result that carries no plan (NaN plan, zero command): the planner substitutes its safe action."""
     nan = np.full((horizon, 2), np.nan)
-    return MPCResult(action=np.zeros(2), controls=nan, positions=nan.copy(),
-                     slacks=np.zeros((num_humans, horizon + 1)), violation=np.zeros((num_humans, horizon + 1)),
-                     status=status, ok=False, iterations=iterations, solve_time=elapsed, safe_action="brake")
+    return MPCResult(
+        action=np.zeros(2),
+        controls=nan,
+        positions=nan.copy(),
+        slacks=np.zeros((num_humans, horizon + 1)),
+        violation=np.zeros((num_humans, horizon + 1)),
+        status=status,
+        ok=False,
+        iterations=iterations,
+        solve_time=elapsed,
+        safe_action="brake",
+    )
 
 
 def clip_speed(u: np.ndarray, v_max: float) -> np.ndarray:

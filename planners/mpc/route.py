@@ -33,8 +33,16 @@ def _astar(blocked, start, goal):
     gr, gc = goal
     cost[sr, sc] = 0.0
     heap = [(math.hypot(gr - sr, gc - sc), sr, sc)]
-    steps = ((1, 0, 1.0), (-1, 0, 1.0), (0, 1, 1.0), (0, -1, 1.0), (1, 1, 1.4142135623730951),
-             (1, -1, 1.4142135623730951), (-1, 1, 1.4142135623730951), (-1, -1, 1.4142135623730951))
+    steps = (
+        (1, 0, 1.0),
+        (-1, 0, 1.0),
+        (0, 1, 1.0),
+        (0, -1, 1.0),
+        (1, 1, 1.4142135623730951),
+        (1, -1, 1.4142135623730951),
+        (-1, 1, 1.4142135623730951),
+        (-1, -1, 1.4142135623730951),
+    )
     while heap:
         _, r, c = heapq.heappop(heap)
         if done[r, c]:
@@ -94,8 +102,9 @@ def segment_clear(a: np.ndarray, b: np.ndarray, centres: np.ndarray, radii: np.n
     return bool(np.all(np.linalg.norm(centres - closest, axis=1) >= radii))
 
 
-def route(start: np.ndarray, goal: np.ndarray, centres: np.ndarray, radii: np.ndarray, cell: float = 0.1,
-          border: float = 2.0) -> np.ndarray:
+def route(
+    start: np.ndarray, goal: np.ndarray, centres: np.ndarray, radii: np.ndarray, cell: float = 0.1, border: float = 2.0
+) -> np.ndarray:
     """Waypoints (M, 2) from ``start`` to ``goal`` around the disks, start and goal included; just the two
     when the straight line is clear or no way around exists."""
     direct = np.stack([start, goal])
@@ -105,8 +114,14 @@ def route(start: np.ndarray, goal: np.ndarray, centres: np.ndarray, radii: np.nd
     hi = np.maximum(np.maximum(start, goal), (centres + radii[:, None]).max(axis=0)) + border
     nx, ny = (np.ceil((hi - lo) / cell).astype(int) + 1).tolist()
     blocked = np.zeros((ny, nx), dtype=bool)  # rows = y, cols = x
-    _mark_disks(blocked, float(lo[0]), float(lo[1]), float(cell), np.ascontiguousarray(centres, dtype=np.float64),
-                np.asarray(radii, dtype=np.float64) + 0.5 * cell)  # half a cell: the grid's own error
+    _mark_disks(
+        blocked,
+        float(lo[0]),
+        float(lo[1]),
+        float(cell),
+        np.ascontiguousarray(centres, dtype=np.float64),
+        np.asarray(radii, dtype=np.float64) + 0.5 * cell,
+    )  # half a cell: the grid's own error
     index = lambda p: (int(round((p[1] - lo[1]) / cell)), int(round((p[0] - lo[0]) / cell)))  # noqa: E731
     s, g = index(start), index(goal)
     if blocked[g]:
@@ -133,7 +148,7 @@ def _shortcut(path: np.ndarray, centres: np.ndarray, radii: np.ndarray) -> np.nd
     """Greedy line-of-sight shortening: from each kept point, jump to the farthest point still visible."""
     kept, i = [path[0]], 0
     while i < len(path) - 1:
-        visible = np.flatnonzero(_visible_from(path[i], path[i + 2:], centres, radii))
+        visible = np.flatnonzero(_visible_from(path[i], path[i + 2 :], centres, radii))
         i = i + 2 + int(visible[-1]) if len(visible) else i + 1
         kept.append(path[i])
     return np.array(kept)
