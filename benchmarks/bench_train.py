@@ -58,11 +58,11 @@ def measure(config: TrainConfig, iterations: int, out) -> dict[str, float]:
         start = time.perf_counter()
         buf = trainer.rollout()
         rollout += time.perf_counter() - start
-        forwards = policy_forward.seconds + critic_forward.seconds  # the update's forwards are not rollout's
+        kept = policy_forward.seconds, critic_forward.seconds  # the update's forwards are not the rollout's
         start = time.perf_counter()
         trainer.update(buf)
         update += time.perf_counter() - start
-        policy_forward.seconds = critic_forward.seconds = forwards
+        policy_forward.seconds, critic_forward.seconds = kept
     steps = iterations * config.batch_size
     return {
         "sps": steps / (rollout + update),
