@@ -41,7 +41,7 @@ def make_mpc_config(options: dict):
 
     Evaluation runs with ``realtime=False`` unless asked otherwise: the numbers must not depend on how
     busy the machine is (late solves are still counted in ``mpc_late_rate``)."""
+    from common.config import apply_overrides
     from planners.mpc import MPCConfig
-    from sim.scenario import apply_overrides
 
     return apply_overrides(MPCConfig(realtime=False), dict(options.get("mpc") or {}), prefix="mpc.")

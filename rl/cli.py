@@ -62,8 +62,7 @@ def merge(base: dict, extra: dict) -> dict:
 
 def build_config(method: str | None, preset: str, config_file: str | None, assignments: list[str]) -> TrainConfig:
     """Method preset, then hyperparameter preset, then the file, then ``--set`` (later wins)."""
-    from sim.config import ConfigError
-    from sim.scenario import apply_overrides
+    from common.config import ConfigError, apply_overrides
 
     overrides: dict = {}
     if config_file is not None:

@@ -441,7 +441,7 @@ def config_to_dict(config: TrainConfig) -> dict:
 
 def config_from_dict(data: dict) -> TrainConfig:
     """The inverse of :func:`config_to_dict` (tuples restored, nested configs rebuilt)."""
-    from sim.scenario import apply_overrides
+    from common.config import apply_overrides
 
     return apply_overrides(TrainConfig(), data)
 

@@ -4,35 +4,21 @@ Defaults follow the authors' released code (GenSafeNav, CrowdNav++ lineage); whe
 otherwise the field's doc notes it. Units: metres, seconds, metres per second.
 
 Configs are frozen and validated on construction; change them with :func:`dataclasses.replace` or
-:func:`sim.scenarios.apply_overrides` (nested ``{"humans": {"num": 10}}`` dictionaries, as scenario
+:func:`common.config.apply_overrides` (nested ``{"humans": {"num": 10}}`` dictionaries, as scenario
 files hold them).
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass, field
 
-
-class ConfigError(ValueError):
-    """A configuration value or key is invalid; the message names it."""
+from common.config import ConfigError, check_finite
 
 
 def _check(condition: bool, message: str) -> None:
     if not condition:
         raise ConfigError(message)
-
-
-def check_finite(config, prefix: str = "") -> None:
-    """Every number of a config dataclass (tuples included) must be finite: an infinite time limit,
-    speed or horizon is always a mistake, and NaN would slip past the range checks."""
-    for f in dataclasses.fields(config):
-        value = getattr(config, f.name)
-        items = value if isinstance(value, tuple) else (value,)
-        for item in items:
-            if isinstance(item, float) and not math.isfinite(item):
-                raise ConfigError(f"{prefix}{f.name} must be finite, got {value!r}")
 
 
 def _check_range(name: str, value: tuple[float, float], lower: float = 0.0) -> None:

@@ -18,13 +18,13 @@ from __future__ import annotations
 
 import dataclasses
 import tomllib
-import types
-import typing
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import yaml
+
+from common.config import apply_overrides
 
 from .config import ConfigError, WorldConfig
 
@@ -115,7 +115,7 @@ def load_scenario_file(path: str | Path) -> Scenario:
             )
         config = get_scenario(base).config
     try:
-        config = apply_overrides(config, data)
+        config = apply_overrides(config, data, file_keys=_FILE_KEYS)
     except ConfigError as err:
         raise ScenarioError(f"scenario file {str(path)!r}: {err}") from None
     return Scenario(name=name, description=str(description).strip(), config=config)
@@ -131,75 +131,4 @@ def _parse_error(err: Exception) -> str:
     return text or type(err).__name__
 
 
-def apply_overrides(config: Any, overrides: dict[str, Any], prefix: str = "") -> Any:
-    """A copy of dataclass ``config`` with nested ``overrides`` applied and type-checked.
-
-    Unknown keys and values of the wrong type raise :class:`ConfigError` naming the dotted key.
-    """
-    if not isinstance(overrides, dict):
-        raise ConfigError(f"{prefix.rstrip('.') or 'config'} must be a mapping, got {overrides!r}")
-    hints = typing.get_type_hints(type(config))
-    known = {f.name for f in dataclasses.fields(config)}
-    changes = {}
-    for key, value in overrides.items():
-        dotted = f"{prefix}{key}"
-        if key not in known:
-            extra = f"; file-level keys: {', '.join(_FILE_KEYS)}" if not prefix else ""
-            raise ConfigError(f"unknown key {dotted!r} (known: {', '.join(sorted(known))}{extra})")
-        changes[key] = _coerce(hints[key], getattr(config, key), value, dotted)
-    try:
-        return dataclasses.replace(config, **changes)
-    except ConfigError as err:
-        raise ConfigError(f"{prefix}{err}" if prefix and not str(err).startswith(prefix) else str(err)) from None
-
-
-def _coerce(hint: Any, current: Any, value: Any, dotted: str) -> Any:
-    """Check ``value`` against the field's type ``hint`` and convert lists to tuples, ints to floats."""
-    is_union = isinstance(hint, types.UnionType) or typing.get_origin(hint) is typing.Union
-    options = typing.get_args(hint) if is_union else (hint,)
-    if value is None:
-        if type(None) in options:
-            return None
-        raise ConfigError(f"{dotted} may not be null")
-    for option in options:
-        if option is type(None):
-            continue
-        if dataclasses.is_dataclass(option):
-            if not isinstance(value, dict):
-                raise ConfigError(f"{dotted} must be a mapping of {option.__name__} fields, got {value!r}")
-            base = current if isinstance(current, option) else option()
-            return apply_overrides(base, value, f"{dotted}.")
-        if option is bool:
-            if isinstance(value, bool):
-                return value
-            continue
-        if option is int:
-            if isinstance(value, int) and not isinstance(value, bool):
-                return value
-            continue
-        if option is float:
-            if isinstance(value, (int, float)) and not isinstance(value, bool):
-                return float(value)
-            continue
-        if option is str:
-            if isinstance(value, str):
-                return value
-            continue
-        if typing.get_origin(option) is tuple:
-            item_types = typing.get_args(option)
-            if len(item_types) == 2 and item_types[1] is Ellipsis and isinstance(value, (list, tuple)):
-                item_types = (item_types[0],) * len(value)  # tuple[float, ...]: any length
-            if isinstance(value, (list, tuple)) and len(value) == len(item_types):
-                return tuple(_coerce(t, None, v, f"{dotted}[{i}]") for i, (t, v) in enumerate(zip(item_types, value)))
-            continue
-    names = " or ".join(_type_name(o) for o in options if o is not type(None))
-    raise ConfigError(f"{dotted} must be {names}, got {value!r}")
-
-
-def _type_name(option: Any) -> str:
-    if typing.get_origin(option) is tuple:
-        args = typing.get_args(option)
-        return "a list of numbers" if Ellipsis in args else f"a list of {len(args)} numbers"
-    return {bool: "true or false", int: "an integer", float: "a number", str: "a string"}.get(
-        option, getattr(option, "__name__", str(option))
-    )
+__all__ = ["Scenario", "ScenarioError", "apply_overrides", "builtin_scenarios", "get_scenario", "load_scenario_file"]

@@ -83,11 +83,26 @@ def test_evaluate_mpc_methods(tmp_path, capsys):
     assert all("mpc_mean_solve_ms" in r for r in records if r["method"] == "mpc")
     assert all("fallback_rate" in r for r in records if r["method"] == "orca+fallback")
     summary = json.loads((tmp_path / "r" / "summary.json").read_text())
-    assert "mpc_failure_rate" in summary["mpc"]["default"]["diagnostics"]
+    assert summary["mpc"]["default"]["diagnostics"]["mpc_failure_rate"] == 0.0  # every solve succeeded
+    assert all(r.get("mpc_failure_rate", 0.0) == 0.0 for r in records)
     run = json.loads((tmp_path / "r" / "run.json").read_text())
     assert run["method_options"]["mpc"] == {"horizon": 6}
     traj = np.load(sorted((tmp_path / "r" / "trajectories").glob("mpc__*.npz"))[0])
     assert traj["extra_plan"].shape[1:] == (6, 2) and traj["extra_disk_radii"].shape[1:] == (20, 5)
+
+
+def test_evaluate_exits_3_and_warns_when_the_mpc_keeps_failing(tmp_path, capsys, monkeypatch):
+    from planners.mpc.osqp_backend import OSQPMPC
+    from planners.mpc.problem import failed_result
+
+    def failing(self, data, guess=None):
+        return failed_result("injected failure", 0, 0.0, self.N, self.H)
+
+    monkeypatch.setattr(OSQPMPC, "solve", failing)
+    code = evaluate(["--method", "mpc", "--episodes", "2", "--quiet", "--out", str(tmp_path / "f")])
+    err = capsys.readouterr().err
+    assert code == 3 and "the MPC failed to solve on 100.00 %" in err
+    assert (tmp_path / "f" / "summary.json").exists()  # the results are still written
 
 
 def test_evaluate_rejects_bad_mpc_options(tmp_path, capsys):
