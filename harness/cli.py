@@ -25,6 +25,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import time
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -48,6 +49,7 @@ from .records import (
 )
 from .results import failure_rates, summarize, summary_csv, summary_json, summary_markdown, tables, timing
 from .runner import Job, Outputs, WorkerError, run_jobs
+from .suite import SUITES, suite_methods
 
 EXIT_USAGE = 2
 EXIT_SOLVER_FAILURES = 3
@@ -73,18 +75,33 @@ def build_parser() -> argparse.ArgumentParser:
         "--method",
         nargs="+",
         metavar="NAME",
-        help=f"required: one or more of {', '.join(sorted(METHODS))}; each also as NAME+fallback (the "
-        "method under the conformal-MPC safety fallback, e.g. orca+fallback)",
+        help=f"required unless --suite: one or more of {', '.join(sorted(METHODS))}; each also as "
+        "NAME+fallback (the method under the conformal-MPC safety fallback, e.g. orca+fallback)",
+    )
+    p.add_argument(
+        "--suite",
+        choices=sorted(SUITES),
+        default=None,
+        help="a named suite instead of --method and --scenario: paper = every method (learned ones when "
+        "their weights are shipped) x default rushing sf groups, 5 seeds x 250 episodes unless --episodes "
+        "or --seeds say otherwise, then the results page --report with coverage, loop timing and (with "
+        "--backend ray) worker scaling; output in runs/suite-NAME unless --out",
+    )
+    p.add_argument(
+        "--report",
+        type=Path,
+        default=Path("docs/results.md"),
+        help="--suite: the results page to write, figures in img/ beside it (default docs/results.md)",
     )
     p.add_argument(
         "--scenario",
         nargs="+",
-        default=["default"],
+        default=None,
         metavar="NAME|PATH",
-        help=f"built-in ({', '.join(builtin_scenarios())}, any with +visible) or a YAML/TOML file",
+        help=f"built-in ({', '.join(builtin_scenarios())}, any with +visible) or a YAML/TOML file (default: default)",
     )
-    p.add_argument("--episodes", type=int, default=100, help="episodes per seed (default 100)")
-    p.add_argument("--seeds", type=int, nargs="+", default=[0], help="base seeds (default 0)")
+    p.add_argument("--episodes", type=int, default=None, help="episodes per seed (default 100; --suite: its own)")
+    p.add_argument("--seeds", type=int, nargs="+", default=None, help="base seeds (default 0; --suite: its own)")
     p.add_argument(
         "--workers",
         type=int,
@@ -227,6 +244,25 @@ def _check_writable(out: Path) -> None:
         os.unlink(probe)
     except OSError as err:
         raise UsageError(f"cannot write to output directory {str(out)!r}: {err.strerror or err}") from None
+
+
+def _apply_suite(args) -> list[str]:
+    """Fill methods, scenarios, episodes and seeds from ``--suite`` (or the plain defaults); the learned
+    methods a suite leaves out for want of shipped weights."""
+    missing: list[str] = []
+    if args.suite is not None:
+        if args.method or args.scenario:
+            raise UsageError("--suite chooses the methods and scenarios itself: leave out --method and --scenario")
+        suite = SUITES[args.suite]
+        args.method, missing = suite_methods(suite)
+        args.scenario = list(suite.scenarios)
+        args.episodes = suite.episodes if args.episodes is None else args.episodes
+        args.seeds = list(suite.seeds) if args.seeds is None else args.seeds
+        args.out = args.out or Path("runs") / f"suite-{suite.name}"
+    args.scenario = args.scenario or ["default"]
+    args.episodes = 100 if args.episodes is None else args.episodes
+    args.seeds = [0] if args.seeds is None else args.seeds
+    return missing
 
 
 def _validate(args) -> tuple[list[str], list[Scenario]]:
@@ -406,6 +442,8 @@ def _main(argv: list[str] | None) -> int:
     if args.list:
         _print_list(console)
         return 0
+    started = time.perf_counter()
+    missing = _apply_suite(args)
     methods, scenarios, options = _validate(args)
     out = args.out or Path("runs") / datetime.now().strftime("%Y%m%d-%H%M%S")
     description = _run_description(methods, scenarios, args, options)
@@ -453,6 +491,9 @@ def _main(argv: list[str] | None) -> int:
     for table in tables(summary, [s.name for s in scenarios], methods, width=console.width):
         console.print(table)
     console.print(f"results: {out / SUMMARY_JSON}, {out / SUMMARY_CSV}, {out / SUMMARY_MD}, {out / EPISODES_FILE}")
+    if args.suite is not None:
+        _write_suite_report(args, out, summary, records, scenarios, methods, missing, time.perf_counter() - started)
+        console.print(f"results page: {args.report}")
     failing = {key: rate for key, rate in failure_rates(summary).items() if rate > args.max_failure_rate}
     for (method, scenario), rate in sorted(failing.items()):
         print(
@@ -462,6 +503,54 @@ def _main(argv: list[str] | None) -> int:
             file=sys.stderr,
         )
     return EXIT_SOLVER_FAILURES if failing else 0
+
+
+def _write_suite_report(args, out: Path, summary, records, scenarios, methods, missing, wall_s: float) -> None:
+    """The suite's extra measurements (coverage, loop timing, Ray scaling) and its results page."""
+    from .report import plot_scaling, shipped_policies, write_report
+    from .suite import SUITES, coverage_table, loop_timing
+
+    suite = SUITES[args.suite]
+    img = args.report.parent / "img"
+    img.mkdir(parents=True, exist_ok=True)
+    coverage = coverage_table(scenarios, min(suite.coverage_episodes, args.episodes), args.seeds[0], out)
+    timing = loop_timing(img)
+    scaling = None
+    if args.backend == "ray" and args.address is None:
+        from .ray_backend import measure_scaling
+
+        scaling = measure_scaling(list(range(1, (os.cpu_count() or 1) + 1)))
+        write_atomic(out / "ray_scaling.json", json.dumps(scaling, indent=2) + "\n")
+        plot_scaling(scaling, img / "ray_scaling.png")
+    meta = json.loads((out / RUN_FILE).read_text())
+    argv = meta.get("argv") or []
+    run = {
+        "command": "evaluate " + " ".join(argv),
+        "wall_s": wall_s,
+        "backend": args.backend,
+        "workers": args.workers,
+        "machine": f"{meta.get('machine')} ({os.cpu_count()} CPUs)",
+        "git_commit": meta.get("git_commit"),
+        "git_dirty": meta.get("git_dirty"),
+        "created": meta.get("created"),
+        "episodes_total": len(records),
+        "resumed": args.resume,
+        "protocol": f"{len(args.seeds)} seed{'s' if len(args.seeds) > 1 else ''} x {args.episodes} episodes",
+    }
+    policies = shipped_policies(methods, img) if any(m not in SUITES[args.suite].methods for m in methods) else {}
+    write_report(
+        args.report,
+        summary=summary,
+        records=records,
+        scenarios=[s.name for s in scenarios],
+        methods=methods,
+        missing=missing,
+        coverage=coverage,
+        timing=timing,
+        scaling=scaling,
+        policies=policies,
+        run=run,
+    )
 
 
 def _print_list(console) -> None:

@@ -91,3 +91,43 @@ def run_jobs_ray(
     finally:
         if started_here:
             ray.shutdown()
+
+
+def measure_scaling(
+    worker_counts: list[int],
+    method: str = "mpc",
+    scenario: str = "default",
+    episodes: int = 96,
+    seed: int = 0,
+) -> dict:
+    """Episodes per second of ``method`` on a local Ray instance with each number of workers.
+
+    Each point starts its own instance (not timed) and warms every worker with one episode (numba's
+    cached kernels load, solvers build) before the timed run of ``episodes`` episodes.
+    """
+    import time
+
+    import ray
+
+    from sim.scenario import get_scenario
+
+    world = get_scenario(scenario)
+    rates: dict[str, float] = {}
+    for workers in worker_counts:
+        ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, configure_logging=False)
+        try:
+            warm = Job(method, world, tuple((seed + 1, e) for e in range(workers)))
+            run_jobs_ray([warm], Outputs(), workers=workers, chunk=1)
+            job = Job(method, world, tuple((seed, e) for e in range(episodes)))
+            start = time.perf_counter()
+            run_jobs_ray([job], Outputs(), workers=workers, chunk=max(1, episodes // (4 * workers)))
+            rates[str(workers)] = episodes / (time.perf_counter() - start)
+        finally:
+            ray.shutdown()
+    return {
+        "method": method,
+        "scenario": scenario,
+        "episodes": episodes,
+        "cpus": os.cpu_count() or 1,
+        "episodes_per_s": rates,
+    }

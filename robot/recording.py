@@ -29,6 +29,8 @@ from common import atomic_output
 from .loop import Odometry
 
 FORMAT, VERSION = "crowdnav-recording", 1
+SHIPPED_RECORDING = Path(__file__).with_name("recordings") / "sim_default.jsonl"
+"""A simulated recording in the package (scenario default, seed 0, episode 0; see its header)."""
 
 
 class RecordingError(ValueError):

@@ -1,0 +1,66 @@
+"""`evaluate --suite paper` and its results page."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from harness.cli import main
+from harness.report import _paper_cell, bootstrap_interval, scaling_section
+
+
+def test_bootstrap_interval_matches_the_normal_approximation():
+    rng = np.random.default_rng(3)
+    values = rng.random(2000) < 0.3
+    lo, hi = bootstrap_interval(values)
+    p, half = values.mean(), 1.96 * np.sqrt(values.mean() * (1 - values.mean()) / len(values))
+    assert lo < p < hi
+    assert abs(lo - (p - half)) < 0.004 and abs(hi - (p + half)) < 0.004
+    assert bootstrap_interval(np.ones(50)) == (1.0, 1.0)
+    assert bootstrap_interval(values) == (lo, hi)  # the page is reproducible
+
+
+def test_paper_cells_name_the_row_and_only_the_figures_we_hold():
+    assert _paper_cell("default", "orca-paper") == ("ORCA", "67.84 / 27.52")
+    assert _paper_cell("groups", "sf-paper") == ("SF", "— / 97.40")
+    assert _paper_cell("rushing", "orca-paper") == ("ORCA", "not in our notes")
+    assert _paper_cell("default", "ours-cv+fallback") == ("—", "—")
+    assert _paper_cell("default", "mpc") == ("—", "—")
+
+
+def test_scaling_section_against_the_ideal_line():
+    text = scaling_section(
+        {"method": "mpc", "scenario": "default", "episodes": 8, "cpus": 2, "episodes_per_s": {"1": 2.0, "2": 3.0}},
+        episodes_total=1200,
+    )
+    assert "| 2 | 3.00 | 4.00 | 75 % |" in text
+    assert "1 machine x 2 CPUs 5.0 min" in text  # 1200 episodes at 2 per s per CPU on 2 CPUs
+
+
+def test_suite_rejects_methods_and_scenarios_of_its_own(capsys):
+    assert main(["--suite", "paper", "--method", "orca"]) == 2
+    assert "--suite chooses the methods" in capsys.readouterr().err
+
+
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")
+def test_paper_suite_writes_the_results_page(tmp_path, monkeypatch):
+    report = tmp_path / "docs" / "results.md"
+    argv = ["--suite", "paper", "--episodes", "1", "--out", str(tmp_path / "run"), "--report", str(report), "--quiet"]
+    assert main(argv) == 0
+    page = report.read_text()
+    for heading in ("### default", "### rushing", "### sf", "### groups", "## Conformal coverage", "## Real-time loop"):
+        assert heading in page
+    for method in ("sf-paper", "orca-paper", "mpc-cost", "orca", "mpc", "orca+fallback"):
+        assert f"| `{method}` |" in page
+    assert "| `orca-paper` | ORCA | 67.84 / 27.52 |" in page
+    assert "| groups | cv |" in page and "| `mpc` |" in page.split("## Real-time loop")[1]
+    assert "5 seeds x 1 episodes" in page and "(1 worker)" in page
+    for image in ("results_sr_cr.png", "loop_timing.png"):
+        assert (report.parent / "img" / image).stat().st_size > 1000
+
+    def measured_again(*args, **kwargs):
+        raise AssertionError("coverage measured again on resume")
+
+    monkeypatch.setattr("harness.coverage.run_coverage", measured_again)
+    assert main([*argv, "--resume"]) == 0  # a resumed suite reuses the coverage measured before
+    assert "(the resumed part)" in report.read_text()
