@@ -4,6 +4,7 @@
     train --method ours-cv --set cost_limit=0.8 seed=1 --out runs/train/ours-cv-limit0.8
     train --config my_run.yaml --out runs/train/mine
     train --resume runs/train/ours-cv          # after a kill: continues the same run
+    train --resume runs/train/ours-cv --set total_steps=20000000   # a finished run, trained further
 
 Writes into ``--out``: ``config.json`` (the resolved configuration), ``checkpoint.pt`` (every
 ``checkpoint_minutes`` and at the end), ``policy.pt`` (the weights ``evaluate --method rl --checkpoint``
@@ -114,7 +115,8 @@ def main(argv: list[str] | None = None) -> int:
         nargs="*",
         default=[],
         metavar="KEY=VALUE",
-        help="override any TrainConfig field, nested with dots (env.predictor=gst)",
+        help="override any TrainConfig field, nested with dots (env.predictor=gst); with --resume only "
+        "total_steps=N, to train a run further",
     )
     parser.add_argument("--out", default=None, help="run directory (required unless --resume)")
     parser.add_argument("--resume", default=None, metavar="DIR", help="continue the run saved in DIR")
@@ -155,7 +157,9 @@ def main(argv: list[str] | None = None) -> int:
                 raise RLConfigError(f"--resume {args.resume!r}: no checkpoint.pt there")
             out = Path(args.resume)
             config = None
+            extend = _resume_budget(args.set)
         else:
+            extend = None
             if args.out is None:
                 raise RLConfigError("--out is required (or --resume DIR)")
             config = build_config(args.method, args.preset, args.config, args.set)
@@ -169,7 +173,23 @@ def main(argv: list[str] | None = None) -> int:
     except (RLConfigError, MissingExtraError) as err:
         print(f"train: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    return _train(config, out, args.threads)
+    return _train(config, out, args.threads, extend)
+
+
+def _resume_budget(assignments: list[str]) -> int | None:
+    """``--set total_steps=N`` is the one setting a resumed run may change (to train it further)."""
+    budget = None
+    for item in assignments:
+        key, _, value = item.partition("=")
+        if key != "total_steps":
+            raise RLConfigError(f"--resume keeps the run's settings; only total_steps may change, got {item!r}")
+        try:
+            budget = int(value)
+        except ValueError:
+            raise RLConfigError(f"total_steps must be an integer, got {value!r}") from None
+        if budget <= 0:
+            raise RLConfigError(f"total_steps must be positive, got {budget}")
+    return budget
 
 
 def sweep_runs(
@@ -243,7 +263,7 @@ def _sweep_task(config: TrainConfig, out: str, threads: int) -> int:
     return _train(None if (path / "checkpoint.pt").is_file() else config, path, threads)
 
 
-def _train(config: TrainConfig | None, out: Path, threads: int | None = None) -> int:
+def _train(config: TrainConfig | None, out: Path, threads: int | None = None, total_steps: int | None = None) -> int:
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
     from .ppo_lag import Trainer, config_to_dict
@@ -257,9 +277,12 @@ def _train(config: TrainConfig | None, out: Path, threads: int | None = None) ->
 
     if config is not None and threads is not None:
         config = dataclasses.replace(config, torch_threads=threads)
-    trainer = Trainer.resume(out, log=log, threads=threads) if config is None else Trainer(config, out, log=log)
+    if config is None:
+        trainer = Trainer.resume(out, log=log, threads=threads, total_steps=total_steps)
+    else:
+        trainer = Trainer(config, out, log=log)
     config = trainer.config
-    if not (out / "config.json").exists():
+    if not (out / "config.json").exists() or total_steps is not None:
         (out / "config.json").write_text(json.dumps(config_to_dict(config), indent=2) + "\n")
     writer = _tensorboard(out, trainer.global_step)
     stop = {"now": False}

@@ -414,10 +414,16 @@ class Trainer:
 
     @classmethod
     def resume(
-        cls, out_dir: str | Path, predictor=None, log: Callable[[str], None] = print, threads: int | None = None
+        cls,
+        out_dir: str | Path,
+        predictor=None,
+        log: Callable[[str], None] = print,
+        threads: int | None = None,
+        total_steps: int | None = None,
     ) -> Trainer:
         """The run saved in ``out_dir``, continuing where its checkpoint left off (``threads``: run with
-        another torch thread count; the numbers then match the uninterrupted run only to rounding)."""
+        another torch thread count; the numbers then match the uninterrupted run only to rounding;
+        ``total_steps``: a new budget, to train a finished run further)."""
         path = Path(out_dir) / "checkpoint.pt"
         if not path.is_file():
             raise FileNotFoundError(f"no checkpoint to resume at {str(path)!r}")
@@ -425,6 +431,8 @@ class Trainer:
         config = config_from_dict(state["config"])
         if threads is not None:
             config = dataclasses.replace(config, torch_threads=threads)
+        if total_steps is not None:
+            config = dataclasses.replace(config, total_steps=total_steps)
         trainer = cls(config, out_dir, predictor=predictor, log=log)
         trainer.load_state_dict(state)
         return trainer

@@ -4,6 +4,7 @@ truncation bootstrapping, checkpoint/resume equality and a short training run.""
 from __future__ import annotations
 
 import dataclasses
+import json
 from pathlib import Path
 
 import numpy as np
@@ -253,8 +254,7 @@ def test_checkpoint_and_resume_continue_the_same_run(tmp_path):
     straight.run()
     half = Trainer(dataclasses.replace(config, total_steps=8 * 16 * 2), tmp_path / "b")
     half.run()
-    resumed = Trainer.resume(tmp_path / "b")
-    resumed.config = config
+    resumed = Trainer.resume(tmp_path / "b", total_steps=config.total_steps)  # the finished half, trained further
     resumed.run()
     for (name, p), q in zip(straight.policy.state_dict().items(), resumed.policy.state_dict().values()):
         torch.testing.assert_close(p, q, msg=name)
@@ -362,3 +362,17 @@ def test_train_sweep_makes_one_resumable_run_per_combination(tmp_path, backend):
     for run in runs:
         assert (tmp_path / "sweep" / run / "policy.pt").is_file()
     assert main(base) == 0  # everything finished: the rerun resumes each run and stops at once
+
+
+def test_resume_may_extend_the_budget_and_nothing_else(tmp_path, capsys):
+    from rl.cli import main
+
+    run = tmp_path / "run"
+    first = ["--method", "rl-noaci", "--threads", "1", "--out", str(run), "--set", f"env.scenario={TINY}"]
+    small = ["num_envs=4", "num_steps=8", "minibatches=2", "epochs=1", "total_steps=32", "eval_every=0"]
+    assert main([*first, *small]) == 0
+    assert main(["--resume", str(run), "--set", "lr=0.1"]) == 2
+    assert "only total_steps may change" in capsys.readouterr().err
+    assert main(["--resume", str(run), "--threads", "1", "--set", "total_steps=64"]) == 0
+    history = [json.loads(line) for line in (run / "history.jsonl").read_text().splitlines()]
+    assert history[-1]["step"] == 64 and json.loads((run / "config.json").read_text())["total_steps"] == 64
