@@ -186,7 +186,11 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="FPS",
         help="animation frame rate (default: real time, 4 frames per simulated second)",
     )
-    p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the run in --out: the same command, or one with methods added (only their episodes run)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--list", action="store_true", help="list methods and scenarios, then exit")
     return p
@@ -405,16 +409,33 @@ def _prepare_out(out: Path, description: dict, resume: bool) -> list[dict]:
     except json.JSONDecodeError:
         raise UsageError(f"{str(run_file)!r} is not valid JSON; cannot resume") from None
     previous_description = {k: previous.get(k) for k in description}
-    if json.loads(json.dumps(description)) != previous_description:
-        changed = [k for k in description if json.loads(json.dumps(description[k])) != previous_description[k]]
+    wanted = json.loads(json.dumps(description))
+    changed = [k for k in description if wanted[k] != previous_description[k]]
+    if changed == ["methods"] and set(previous_description["methods"] or []) < set(wanted["methods"]):
+        changed = []  # methods added: the episodes already run stay valid, only the new methods' run
+    if changed:
         raise UsageError(
-            f"--resume must repeat the original run; these differ from {str(run_file)!r}: " + ", ".join(changed)
+            f"--resume must repeat the original run (methods may only be added); these differ from "
+            f"{str(run_file)!r}: " + ", ".join(changed)
         )
     _check_writable(out)
     try:
         return EpisodeLog.read(episodes_file)
     except ValueError as err:
         raise UsageError(str(err)) from None
+
+
+def _record_added_methods(out: Path, methods: list[str]) -> None:
+    """A resume that adds methods extends run.json: its method list and when (at which commit) they came."""
+    meta = json.loads((out / RUN_FILE).read_text())
+    added = [m for m in methods if m not in meta["methods"]]
+    if not added:
+        return
+    meta["methods"] = methods
+    meta.setdefault("methods_added", []).append(
+        {"methods": added, "at": datetime.now(UTC).isoformat(timespec="seconds"), **_provenance()}
+    )
+    write_atomic(out / RUN_FILE, json.dumps(meta, indent=2) + "\n")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -457,6 +478,8 @@ def _main(argv: list[str] | None) -> int:
             "argv": sys.argv[1:] if argv is None else list(argv),
         }
         write_atomic(out / RUN_FILE, json.dumps(meta, indent=2) + "\n")
+    else:
+        _record_added_methods(out, methods)
 
     wanted = {
         (m, s.name, seed, e) for m in methods for s in scenarios for seed in args.seeds for e in range(args.episodes)

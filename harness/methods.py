@@ -77,12 +77,19 @@ def _loaded(loader, path):
     return _policies[key]
 
 
+COST_LIMIT_SWEEP = ("0.2", "0.8")
+"""Cost limits of the shipped sweep beside ``ours-cv``'s 0.4 (same seed, budget and everything else)."""
+
 LEARNED = {
     "ours-cv": "the paper's method: PPO-Lagrangian policy with predictions and DtACI radii (CV predictor)",
     "ours-gst": "the paper's method with the GST predictor",
     "rl-aci": "ablation: radii in the observation, no Lagrangian (plain PPO)",
     "rl-noaci": "ablation: neither radii nor Lagrangian",
     "crowdnavpp": "CrowdNav++: predictions without radii, its prediction-intrusion reward (plain PPO)",
+    **{
+        f"ours-cv-limit{limit}": f"the cost-limit sweep: ours-cv trained with cost limit {limit} (ours-cv has 0.4)"
+        for limit in COST_LIMIT_SWEEP
+    },
 }
 
 MPC_COST = {

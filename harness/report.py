@@ -240,7 +240,7 @@ def scaling_section(scaling: dict | None, episodes_total: int) -> str:
     return "\n".join(lines)
 
 
-def learned_section(policies: dict, missing: list[str]) -> str:
+def learned_section(policies: dict, missing: list[str], summary: dict, scenarios: list[str]) -> str:
     lines = []
     if policies:
         lines += ["| policy | env steps | wall time h | cost limit | command |", "|---|---:|---:|---:|---|"]
@@ -250,17 +250,48 @@ def learned_section(policies: dict, missing: list[str]) -> str:
                 f"`{meta['command']}` |"
             )
         lines += ["", "![learning curves](img/learning_curves.png)", ""]
-        limits = sorted({m["cost_limit"] for n, m in policies.items() if n.startswith("ours-cv")})
-        if len(limits) > 1:
-            lines.append(f"Cost-limit sweep of `ours-cv`: limits {limits}, rows in the tables above.")
-        else:
-            lines.append("Cost-limit sweep: not trained yet (one `ours-cv` cost limit shipped).")
+        lines.append(sweep_section(policies, summary, scenarios))
     if missing:
         lines.append(
             "Not in this run (no shipped weights): " + ", ".join(f"`{m}`" for m in missing) + "; their paper rows "
             "stay without a counterpart."
         )
     return "\n".join(lines)
+
+
+def sweep_section(policies: dict, summary: dict, scenarios: list[str]) -> str:
+    """``ours-cv`` at each shipped cost limit: the training's last cost and λ, and SR / CR per scenario."""
+    sweep = sorted(
+        ((meta["cost_limit"], name) for name, meta in policies.items() if name.startswith("ours-cv")),
+        key=lambda limit_name: limit_name[0],
+    )
+    if len(sweep) < 2:
+        return "Cost-limit sweep: not shipped yet (one `ours-cv` cost limit), `ours-cv-limit*` run once it is.\n"
+    lines = [
+        "### Cost-limit sweep",
+        "",
+        "`ours-cv` trained at each cost limit, everything else equal (seed, budget, network). Training cost and "
+        "λ: mean over the last 20 training iterations. Then SR / CR % per scenario.",
+        "",
+        "| cost limit | policy | training cost | λ | " + " | ".join(scenarios) + " |",
+        "|---:|---|---:|---:|" + "---|" * len(scenarios),
+    ]
+    for limit, name in sweep:
+        meta = policies[name]
+        rates = []
+        for scenario in scenarios:
+            entry = summary.get(name, {}).get(scenario)
+            rates.append("—" if entry is None else f"{100 * entry['sr']:.2f} / {100 * entry['cr']:.2f}")
+        lines.append(
+            f"| {limit} | `{name}` | {_maybe(meta.get('final_cost'))} | {_maybe(meta.get('final_lambda'))} | "
+            + " | ".join(rates)
+            + " |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def _maybe(value: float | None) -> str:
+    return "—" if value is None else f"{value:.2f}"
 
 
 def write_report(
@@ -306,7 +337,7 @@ def write_report(
         results_tables(summary, intervals, scenarios, methods),
         "## Learned policies",
         "",
-        learned_section(policies, missing),
+        learned_section(policies, missing, summary, scenarios),
         "",
         "## Conformal coverage",
         "",
@@ -345,7 +376,12 @@ def shipped_policies(methods: list[str], img: Path) -> dict:
             "command": next((line.strip("` ") for line in command if line.strip().startswith("`train")), "—"),
         }
         if (folder / "history.jsonl").is_file():
-            histories[method] = [json.loads(x) for x in (folder / "history.jsonl").read_text().splitlines() if x]
+            history = [json.loads(x) for x in (folder / "history.jsonl").read_text().splitlines() if x]
+            histories[method] = history
+            last = history[-20:]
+            costs = [h["episode_cost"] for h in last if h.get("episode_cost") is not None]
+            policies[method]["final_cost"] = float(np.mean(costs)) if costs else None
+            policies[method]["final_lambda"] = float(np.mean([h["lambda"] for h in last])) if last else None
     if histories:
         img.mkdir(parents=True, exist_ok=True)
         plot_curves(histories, img / "learning_curves.png")

@@ -11,7 +11,7 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-from .methods import FALLBACK_SUFFIX
+from .methods import COST_LIMIT_SWEEP, FALLBACK_SUFFIX
 from .records import write_atomic
 
 
@@ -41,6 +41,7 @@ SUITES = {
             "ours-gst",
             "ours-cv+fallback",
             "ours-gst+fallback",
+            *(f"ours-cv-limit{limit}" for limit in COST_LIMIT_SWEEP),
         ),
         scenarios=("default", "rushing", "sf", "groups"),
         episodes=250,

@@ -153,6 +153,24 @@ def test_existing_run_needs_resume_and_resume_must_match(tmp_path, capsys):
     assert code == 2 and "nothing to resume" in captured.err
 
 
+def test_a_resume_may_add_methods_and_runs_only_theirs(tmp_path, capsys):
+    out, fresh = tmp_path / "run", tmp_path / "fresh"
+    base = ["--episodes", "3", "--seeds", "0", "1", "--quiet"]
+    assert run_cli(["--method", "orca", *base, "--out", out], capsys)[0] == 0
+    before = (out / "episodes.jsonl").read_bytes()
+    assert run_cli(["--method", "orca", "sf", *base, "--out", out, "--resume"], capsys)[0] == 0
+    after = (out / "episodes.jsonl").read_bytes()
+    assert after.startswith(before)  # orca's episodes were kept, not rerun
+    added = [json.loads(x) for x in after[len(before) :].splitlines()]
+    assert {r["method"] for r in added} == {"sf"} and len(added) == 6
+    assert run_cli(["--method", "orca", "sf", *base, "--out", fresh], capsys)[0] == 0
+    assert (out / "summary.json").read_text() == (fresh / "summary.json").read_text()
+    meta = json.loads((out / "run.json").read_text())
+    assert meta["methods"] == ["orca", "sf"] and meta["methods_added"][0]["methods"] == ["sf"]
+    code, captured = run_cli(["--method", "sf", *base, "--out", out, "--resume"], capsys)  # dropping one is refused
+    assert code == 2 and "methods may only be added" in captured.err
+
+
 def test_resume_after_a_torn_write_gives_the_uninterrupted_result(tmp_path):
     full, cut = tmp_path / "full", tmp_path / "cut"
     args = ["--method", "orca", "sf", "--episodes", "5", "--seeds", "0", "1", "--quiet"]

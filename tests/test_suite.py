@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from harness.cli import main
-from harness.report import _paper_cell, bootstrap_interval, scaling_section
+from harness.report import _paper_cell, bootstrap_interval, scaling_section, sweep_section
 
 
 def test_bootstrap_interval_matches_the_normal_approximation():
@@ -35,6 +35,27 @@ def test_scaling_section_against_the_ideal_line():
     )
     assert "| 2 | 3.00 | 4.00 | 75 % |" in text
     assert "1 machine x 2 CPUs 5.0 min" in text  # 1200 episodes at 2 per s per CPU on 2 CPUs
+
+
+def test_sweep_section_orders_the_cost_limits_and_shows_each_scenario():
+    policies = {
+        "ours-cv": {"cost_limit": 0.4, "final_cost": 0.9, "final_lambda": 2.8},
+        "ours-cv-limit0.8": {"cost_limit": 0.8, "final_cost": 1.2, "final_lambda": 1.0},
+        "ours-cv-limit0.2": {"cost_limit": 0.2, "final_cost": None, "final_lambda": 4.0},
+        "rl-aci": {"cost_limit": 0.4, "final_cost": 2.0, "final_lambda": 0.0},
+    }
+    summary = {
+        "ours-cv": {"default": {"sr": 0.835, "cr": 0.15}, "sf": {"sr": 0.9, "cr": 0.1}},
+        "ours-cv-limit0.2": {"default": {"sr": 0.8, "cr": 0.1}},
+        "ours-cv-limit0.8": {"default": {"sr": 0.85, "cr": 0.14}, "sf": {"sr": 0.91, "cr": 0.08}},
+    }
+    rows = [line for line in sweep_section(policies, summary, ["default", "sf"]).splitlines() if line[:3] == "| 0"]
+    assert rows == [
+        "| 0.2 | `ours-cv-limit0.2` | — | 4.00 | 80.00 / 10.00 | — |",
+        "| 0.4 | `ours-cv` | 0.90 | 2.80 | 83.50 / 15.00 | 90.00 / 10.00 |",
+        "| 0.8 | `ours-cv-limit0.8` | 1.20 | 1.00 | 85.00 / 14.00 | 91.00 / 8.00 |",
+    ]
+    assert "not shipped yet" in sweep_section({"ours-cv": policies["ours-cv"]}, summary, ["default"])
 
 
 def test_suite_rejects_methods_and_scenarios_of_its_own(capsys):
