@@ -514,8 +514,9 @@ def _main(argv: list[str] | None) -> int:
     for table in tables(summary, [s.name for s in scenarios], methods, width=console.width):
         console.print(table)
     console.print(f"results: {out / SUMMARY_JSON}, {out / SUMMARY_CSV}, {out / SUMMARY_MD}, {out / EPISODES_FILE}")
+    _record_invocation(out, time.perf_counter() - started, episodes_run=sum(len(job.tasks) for job in jobs))
     if args.suite is not None:
-        _write_suite_report(args, out, summary, records, scenarios, methods, missing, time.perf_counter() - started)
+        _write_suite_report(args, out, summary, records, scenarios, methods, missing)
         console.print(f"results page: {args.report}")
     failing = {key: rate for key, rate in failure_rates(summary).items() if rate > args.max_failure_rate}
     for (method, scenario), rate in sorted(failing.items()):
@@ -528,7 +529,20 @@ def _main(argv: list[str] | None) -> int:
     return EXIT_SOLVER_FAILURES if failing else 0
 
 
-def _write_suite_report(args, out: Path, summary, records, scenarios, methods, missing, wall_s: float) -> None:
+def _record_invocation(out: Path, wall_s: float, episodes_run: int) -> None:
+    """Each evaluate that completes a run adds its wall time to run.json, so a resumed run's total is known."""
+    meta = json.loads((out / RUN_FILE).read_text())
+    meta.setdefault("invocations", []).append(
+        {
+            "finished": datetime.now(UTC).isoformat(timespec="seconds"),
+            "wall_s": round(wall_s, 1),
+            "episodes_run": episodes_run,
+        }
+    )
+    write_atomic(out / RUN_FILE, json.dumps(meta, indent=2) + "\n")
+
+
+def _write_suite_report(args, out: Path, summary, records, scenarios, methods, missing) -> None:
     """The suite's extra measurements (coverage, loop timing, Ray scaling) and its results page."""
     from .report import plot_scaling, shipped_policies, write_report
     from .suite import SUITES, coverage_table, loop_timing
@@ -549,7 +563,8 @@ def _write_suite_report(args, out: Path, summary, records, scenarios, methods, m
     argv = meta.get("argv") or []
     run = {
         "command": "evaluate " + " ".join(argv),
-        "wall_s": wall_s,
+        "wall_s": sum(i["wall_s"] for i in meta["invocations"]),
+        "invocations": len(meta["invocations"]),
         "backend": args.backend,
         "workers": args.workers,
         "machine": f"{meta.get('machine')} ({os.cpu_count()} CPUs)",

@@ -75,7 +75,7 @@ def test_paper_suite_writes_the_results_page(tmp_path, monkeypatch):
         assert f"| `{method}` |" in page
     assert "| `orca-paper` | ORCA | 67.84 / 27.52 |" in page
     assert "| groups | cv |" in page and "| `mpc` |" in page.split("## Real-time loop")[1]
-    assert "5 seeds x 1 episodes" in page and "(1 worker)" in page
+    assert "5 seeds x 1 episodes" in page and "(1 worker)" in page and "episodes ran in" in page
     for image in ("results_sr_cr.png", "loop_timing.png"):
         assert (report.parent / "img" / image).stat().st_size > 1000
 
@@ -84,4 +84,4 @@ def test_paper_suite_writes_the_results_page(tmp_path, monkeypatch):
 
     monkeypatch.setattr("harness.coverage.run_coverage", measured_again)
     assert main([*argv, "--resume"]) == 0  # a resumed suite reuses the coverage measured before
-    assert "(the resumed part)" in report.read_text()
+    assert "(over 2 invocations: the run was resumed)" in report.read_text()  # the wall times add up
