@@ -565,6 +565,7 @@ def _write_suite_report(args, out: Path, summary, records, scenarios, methods, m
         "command": "evaluate " + " ".join(argv),
         "wall_s": sum(i["wall_s"] for i in meta["invocations"]),
         "invocations": len(meta["invocations"]),
+        "estimated_invocations": sum(bool(i.get("estimated")) for i in meta["invocations"]),
         "backend": args.backend,
         "workers": args.workers,
         "machine": f"{meta.get('machine')} ({os.cpu_count()} CPUs)",

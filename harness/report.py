@@ -356,8 +356,10 @@ def write_report(
 
 
 def _invocations(run: dict) -> str:
-    count = run.get("invocations", 1)
-    return f" (over {count} invocations: the run was resumed)" if count > 1 else ""
+    count, estimated = run.get("invocations", 1), run.get("estimated_invocations", 0)
+    if count < 2:
+        return ""
+    return f" (over {count} invocations: the run was resumed{f'; {estimated} of them estimated' if estimated else ''})"
 
 
 def shipped_policies(methods: list[str], img: Path) -> dict:
