@@ -77,7 +77,7 @@ def _loaded(loader, path):
     return _policies[key]
 
 
-COST_LIMIT_SWEEP = ("0.2", "0.8")
+COST_LIMIT_SWEEP = ("0.8", "1.2")
 """Cost limits of the shipped sweep beside ``ours-cv``'s 0.4 (same seed, budget and everything else)."""
 
 LEARNED = {
