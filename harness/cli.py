@@ -566,6 +566,9 @@ def _write_suite_report(args, out: Path, summary, records, scenarios, methods, m
         "wall_s": sum(i["wall_s"] for i in meta["invocations"]),
         "invocations": len(meta["invocations"]),
         "estimated_invocations": sum(bool(i.get("estimated")) for i in meta["invocations"]),
+        "methods_added": [
+            (a["methods"], a.get("git_commit"), a.get("git_dirty")) for a in meta.get("methods_added", [])
+        ],
         "backend": args.backend,
         "workers": args.workers,
         "machine": f"{meta.get('machine')} ({os.cpu_count()} CPUs)",

@@ -318,8 +318,13 @@ def write_report(
         f"{_invocations(run)} on the {run['backend']} back end "
         f"({run['workers']} worker{'s' if run['workers'] > 1 else ''}) on {run['machine']}, "
         f"commit `{run['git_commit']}`"
-        f"{' (uncommitted changes)' if run['git_dirty'] else ''}, {run['created']}. "
-        f"{len(records):,} episodes."
+        f"{' (uncommitted changes)' if run['git_dirty'] else ''}, {run['created']}"
+        + "".join(
+            f"; {', '.join(f'`{m}`' for m in added)} added on resume at commit `{commit}`"
+            f"{' (uncommitted changes)' if dirty else ''}"
+            for added, commit, dirty in run.get("methods_added", [])
+        )
+        + f". {len(records):,} episodes."
     )
     sections = [
         "# Results: the paper's protocol on this toolkit",
