@@ -246,15 +246,16 @@ def learned_section(policies: dict, missing: list[str], summary: dict, scenarios
         lines += ["| policy | env steps | wall time h | cost limit | command |", "|---|---:|---:|---:|---|"]
         for name, meta in policies.items():
             lines.append(
-                f"| `{name}` | {meta['steps']:,} | {meta['seconds'] / 3600:.1f} | {meta['cost_limit']} | "
+                f"| `{name}` | {meta['steps']:,} | {meta['seconds'] / 3600:.1f} | "
+                f"{'— (no Lagrangian)' if meta['cost_limit'] is None else meta['cost_limit']} | "
                 f"`{meta['command']}` |"
             )
         lines += ["", "![learning curves](img/learning_curves.png)", ""]
         lines.append(sweep_section(policies, summary, scenarios))
     if missing:
         lines.append(
-            "Not in this run (no shipped weights): " + ", ".join(f"`{m}`" for m in missing) + "; their paper rows "
-            "stay without a counterpart."
+            "Not in this run (no shipped weights): " + ", ".join(f"`{m}`" for m in missing) + "; the paper rows "
+            "they stand for stay without a counterpart."
         )
     return "\n".join(lines)
 
@@ -262,7 +263,11 @@ def learned_section(policies: dict, missing: list[str], summary: dict, scenarios
 def sweep_section(policies: dict, summary: dict, scenarios: list[str]) -> str:
     """``ours-cv`` at each shipped cost limit: the training's last cost and λ, and SR / CR per scenario."""
     sweep = sorted(
-        ((meta["cost_limit"], name) for name, meta in policies.items() if name.startswith("ours-cv")),
+        (
+            (meta["cost_limit"], name)
+            for name, meta in policies.items()
+            if name.startswith("ours-cv") and meta["cost_limit"] is not None
+        ),
         key=lambda limit_name: limit_name[0],
     )
     if len(sweep) < 2:
@@ -384,7 +389,8 @@ def shipped_policies(methods: list[str], img: Path) -> dict:
         policies[method] = {
             "steps": int(payload["steps"]),
             "seconds": float(payload["seconds"]),
-            "cost_limit": payload["config"].get("cost_limit"),
+            # a plain-PPO run logs the default limit but never uses it
+            "cost_limit": payload["config"].get("cost_limit") if payload["config"].get("lagrangian", True) else None,
             "command": next((line.strip("` ") for line in command if line.strip().startswith("`train")), "—"),
         }
         if (folder / "history.jsonl").is_file():
