@@ -425,17 +425,25 @@ def _prepare_out(out: Path, description: dict, resume: bool) -> list[dict]:
         raise UsageError(str(err)) from None
 
 
+def _update_run_file(out: Path, change) -> None:
+    """Read run.json, let ``change`` edit it in place, write it back atomically."""
+    meta = json.loads((out / RUN_FILE).read_text())
+    change(meta)
+    write_atomic(out / RUN_FILE, json.dumps(meta, indent=2) + "\n")
+
+
 def _record_added_methods(out: Path, methods: list[str]) -> None:
     """A resume that adds methods extends run.json: its method list and when (at which commit) they came."""
-    meta = json.loads((out / RUN_FILE).read_text())
-    added = [m for m in methods if m not in meta["methods"]]
-    if not added:
-        return
-    meta["methods"] = methods
-    meta.setdefault("methods_added", []).append(
-        {"methods": added, "at": datetime.now(UTC).isoformat(timespec="seconds"), **_provenance()}
-    )
-    write_atomic(out / RUN_FILE, json.dumps(meta, indent=2) + "\n")
+
+    def add(meta: dict) -> None:
+        added = [m for m in methods if m not in meta["methods"]]
+        if added:
+            meta["methods"] = methods
+            meta.setdefault("methods_added", []).append(
+                {"methods": added, "at": datetime.now(UTC).isoformat(timespec="seconds"), **_provenance()}
+            )
+
+    _update_run_file(out, add)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -531,15 +539,12 @@ def _main(argv: list[str] | None) -> int:
 
 def _record_invocation(out: Path, wall_s: float, episodes_run: int) -> None:
     """Each evaluate that completes a run adds its wall time to run.json, so a resumed run's total is known."""
-    meta = json.loads((out / RUN_FILE).read_text())
-    meta.setdefault("invocations", []).append(
-        {
-            "finished": datetime.now(UTC).isoformat(timespec="seconds"),
-            "wall_s": round(wall_s, 1),
-            "episodes_run": episodes_run,
-        }
-    )
-    write_atomic(out / RUN_FILE, json.dumps(meta, indent=2) + "\n")
+    invocation = {
+        "finished": datetime.now(UTC).isoformat(timespec="seconds"),
+        "wall_s": round(wall_s, 1),
+        "episodes_run": episodes_run,
+    }
+    _update_run_file(out, lambda meta: meta.setdefault("invocations", []).append(invocation))
 
 
 def _write_suite_report(args, out: Path, summary, records, scenarios, methods, missing) -> None:
