@@ -119,3 +119,25 @@ def test_gst_runs_in_the_pipeline():
     np.testing.assert_allclose(est.predictions[:, :, -1, 0], 0.25 * 11, atol=0.2)  # walking straight on
     history = History(np.zeros((1, 2, 5, 2)), np.zeros((1, 2, 5), bool), 0.25)
     assert gst.predict(history).shape == (1, 2, 5, 2)
+
+
+@pytest.mark.parametrize("buckets", [1, 3, 16])
+def test_packing_seen_people_gives_the_full_scene_prediction(buckets):
+    """predict() runs only people seen in the window, grouped by head count; tracked rows must match
+    the model run on every slot of every scene."""
+    gst = GSTPredictor.pretrained()
+    gst.buckets = buckets
+    rng = np.random.default_rng(3)
+    S, N = 10, 20
+    pos = np.cumsum(rng.normal(0, 0.2, (S, N, 5, 2)), axis=2) + rng.uniform(-5, 5, (S, N, 1, 2))
+    valid = rng.random((S, N, 5)) < rng.uniform(0.0, 0.6, (S, 1, 1))  # scenes from empty to crowded
+    valid[0] = False
+    valid[1, 4, :-1] = True  # seen earlier, not now: still a neighbour in the early steps
+    valid[1, 4, -1] = False
+    with torch.inference_mode():
+        full = gst.model(torch.as_tensor(pos, dtype=torch.float32), torch.as_tensor(valid))[3].numpy()
+    packed = gst.predict(History(pos, valid, 0.25))
+    tracked = valid[..., -1]
+    assert packed.shape == (S, N, 5, 2) and np.isfinite(packed).all()
+    np.testing.assert_allclose(packed[tracked], full[tracked], atol=2e-5)
+    np.testing.assert_array_equal(packed[~valid.any(-1)], np.repeat(pos[:, :, -1:], 5, axis=2)[~valid.any(-1)])

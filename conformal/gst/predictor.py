@@ -28,6 +28,8 @@ class GSTPredictor:
     dt: float = 0.25
     """Time step the weights were trained at (s)."""
     name: str = "gst"
+    buckets: int = 2
+    """Scenes are run in this many groups of similar head counts (fewer padded people per call)."""
     horizon: int = field(init=False)
 
     def __post_init__(self) -> None:
@@ -61,6 +63,33 @@ class GSTPredictor:
             pad = T - pos.shape[2]
             pos = np.concatenate([np.repeat(pos[:, :, :1], pad, axis=2), pos], axis=2)
             valid = np.concatenate([np.zeros(valid.shape[:2] + (pad,), bool), valid], axis=2)
+        # Only people seen somewhere in the window can influence anyone (attention is masked to
+        # observed pairs), so each scene keeps just those, packed first, and scenes with similar
+        # counts run together: a crowd of 20 of whom a few are in view costs a fraction of the full
+        # scene. The others stand still (their rows are unspecified).
+        seen = valid.any(axis=2)
+        counts = seen.sum(axis=1)
+        out = np.repeat(pos[:, :, -1:], self.horizon, axis=2).astype(np.float64)
+        by_count = np.argsort(counts, kind="stable")
+        for scenes in np.array_split(by_count, min(self.buckets, len(by_count))):
+            kept = int(counts[scenes].max(initial=0))
+            if kept == 0:
+                continue
+            order = np.argsort(~seen[scenes], axis=1, kind="stable")[:, :kept]  # seen first, slot order
+            packed_pos = np.take_along_axis(pos[scenes], order[:, :, None, None], axis=1)
+            packed_valid = np.take_along_axis(valid[scenes], order[:, :, None], axis=1)
+            with torch.inference_mode():
+                *_, positions = self.model(
+                    torch.as_tensor(packed_pos, dtype=torch.float32), torch.as_tensor(packed_valid)
+                )
+            scene, slot = np.nonzero(np.take_along_axis(seen[scenes], order, axis=1))
+            out[scenes[scene], order[scene, slot]] = positions.numpy()[scene, slot]
+        return out
+        order = np.argsort(~seen, axis=1, kind="stable")[:, :kept]  # seen people first, in slot order
+        packed_pos = np.take_along_axis(pos, order[:, :, None, None], axis=1)
+        packed_valid = np.take_along_axis(valid, order[:, :, None], axis=1)
         with torch.inference_mode():
-            *_, positions = self.model(torch.as_tensor(pos, dtype=torch.float32), torch.as_tensor(valid))
-        return positions.numpy().astype(np.float64)
+            *_, positions = self.model(torch.as_tensor(packed_pos, dtype=torch.float32), torch.as_tensor(packed_valid))
+        scene, slot = np.nonzero(np.take_along_axis(seen, order, axis=1))
+        out[scene, order[scene, slot]] = positions.numpy()[scene, slot]
+        return out
