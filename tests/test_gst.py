@@ -126,7 +126,7 @@ def test_packing_seen_people_gives_the_full_scene_prediction(buckets):
     """predict() runs only people seen in the window, grouped by head count; tracked rows must match
     the model run on every slot of every scene."""
     gst = GSTPredictor.pretrained()
-    gst.buckets = buckets
+    gst.buckets, gst.min_bucket = buckets, 1
     rng = np.random.default_rng(3)
     S, N = 10, 20
     pos = np.cumsum(rng.normal(0, 0.2, (S, N, 5, 2)), axis=2) + rng.uniform(-5, 5, (S, N, 1, 2))

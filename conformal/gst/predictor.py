@@ -30,6 +30,8 @@ class GSTPredictor:
     name: str = "gst"
     buckets: int = 2
     """Scenes are run in this many groups of similar head counts (fewer padded people per call)."""
+    min_bucket: int = 16
+    """Fewest scenes per group: a call on a few scenes costs about as much as on many."""
     horizon: int = field(init=False)
 
     def __post_init__(self) -> None:
@@ -71,7 +73,8 @@ class GSTPredictor:
         counts = seen.sum(axis=1)
         out = np.repeat(pos[:, :, -1:], self.horizon, axis=2).astype(np.float64)
         by_count = np.argsort(counts, kind="stable")
-        for scenes in np.array_split(by_count, min(self.buckets, len(by_count))):
+        groups = max(1, min(self.buckets, len(by_count) // self.min_bucket))
+        for scenes in np.array_split(by_count, groups):
             kept = int(counts[scenes].max(initial=0))
             if kept == 0:
                 continue
