@@ -656,27 +656,20 @@ def _execute(jobs, outputs, args, log: EpisodeLog, records: list[dict], total: i
 
         previous = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
         try:
+            dispatch, extra = run_jobs, {}
             if args.backend == "ray":
                 from .ray_backend import run_jobs_ray
 
-                run_jobs_ray(
-                    jobs,
-                    outputs,
-                    workers=args.workers,
-                    batch_size=args.batch_size,
-                    on_record=on_record,
-                    stop=lambda: bool(stop_requested),
-                    address=args.address,
-                )
-            else:
-                run_jobs(
-                    jobs,
-                    outputs,
-                    workers=args.workers,
-                    batch_size=args.batch_size,
-                    on_record=on_record,
-                    stop=lambda: bool(stop_requested),
-                )
+                dispatch, extra = run_jobs_ray, {"address": args.address}
+            dispatch(
+                jobs,
+                outputs,
+                workers=args.workers,
+                batch_size=args.batch_size,
+                on_record=on_record,
+                stop=lambda: bool(stop_requested),
+                **extra,
+            )
         except KeyboardInterrupt:
             log.close()
             console.print(
