@@ -49,7 +49,7 @@ from .records import (
 )
 from .results import failure_rates, summarize, summary_csv, summary_json, summary_markdown, tables, timing
 from .runner import Job, Outputs, WorkerError, run_jobs
-from .suite import SUITES, suite_methods
+from .suite import SUITES, cross_cells, suite_methods
 
 EXIT_USAGE = 2
 EXIT_SOLVER_FAILURES = 3
@@ -254,11 +254,13 @@ def _apply_suite(args) -> list[str]:
     """Fill methods, scenarios, episodes and seeds from ``--suite`` (or the plain defaults); the learned
     methods a suite leaves out for want of shipped weights."""
     missing: list[str] = []
+    args.cross = []
     if args.suite is not None:
         if args.method or args.scenario:
             raise UsageError("--suite chooses the methods and scenarios itself: leave out --method and --scenario")
         suite = SUITES[args.suite]
         args.method, missing = suite_methods(suite)
+        args.cross = cross_cells(suite, args.method)
         args.scenario = list(suite.scenarios)
         args.episodes = suite.episodes if args.episodes is None else args.episodes
         args.seeds = list(suite.seeds) if args.seeds is None else args.seeds
@@ -375,15 +377,23 @@ def _method_options(args) -> dict:
     return options
 
 
-def _run_description(methods: list[str], scenarios: list[Scenario], args, options: dict) -> dict:
-    """The part of run.json that fixes the results; a resumed run must match it."""
+def _run_description(
+    methods: list[str], scenarios: list[Scenario], args, options: dict, cross: list[tuple[str, Scenario]]
+) -> dict:
+    """The part of run.json that fixes the results; a resumed run must match it (methods and cross cells
+    may only be added)."""
     return {
         "methods": methods,
         "method_options": options,
         "scenarios": [s.to_dict() for s in scenarios],
         "seeds": list(args.seeds),
         "episodes": args.episodes,
+        "cross_cells": [[m, s.to_dict()] for m, s in cross],
     }
+
+
+_GROWABLE = ("methods", "cross_cells")
+"""Run-description entries a resume may extend: the episodes already run stay valid."""
 
 
 _lock: RunLock | None = None
@@ -411,8 +421,7 @@ def _prepare_out(out: Path, description: dict, resume: bool) -> list[dict]:
     previous_description = {k: previous.get(k) for k in description}
     wanted = json.loads(json.dumps(description))
     changed = [k for k in description if wanted[k] != previous_description[k]]
-    if changed == ["methods"] and set(previous_description["methods"] or []) < set(wanted["methods"]):
-        changed = []  # methods added: the episodes already run stay valid, only the new methods' run
+    changed = [k for k in changed if not (k in _GROWABLE and _grows(previous_description[k], wanted[k]))]
     if changed:
         raise UsageError(
             f"--resume must repeat the original run (methods may only be added); these differ from "
@@ -432,13 +441,28 @@ def _update_run_file(out: Path, change) -> None:
     write_atomic(out / RUN_FILE, json.dumps(meta, indent=2) + "\n")
 
 
-def _record_added_methods(out: Path, methods: list[str]) -> None:
-    """A resume that adds methods extends run.json: its method list and when (at which commit) they came."""
+def _grows(previous: list | None, wanted: list) -> bool:
+    """Whether ``wanted`` keeps every entry of ``previous`` (None: an older run.json without the entry)."""
+    keep = [json.dumps(item, sort_keys=True) for item in previous or []]
+    return set(keep) <= {json.dumps(item, sort_keys=True) for item in wanted}
+
+
+def _record_added_methods(out: Path, methods: list[str], cross: list[tuple[str, Scenario]]) -> None:
+    """A resume that adds methods (or cross cells) extends run.json: its lists, and when (at which commit)
+    they came; a cross cell is named ``method on scenario``."""
 
     def add(meta: dict) -> None:
         added = [m for m in methods if m not in meta["methods"]]
+        cells = [[m, s.to_dict()] for m, s in cross]
+        known = {json.dumps(c, sort_keys=True) for c in meta.get("cross_cells") or []}
+        added += [
+            f"{m} on {s.name}"
+            for (m, s), c in zip(cross, cells, strict=True)
+            if json.dumps(c, sort_keys=True) not in known
+        ]
         if added:
             meta["methods"] = methods
+            meta["cross_cells"] = cells
             meta.setdefault("methods_added", []).append(
                 {"methods": added, "at": datetime.now(UTC).isoformat(timespec="seconds"), **_provenance()}
             )
@@ -474,8 +498,9 @@ def _main(argv: list[str] | None) -> int:
     started = time.perf_counter()
     missing = _apply_suite(args)
     methods, scenarios, options = _validate(args)
+    cross = [(m, get_scenario(name)) for m, name in args.cross]
     out = args.out or Path("runs") / datetime.now().strftime("%Y%m%d-%H%M%S")
-    description = _run_description(methods, scenarios, args, options)
+    description = _run_description(methods, scenarios, args, options, cross)
     existing = _prepare_out(out, description, args.resume)
     if not args.resume:
         meta = {
@@ -487,20 +512,18 @@ def _main(argv: list[str] | None) -> int:
         }
         write_atomic(out / RUN_FILE, json.dumps(meta, indent=2) + "\n")
     else:
-        _record_added_methods(out, methods)
+        _record_added_methods(out, methods, cross)
 
-    wanted = {
-        (m, s.name, seed, e) for m in methods for s in scenarios for seed in args.seeds for e in range(args.episodes)
-    }
+    cells = [(m, s) for m in methods for s in scenarios] + cross
+    wanted = {(m, s.name, seed, e) for m, s in cells for seed in args.seeds for e in range(args.episodes)}
     done = {episode_key(r) for r in existing} & wanted
     jobs = []
-    for m in methods:
-        for s in scenarios:
-            tasks = tuple(
-                (seed, e) for seed in args.seeds for e in range(args.episodes) if (m, s.name, seed, e) not in done
-            )
-            if tasks:
-                jobs.append(Job(m, s, tasks, options))
+    for m, s in cells:
+        tasks = tuple(
+            (seed, e) for seed in args.seeds for e in range(args.episodes) if (m, s.name, seed, e) not in done
+        )
+        if tasks:
+            jobs.append(Job(m, s, tasks, options))
     outputs = Outputs(
         trajectory_dir=_subdir(out, "trajectories") if args.save_trajectories else None,
         render_dir=_subdir(out, "renders") if args.render else None,
@@ -517,9 +540,10 @@ def _main(argv: list[str] | None) -> int:
     summary = summarize(records)
     write_atomic(out / SUMMARY_JSON, summary_json(summary))
     write_atomic(out / TIMING_JSON, json.dumps(timing(records), indent=2, sort_keys=True) + "\n")
-    write_atomic(out / SUMMARY_CSV, summary_csv(summary, [s.name for s in scenarios], methods))
-    write_atomic(out / SUMMARY_MD, summary_markdown(summary, [s.name for s in scenarios], methods))
-    for table in tables(summary, [s.name for s in scenarios], methods, width=console.width):
+    shown = list(dict.fromkeys([s.name for s in scenarios] + [s.name for _, s in cross]))
+    write_atomic(out / SUMMARY_CSV, summary_csv(summary, shown, methods))
+    write_atomic(out / SUMMARY_MD, summary_markdown(summary, shown, methods))
+    for table in tables(summary, shown, methods, width=console.width):
         console.print(table)
     console.print(f"results: {out / SUMMARY_JSON}, {out / SUMMARY_CSV}, {out / SUMMARY_MD}, {out / EPISODES_FILE}")
     _record_invocation(out, time.perf_counter() - started, episodes_run=sum(len(job.tasks) for job in jobs))
@@ -597,6 +621,7 @@ def _write_suite_report(args, out: Path, summary, records, scenarios, methods, m
         scaling=scaling,
         policies=policies,
         run=run,
+        cross=(suite.cross_methods, (suite.scenarios[0], *suite.cross_scenarios)) if suite.cross_methods else None,
     )
 
 

@@ -90,6 +90,7 @@ LEARNED = {
         f"ours-cv-limit{limit}": f"the cost-limit sweep: ours-cv trained with cost limit {limit} (ours-cv has 0.4)"
         for limit in COST_LIMIT_SWEEP
     },
+    "ours-cv-visible": "ours-cv trained with the robot visible to humans (the visible-robot cross-evaluation)",
 }
 
 MPC_COST = {

@@ -240,7 +240,9 @@ def scaling_section(scaling: dict | None, episodes_total: int) -> str:
     return "\n".join(lines)
 
 
-def learned_section(policies: dict, missing: list[str], summary: dict, scenarios: list[str]) -> str:
+def learned_section(
+    policies: dict, missing: list[str], summary: dict, scenarios: list[str], cross: tuple | None = None
+) -> str:
     lines = []
     if policies:
         lines += ["| policy | env steps | wall time h | cost limit | command |", "|---|---:|---:|---:|---|"]
@@ -252,6 +254,8 @@ def learned_section(policies: dict, missing: list[str], summary: dict, scenarios
             )
         lines += ["", "![learning curves](img/learning_curves.png)", ""]
         lines.append(sweep_section(policies, summary, scenarios))
+        if cross:
+            lines.append(cross_section(summary, *cross))
     if missing:
         lines.append(
             "Not in this run (no shipped weights): " + ", ".join(f"`{m}`" for m in missing) + "; the paper rows "
@@ -295,6 +299,38 @@ def sweep_section(policies: dict, summary: dict, scenarios: list[str]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def cross_section(summary: dict, methods: tuple[str, ...], scenarios: tuple[str, ...]) -> str:
+    """Each policy of ``methods`` (trained one way) on each of ``scenarios`` (evaluated each way)."""
+    ran = [m for m in methods if all(s in summary.get(m, {}) for s in scenarios)]
+    if len(ran) < len(methods):
+        absent = ", ".join(f"`{m}`" for m in methods if m not in ran)
+        lead = f"Visible-robot cross-evaluation: {absent} not shipped yet"
+        if not ran:
+            return lead + ".\n"
+        lead += "; the half that is:"
+    else:
+        lead = (
+            "### Visible-robot cross-evaluation\n\nTrained with the robot invisible to humans (`ours-cv`) or "
+            "visible (`ours-cv-visible`, trained on `default+visible`), each evaluated both ways. SR / CR %, mean ± std "
+            "across seeds:"
+        )
+    lines = [
+        lead,
+        "",
+        "| policy | " + " | ".join(f"on `{s}`" for s in scenarios) + " |",
+        "|---|" + "---|" * len(scenarios),
+    ]
+    for method in ran:
+        cells = []
+        for scenario in scenarios:
+            e = summary[method][scenario]
+            cells.append(
+                f"{100 * e['sr']:.2f} ± {100 * e['std']['sr']:.2f} / {100 * e['cr']:.2f} ± {100 * e['std']['cr']:.2f}"
+            )
+        lines.append(f"| `{method}` | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def _maybe(value: float | None) -> str:
     return "—" if value is None else f"{value:.2f}"
 
@@ -312,6 +348,7 @@ def write_report(
     scaling: dict | None,
     policies: dict,
     run: dict,
+    cross: tuple | None = None,
 ) -> None:
     """Write the page and its figures (``img/`` beside it), each file atomically."""
     img = path.parent / "img"
@@ -347,7 +384,7 @@ def write_report(
         results_tables(summary, intervals, scenarios, methods),
         "## Learned policies",
         "",
-        learned_section(policies, missing, summary, scenarios),
+        learned_section(policies, missing, summary, scenarios, cross),
         "",
         "## Conformal coverage",
         "",

@@ -27,6 +27,9 @@ class Suite:
     seeds: tuple[int, ...]
     coverage_episodes: int
     """Episodes per scenario of the DtACI coverage table (capped by ``--episodes``)."""
+    cross_methods: tuple[str, ...] = ()
+    """Methods also run on each of ``cross_scenarios`` (when shipped): the visible-robot cross-evaluation."""
+    cross_scenarios: tuple[str, ...] = ()
 
 
 SUITES = {
@@ -42,11 +45,14 @@ SUITES = {
             "ours-cv+fallback",
             "ours-gst+fallback",
             *(f"ours-cv-limit{limit}" for limit in COST_LIMIT_SWEEP),
+            "ours-cv-visible",
         ),
         scenarios=("default", "rushing", "sf", "groups"),
         episodes=250,
         seeds=(0, 1, 2, 3, 4),
         coverage_episodes=100,
+        cross_methods=("ours-cv", "ours-cv-visible"),
+        cross_scenarios=("default+visible",),
     )
 }
 
@@ -65,6 +71,11 @@ def suite_methods(suite: Suite) -> tuple[list[str], list[str]]:
     except ImportError:  # the rl extra (torch) is not installed
         available = []
     return [*suite.methods, *available], [m for m in suite.learned if m not in available]
+
+
+def cross_cells(suite: Suite, methods: list[str]) -> list[tuple[str, str]]:
+    """(method, scenario) pairs run beside the suite's grid: its cross methods that run, on its cross scenarios."""
+    return [(m, s) for m in suite.cross_methods if m in methods for s in suite.cross_scenarios]
 
 
 def coverage_table(scenarios: list, episodes: int, seed: int, out: Path, progress=None) -> dict:

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from harness.cli import main
-from harness.report import _paper_cell, bootstrap_interval, scaling_section, sweep_section
+from harness.cli import _grows, main
+from harness.report import _paper_cell, bootstrap_interval, cross_section, scaling_section, sweep_section
 
 
 def test_bootstrap_interval_matches_the_normal_approximation():
@@ -58,6 +58,30 @@ def test_sweep_section_orders_the_cost_limits_and_shows_each_scenario():
     assert "not shipped yet" in sweep_section({"ours-cv": policies["ours-cv"]}, summary, ["default"])
 
 
+def test_cross_section_tabulates_each_policy_both_ways():
+    def entry(sr, cr):
+        return {"sr": sr, "cr": cr, "std": {"sr": 0.01, "cr": 0.005}}
+
+    summary = {
+        "ours-cv": {"default": entry(0.835, 0.15), "visible": entry(0.9776, 0.0088)},
+        "ours-cv-visible": {"default": entry(0.7, 0.25), "visible": entry(0.95, 0.03)},
+    }
+    both = cross_section(summary, ("ours-cv", "ours-cv-visible"), ("default", "visible"))
+    assert "| policy | on `default` | on `visible` |" in both
+    assert "| `ours-cv` | 83.50 ± 1.00 / 15.00 ± 0.50 | 97.76 ± 1.00 / 0.88 ± 0.50 |" in both
+    assert "| `ours-cv-visible` | 70.00 ± 1.00 / 25.00 ± 0.50 | 95.00 ± 1.00 / 3.00 ± 0.50 |" in both
+    del summary["ours-cv-visible"]["visible"]
+    half = cross_section(summary, ("ours-cv", "ours-cv-visible"), ("default", "visible"))
+    assert "`ours-cv-visible` not shipped yet" in half and "| `ours-cv` |" in half
+    assert "| `ours-cv-visible` |" not in half
+
+
+def test_a_resume_may_add_cross_cells_but_not_drop_them():
+    cell = ["ours-cv", {"name": "visible"}]
+    assert _grows(None, [cell]) and _grows([], []) and _grows([cell], [cell, ["x", {}]])
+    assert not _grows([cell], []) and not _grows([cell], [["ours-cv", {"name": "visible", "humans": 5}]])
+
+
 def test_suite_rejects_methods_and_scenarios_of_its_own(capsys):
     assert main(["--suite", "paper", "--method", "orca"]) == 2
     assert "--suite chooses the methods" in capsys.readouterr().err
@@ -76,6 +100,9 @@ def test_paper_suite_writes_the_results_page(tmp_path, monkeypatch):
     assert "| `orca-paper` | ORCA | 67.84 / 27.52 |" in page
     assert "| groups | cv |" in page and "| `mpc` |" in page.split("## Real-time loop")[1]
     assert "5 seeds x 1 episodes" in page and "(1 worker)" in page and "episodes ran in" in page
+    cross = page.split("cross-evaluation")[1].split("## ")[0]  # ours-cv (shipped) is run on `visible` too
+    assert "| `ours-cv` | " in cross and "on `default+visible`" in cross
+    assert "ours-cv on default+visible" not in page  # a first run adds nothing on resume
     for image in ("results_sr_cr.png", "loop_timing.png"):
         assert (report.parent / "img" / image).stat().st_size > 1000
 
