@@ -90,6 +90,17 @@ def bench_dtaci(repeats: int) -> tuple[float, float, float]:
     return vec, objs, loop
 
 
+def full_scene_prediction(gst, history):
+    """The reference for GST's packing: the model run on all H slots of all B scenes."""
+    import torch
+
+    with torch.inference_mode():
+        *_, positions = gst.model(
+            torch.as_tensor(history.pos[:, :, -5:], dtype=torch.float32), torch.as_tensor(history.valid[:, :, -5:])
+        )
+    return positions.numpy().astype(np.float64)
+
+
 def bench_pipeline(predictor, steps: int) -> float:
     world = CrowdWorld(WorldConfig(), ENVS)
     world.reset([episode_seed(0, e) for e in range(ENVS)])
@@ -123,8 +134,16 @@ def main() -> int:
     try:
         from conformal.gst import GSTPredictor
 
-        gst = bench_pipeline(GSTPredictor.pretrained(), args.steps)
-        print(f"pipeline step (B={ENVS}, H={HUMANS}) with GST: {gst * 1e3:.2f} ms")
+        packed = GSTPredictor.pretrained()
+        full = GSTPredictor.pretrained()
+        full.predict = lambda history: full_scene_prediction(full, history)
+        gst = bench_pipeline(packed, args.steps)
+        gst_full = bench_pipeline(full, args.steps)
+        print(
+            f"pipeline step (B={ENVS}, H={HUMANS}) with GST: {gst * 1e3:.2f} ms (only people seen in the window, "
+            f"scenes grouped by head count); every slot of every scene {gst_full * 1e3:.2f} ms, ratio "
+            f"{gst_full / gst:.2f}x"
+        )
     except (ImportError, FileNotFoundError) as err:
         print(f"GST skipped: {err}")
     targets = Targets()
