@@ -6,7 +6,7 @@ updates, and the seconds per iteration spent in the world's step, the uncertaint
 DtACI + tokens), the rollout's network forwards and the update. The reference is CrowdNav++'s reported
 training speed (about 204 env-steps/s on a desktop with a GPU, its shipped progress logs).
 
-    python benchmarks/bench_train.py [--iterations 3] [--threads 2] [--check]
+    python benchmarks/bench_train.py [--iterations 3] [--threads 2] [--presets cv gst paper] [--check]
 """
 
 from __future__ import annotations
@@ -78,6 +78,13 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--iterations", type=int, default=3)
     parser.add_argument("--threads", type=int, default=2, help="torch threads (numba follows)")
+    parser.add_argument(
+        "--presets",
+        nargs="+",
+        choices=("cv", "gst", "paper"),
+        default=["cv", "gst", "paper"],
+        help="which of the three to measure (default all; the paper preset takes minutes)",
+    )
     add_check_flag(parser)
     args = parser.parse_args()
     import tempfile
@@ -90,6 +97,8 @@ def main() -> int:
             base, network="paper", minibatches=32, clip=0.08, lr=3e-5, cost_lr=1.5e-5
         ),
     }
+    chosen = {"cv": "cpu preset, CV", "gst": "cpu preset, GST", "paper": "paper preset, CV"}
+    variants = {chosen[key]: variants[chosen[key]] for key in args.presets}
     print(
         f"torch {torch.__version__}, {args.threads} threads; {base.num_envs} envs x {base.num_steps} steps, "
         f"{base.epochs} epochs per iteration"
@@ -105,7 +114,8 @@ def main() -> int:
                 f"rollout forwards {r['forward']:.2f} s (rollout {r['rollout']:.2f} s), update {r['update']:.2f} s"
             )
     targets = Targets()
-    targets.at_least("cpu preset, CV, end to end", results["cpu preset, CV"]["sps"], 1000, " env-steps/s")
+    if "cpu preset, CV" in results:
+        targets.at_least("cpu preset, CV, end to end", results["cpu preset, CV"]["sps"], 1000, " env-steps/s")
     return targets.report(args.check)
 
 
