@@ -270,7 +270,7 @@ def sweep_section(policies: dict, summary: dict, scenarios: list[str]) -> str:
         (
             (meta["cost_limit"], name)
             for name, meta in policies.items()
-            if name.startswith("ours-cv") and meta["cost_limit"] is not None
+            if (name == "ours-cv" or name.startswith("ours-cv-limit")) and meta["cost_limit"] is not None
         ),
         key=lambda limit_name: limit_name[0],
     )

@@ -43,6 +43,7 @@ def test_sweep_section_orders_the_cost_limits_and_shows_each_scenario():
         "ours-cv-limit0.8": {"cost_limit": 0.8, "final_cost": 1.2, "final_lambda": 1.0},
         "ours-cv-limit0.2": {"cost_limit": 0.2, "final_cost": None, "final_lambda": 4.0},
         "rl-aci": {"cost_limit": 0.4, "final_cost": 2.0, "final_lambda": 0.0},
+        "ours-cv-visible": {"cost_limit": 0.4, "final_cost": 1.0, "final_lambda": 2.0},  # not a sweep point
     }
     summary = {
         "ours-cv": {"default": {"sr": 0.835, "cr": 0.15}, "sf": {"sr": 0.9, "cr": 0.1}},
