@@ -280,10 +280,12 @@ def sweep_section(policies: dict, summary: dict, scenarios: list[str]) -> str:
         "### Cost-limit sweep",
         "",
         "`ours-cv` trained at each cost limit, everything else equal (seed, budget, network). Training cost and "
-        "λ: mean over the last 20 training iterations. Then SR / CR % per scenario.",
+        f"λ: mean over the last 20 training iterations. NT (navigation time of successes) and ITR (share of steps "
+        f"intruding on someone's space) on `{scenarios[0]}`: the efficiency and the intrusion a higher limit "
+        "trades. Then SR / CR % per scenario.",
         "",
-        "| cost limit | policy | training cost | λ | " + " | ".join(scenarios) + " |",
-        "|---:|---|---:|---:|" + "---|" * len(scenarios),
+        "| cost limit | policy | training cost | λ | NT s | ITR % | " + " | ".join(scenarios) + " |",
+        "|---:|---|---:|---:|---:|---:|" + "---|" * len(scenarios),
     ]
     for limit, name in sweep:
         meta = policies[name]
@@ -291,10 +293,11 @@ def sweep_section(policies: dict, summary: dict, scenarios: list[str]) -> str:
         for scenario in scenarios:
             entry = summary.get(name, {}).get(scenario)
             rates.append("—" if entry is None else f"{100 * entry['sr']:.2f} / {100 * entry['cr']:.2f}")
+        first = summary.get(name, {}).get(scenarios[0], {})
+        nt, itr = first.get("nt"), first.get("itr")
         lines.append(
             f"| {limit} | `{name}` | {_maybe(meta.get('final_cost'))} | {_maybe(meta.get('final_lambda'))} | "
-            + " | ".join(rates)
-            + " |"
+            f"{_maybe(nt)} | {_maybe(None if itr is None else 100 * itr)} | " + " | ".join(rates) + " |"
         )
     return "\n".join(lines) + "\n"
 
@@ -311,8 +314,8 @@ def cross_section(summary: dict, methods: tuple[str, ...], scenarios: tuple[str,
     else:
         lead = (
             "### Visible-robot cross-evaluation\n\nTrained with the robot invisible to humans (`ours-cv`) or "
-            "visible (`ours-cv-visible`, trained on `default+visible`), each evaluated both ways. SR / CR %, mean ± std "
-            "across seeds:"
+            "visible (`ours-cv-visible`, trained on `default+visible`), each evaluated both ways. SR / CR %, "
+            "mean ± std across seeds:"
         )
     lines = [
         lead,

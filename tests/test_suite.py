@@ -46,15 +46,15 @@ def test_sweep_section_orders_the_cost_limits_and_shows_each_scenario():
         "ours-cv-visible": {"cost_limit": 0.4, "final_cost": 1.0, "final_lambda": 2.0},  # not a sweep point
     }
     summary = {
-        "ours-cv": {"default": {"sr": 0.835, "cr": 0.15}, "sf": {"sr": 0.9, "cr": 0.1}},
+        "ours-cv": {"default": {"sr": 0.835, "cr": 0.15, "nt": 20.18, "itr": 0.033}, "sf": {"sr": 0.9, "cr": 0.1}},
         "ours-cv-limit0.2": {"default": {"sr": 0.8, "cr": 0.1}},
         "ours-cv-limit0.8": {"default": {"sr": 0.85, "cr": 0.14}, "sf": {"sr": 0.91, "cr": 0.08}},
     }
     rows = [line for line in sweep_section(policies, summary, ["default", "sf"]).splitlines() if line[:3] == "| 0"]
     assert rows == [
-        "| 0.2 | `ours-cv-limit0.2` | — | 4.00 | 80.00 / 10.00 | — |",
-        "| 0.4 | `ours-cv` | 0.90 | 2.80 | 83.50 / 15.00 | 90.00 / 10.00 |",
-        "| 0.8 | `ours-cv-limit0.8` | 1.20 | 1.00 | 85.00 / 14.00 | 91.00 / 8.00 |",
+        "| 0.2 | `ours-cv-limit0.2` | — | 4.00 | — | — | 80.00 / 10.00 | — |",
+        "| 0.4 | `ours-cv` | 0.90 | 2.80 | 20.18 | 3.30 | 83.50 / 15.00 | 90.00 / 10.00 |",
+        "| 0.8 | `ours-cv-limit0.8` | 1.20 | 1.00 | — | — | 85.00 / 14.00 | 91.00 / 8.00 |",
     ]
     assert "not shipped yet" in sweep_section({"ours-cv": policies["ours-cv"]}, summary, ["default"])
 
