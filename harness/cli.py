@@ -34,7 +34,15 @@ from common.cli import plain
 from sim.config import ConfigError
 from sim.scenario import Scenario, builtin_scenarios, get_scenario
 
-from .methods import FALLBACK_SUFFIX, METHODS, UnknownMethodError, check_method, required_extras
+from .methods import (
+    FALLBACK_SUFFIX,
+    LEARNED,
+    METHODS,
+    UnknownMethodError,
+    check_method,
+    required_extras,
+    train_command,
+)
 from .records import (
     EPISODES_FILE,
     RUN_FILE,
@@ -49,7 +57,7 @@ from .records import (
 )
 from .results import failure_rates, summarize, summary_csv, summary_json, summary_markdown, tables, timing
 from .runner import Job, Outputs, WorkerError, run_jobs
-from .suite import SUITES, cross_cells, suite_methods
+from .suite import SUITES, cross_cells, shipped, suite_methods
 
 EXIT_USAGE = 2
 EXIT_SOLVER_FAILURES = 3
@@ -330,6 +338,15 @@ def _validate(args) -> tuple[list[str], list[Scenario]]:
                 require(extra, f"method {name}")
             except MissingExtraError as err:
                 raise UsageError(str(err)) from None
+    unshipped = [m for m in args.method if m.removesuffix(FALLBACK_SUFFIX) in LEARNED and not shipped(m)]
+    if unshipped:
+        first = unshipped[0].removesuffix(FALLBACK_SUFFIX)
+        raise UsageError(
+            f"no shipped policy for {', '.join(unshipped)} (rl/policies/{first}/policy.pt is not in this version); "
+            f"train it with `{train_command(first)}`, then evaluate --method "
+            f"rl{FALLBACK_SUFFIX if unshipped[0].endswith(FALLBACK_SUFFIX) else ''} --checkpoint "
+            f"runs/train/{first}/policy.pt"
+        )
     uses_checkpoint = any(m.removesuffix(FALLBACK_SUFFIX) == "rl" for m in args.method)
     if uses_checkpoint and args.checkpoint is None:
         raise UsageError("--method rl needs --checkpoint PATH (a policy.pt or checkpoint.pt written by train)")

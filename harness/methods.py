@@ -93,6 +93,19 @@ LEARNED = {
     "ours-cv-visible": "ours-cv trained with the robot visible to humans (the visible-robot cross-evaluation)",
 }
 
+
+def train_command(method: str) -> str:
+    """The ``train`` command that makes the shipped policy of a learned method (10 M steps, as shipped)."""
+    base = method.removesuffix(FALLBACK_SUFFIX)
+    sets = {"ours-cv-visible": "env.scenario=default+visible"}.get(base, "")
+    preset = base
+    if base.startswith("ours-cv-limit"):
+        preset, sets = "ours-cv", f"cost_limit={base.removeprefix('ours-cv-limit')}"
+    elif base == "ours-cv-visible":
+        preset = "ours-cv"
+    return f"train --method {preset} --set {sets + ' ' if sets else ''}total_steps=10000000 --out runs/train/{base}"
+
+
 MPC_COST = {
     "w_slack_l1": 0.0,
     "w_slack_l2": 10.0,

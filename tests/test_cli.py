@@ -314,6 +314,21 @@ def test_missing_extras_are_one_line_before_anything_is_written(tmp_path, capsys
         assert len(err) == 1 and "[rl] extra" in err[0]
 
 
+def test_an_unshipped_learned_method_is_one_line_with_the_train_command(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr("rl.policy.POLICY_DIR", tmp_path / "no-policies")
+    for method, command, evaluate in (
+        ("ours-gst", "train --method ours-gst --set total_steps=10000000", "--method rl --checkpoint"),
+        ("ours-cv-limit1.2+fallback", "train --method ours-cv --set cost_limit=1.2 total_steps", "rl+fallback"),
+        ("ours-cv-visible", "train --method ours-cv --set env.scenario=default+visible", "--method rl "),
+    ):
+        out = tmp_path / "never"
+        code, captured = run_cli(["--method", "orca", method, "--out", out], capsys)
+        lines = captured.err.strip().splitlines()
+        assert code == 2 and len(lines) == 1 and f"no shipped policy for {method}" in lines[0], captured.err
+        assert command in lines[0] and evaluate in lines[0], lines[0]
+        assert not out.exists()
+
+
 def test_a_second_evaluate_on_the_same_run_is_refused_and_duplicates_count_once(tmp_path, capsys):
     from harness.records import RunLock
 
