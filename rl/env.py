@@ -51,7 +51,7 @@ from gymnasium.vector.utils import batch_space
 
 from conformal import ConstantVelocityPredictor, DtACIConfig, Predictor, UncertaintyEstimate, UncertaintyPipeline
 from sim.env import rewards
-from sim.scenario import Scenario, ScenarioError, get_scenario
+from sim.scenario import Scenario, get_scenario
 from sim.world import OUTCOMES, RUNNING, TIMEOUT, CrowdWorld
 
 from .features import ROBOT_FEATURES, human_feature_count, human_tokens, robot_token, update_heading
@@ -95,12 +95,6 @@ class EnvConfig:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and 0 <= value < float("inf")):
                 raise RLConfigError(f"env.{name} must be a finite number >= 0, got {value!r}")
-        if not isinstance(self.scenario, str):
-            raise RLConfigError(f"env.scenario must be a scenario name or file, got {self.scenario!r}")
-        try:
-            get_scenario(self.scenario)
-        except ScenarioError as err:
-            raise RLConfigError(f"env.scenario: {err}") from None
         if not isinstance(self.cost_prediction_steps, int) or not 0 <= self.cost_prediction_steps <= 5:
             raise RLConfigError(
                 f"env.cost_prediction_steps must be an integer in [0, 5], got {self.cost_prediction_steps!r}"

@@ -155,9 +155,6 @@ def test_bad_env_config_names_the_value():
         EnvConfig(radius_clip=float("inf"))
     with pytest.raises(RLConfigError, match="minibatches"):
         TrainConfig(num_envs=10, minibatches=3)
-    with pytest.raises(RLConfigError, match="env.scenario: unknown scenario 'nope'"):
-        EnvConfig(scenario="nope")
-    assert EnvConfig(scenario="groups+visible").scenario == "groups+visible"
 
 
 # ------------------------------------------------------------------ PPO-Lagrangian pieces
