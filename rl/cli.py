@@ -163,6 +163,7 @@ def main(argv: list[str] | None = None) -> int:
             if args.out is None:
                 raise RLConfigError("--out is required (or --resume DIR)")
             config = build_config(args.method, args.preset, args.config, args.set)
+            _check_scenario(config.env.scenario)
             if config.bc.rounds:
                 require("mpc", "train with bc.rounds > 0 (the MPC is the warm start's teacher)")
             out = Path(args.out)
@@ -174,6 +175,17 @@ def main(argv: list[str] | None = None) -> int:
         print(f"train: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
     return _train(config, out, args.threads, extend)
+
+
+def _check_scenario(name: str) -> None:
+    """The training scenario must load here; checked by ``train`` only, so a policy trained on a scenario
+    file still loads where that file is absent."""
+    from sim.scenario import ScenarioError, get_scenario
+
+    try:
+        get_scenario(name)
+    except ScenarioError as err:
+        raise RLConfigError(f"env.scenario: {err}") from None
 
 
 def _resume_budget(assignments: list[str]) -> int | None:

@@ -376,3 +376,13 @@ def test_resume_may_extend_the_budget_and_nothing_else(tmp_path, capsys):
     assert main(["--resume", str(run), "--threads", "1", "--set", "total_steps=64"]) == 0
     history = [json.loads(line) for line in (run / "history.jsonl").read_text().splitlines()]
     assert history[-1]["step"] == 64 and json.loads((run / "config.json").read_text())["total_steps"] == 64
+
+
+def test_an_unknown_training_scenario_is_one_line_before_anything_is_written(tmp_path, capsys):
+    from rl.cli import main
+
+    out = tmp_path / "run"
+    assert main(["--method", "ours-cv", "--out", str(out), "--set", "env.scenario=nope"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "env.scenario: unknown scenario 'nope'" in err[0], err
+    assert not out.exists()
