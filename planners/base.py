@@ -115,3 +115,52 @@ def with_extrapolated_humans(observation: Observation, steps: int, dt: float) ->
         human_id=repeat(observation.human_id),
         human_mask=repeat(observation.human_mask),
     )
+
+
+@dataclass(kw_only=True)
+class CrowdFuturePlanner:
+    """What the reactive baselines (ORCA, social force) share: they act on the humans they observe, and
+    optionally also on the crowd's next ``future_steps`` positions, each future position an extra human.
+    A subclass implements :meth:`plan` on the (possibly widened) observation; its own configuration
+    stays its first positional field (these are keyword-only)."""
+
+    dt: float = 0.25
+    """Time step (s); set from the episode at ``reset``."""
+    future: str = "none"
+    """What the planner knows of the crowd's next ``future_steps`` steps: ``"none"`` (the current
+    observation only), ``"truth"`` (the true positions, rolled out by the simulator: privileged, as the
+    authors' baselines run) or ``"cv"`` (constant-velocity extrapolation of the observation, what a real
+    robot could do instead)."""
+    future_steps: int = 0
+    """Steps of the future the planner is given (the authors' baselines: 5)."""
+    name: str = "baseline"
+
+    def __post_init__(self) -> None:
+        if self.future not in ("none", "truth", "cv"):
+            raise ValueError(f"future must be 'none', 'truth' or 'cv', got {self.future!r}")
+        if self.future != "none" and self.future_steps < 1:
+            raise ValueError(f"future={self.future!r} needs future_steps >= 1, got {self.future_steps!r}")
+
+    def reset(self, seed: int, info: EpisodeInfo) -> None:
+        self.dt = info.dt
+
+    def act(self, observation: Observation) -> np.ndarray:
+        return self.act_batch(Observation.stack([observation]))[0]
+
+    @property
+    def privileged(self) -> bool:
+        """Whether it must be shown the true future (``act_batch(observation, futures)``)."""
+        return self.future == "truth"
+
+    def act_batch(self, observation: Observation, futures=None) -> np.ndarray:
+        if self.future == "truth":
+            if futures is None:
+                raise ValueError(f"{self.name} plans on the crowd's true future: pass futures (the harness does)")
+            observation = with_future_humans(observation, futures)
+        elif self.future == "cv":
+            observation = with_extrapolated_humans(observation, self.future_steps, self.dt)
+        return self.plan(observation)
+
+    def plan(self, observation: Observation) -> np.ndarray:
+        """(B, 2) velocity commands for the observation, future humans included."""
+        raise NotImplementedError

@@ -10,11 +10,11 @@ from sim.config import ORCAConfig
 from sim.observation import Observation
 from sim.orca import goal_directed_velocity, run_orca
 
-from .base import EpisodeInfo, with_extrapolated_humans, with_future_humans
+from .base import CrowdFuturePlanner
 
 
 @dataclass
-class ORCAPlanner:
+class ORCAPlanner(CrowdFuturePlanner):
     """The robot solves ORCA against the humans it observes.
 
     It sees only the robot's observation: current positions, velocities and radii of the humans
@@ -25,41 +25,9 @@ class ORCAPlanner:
 
     orca: ORCAConfig = field(default_factory=lambda: ORCAConfig(neighbor_dist=10.0))
     """The robot's ORCA parameters (a fixed neighbour distance, CrowdNav's 10 m; a range means its upper end)."""
-    dt: float = 0.25
-    """Time step ORCA resolves overlaps within (s); set from the episode at ``reset``."""
-    future: str = "none"
-    """What the planner knows of the crowd's next ``future_steps`` steps, each future position an extra
-    agent: ``"none"`` (the current observation only), ``"truth"`` (the true positions, rolled out by the
-    simulator: privileged, as the authors' baselines run) or ``"cv"`` (constant-velocity extrapolation of
-    the observation, what a real robot could do instead)."""
-    future_steps: int = 0
-    """Steps of the future the planner is given (the authors' baselines: 5)."""
-    name: str = "orca"
+    name: str = field(default="orca", kw_only=True)
 
-    def reset(self, seed: int, info: EpisodeInfo) -> None:
-        self.dt = info.dt
-
-    def act(self, observation: Observation) -> np.ndarray:
-        return self.act_batch(Observation.stack([observation]))[0]
-
-    def __post_init__(self) -> None:
-        if self.future not in ("none", "truth", "cv"):
-            raise ValueError(f"future must be 'none', 'truth' or 'cv', got {self.future!r}")
-        if self.future != "none" and self.future_steps < 1:
-            raise ValueError(f"future={self.future!r} needs future_steps >= 1, got {self.future_steps!r}")
-
-    @property
-    def privileged(self) -> bool:
-        """Whether it must be shown the true future (``act_batch(observation, futures)``)."""
-        return self.future == "truth"
-
-    def act_batch(self, observation: Observation, futures=None) -> np.ndarray:
-        if self.future == "truth":
-            if futures is None:
-                raise ValueError(f"{self.name} plans on the crowd's true future: pass futures (the harness does)")
-            observation = with_future_humans(observation, futures)
-        elif self.future == "cv":
-            observation = with_extrapolated_humans(observation, self.future_steps, self.dt)
+    def plan(self, observation: Observation) -> np.ndarray:
         B, H = observation.human_mask.shape
         robot = H  # the robot is appended after the human slots
         pos = np.concatenate([observation.human_pos, observation.robot_pos[:, None]], axis=1)

@@ -112,3 +112,14 @@ def test_extrapolated_humans():
     np.testing.assert_allclose(wide.human_pos[:, 3 * H : 4 * H], obs.human_pos + 0.75 * obs.human_vel)
     np.testing.assert_array_equal(wide.human_mask[:, 5 * H :], obs.human_mask)
     assert with_extrapolated_humans(obs, 0, 0.25) is obs
+
+
+def test_the_baselines_take_their_configuration_first_and_the_rest_by_keyword():
+    from sim.config import ORCAConfig, SocialForceConfig
+
+    assert ORCAPlanner(ORCAConfig(neighbor_dist=7.0)).orca.neighbor_dist == 7.0
+    assert SocialForcePlanner(SocialForceConfig(), future="cv", future_steps=5).future_steps == 5
+    with pytest.raises(TypeError):
+        ORCAPlanner(ORCAConfig(), 0.25)  # dt, future, ... and name are keyword-only
+    with pytest.raises(ValueError, match="future must be"):
+        SocialForcePlanner(future="bad")
