@@ -248,6 +248,24 @@ def test_truncated_episodes_are_bootstrapped_with_the_critics(tmp_path, monkeypa
     assert torch.all(buf["rewards"][~buf["dones"]].abs() < 3.0)
 
 
+def test_plain_ppo_skips_the_cost_critic_and_trains_the_same_policy(tmp_path):
+    """Without the Lagrangian (λ = 0) the cost critic is never read: skipping its update leaves the
+    policy's training bit for bit what it is with the cost critic trained beside it."""
+    config = _tiny_config(lagrangian=False, total_steps=8 * 16 * 2)
+    skipping = Trainer(config, tmp_path / "a")  # one after the other: each seeds torch's generator
+    assert not skipping.trains_cost_critic
+    untouched = {k: v.clone() for k, v in skipping.cost_critic.state_dict().items()}
+    skipping.run()
+    training = Trainer(config, tmp_path / "b")
+    training.trains_cost_critic = True
+    training.run()
+    for (name, p), q in zip(skipping.policy.state_dict().items(), training.policy.state_dict().values()):
+        assert torch.equal(p, q), name
+    assert all(torch.equal(v, skipping.cost_critic.state_dict()[k]) for k, v in untouched.items())
+    assert not all(torch.equal(v, training.cost_critic.state_dict()[k]) for k, v in untouched.items())
+    assert Trainer(_tiny_config(), tmp_path / "c").trains_cost_critic  # the Lagrangian needs it
+
+
 def test_checkpoint_and_resume_continue_the_same_run(tmp_path):
     config = _tiny_config(total_steps=8 * 16 * 4)
     straight = Trainer(config, tmp_path / "a")
