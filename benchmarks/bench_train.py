@@ -1,6 +1,7 @@
 """End-to-end training throughput of the learner, beside the time of its parts.
 
-For the CPU preset with the CV predictor, the CPU preset with GST, and the paper preset (128 envs x 30 steps,
+For the CPU preset with the CV predictor (with and without the Lagrangian: plain PPO skips the cost
+critic's update), the CPU preset with GST, and the paper preset (128 envs x 30 steps,
 5 epochs), it runs a few PPO-Lagrangian iterations and prints environment steps per second including the
 updates, and the seconds per iteration spent in the world's step, the uncertainty pipeline (predictor +
 DtACI + tokens), the rollout's network forwards and the update. The reference is CrowdNav++'s reported
@@ -81,8 +82,8 @@ def main() -> int:
     parser.add_argument(
         "--presets",
         nargs="+",
-        choices=("cv", "gst", "paper"),
-        default=["cv", "gst", "paper"],
+        choices=("cv", "plain", "gst", "paper"),
+        default=["cv", "plain", "gst", "paper"],
         help="which of the three to measure (default all; the paper preset takes minutes)",
     )
     add_check_flag(parser)
@@ -92,12 +93,18 @@ def main() -> int:
     base = TrainConfig(eval_every=0, checkpoint_minutes=1e9, torch_threads=args.threads)
     variants = {
         "cpu preset, CV": base,
+        "cpu preset, no λ": dataclasses.replace(base, lagrangian=False),  # rl-aci, rl-noaci, crowdnavpp
         "cpu preset, GST": dataclasses.replace(base, env=dataclasses.replace(base.env, predictor="gst")),
         "paper preset, CV": dataclasses.replace(
             base, network="paper", minibatches=32, clip=0.08, lr=3e-5, cost_lr=1.5e-5
         ),
     }
-    chosen = {"cv": "cpu preset, CV", "gst": "cpu preset, GST", "paper": "paper preset, CV"}
+    chosen = {
+        "cv": "cpu preset, CV",
+        "plain": "cpu preset, no λ",
+        "gst": "cpu preset, GST",
+        "paper": "paper preset, CV",
+    }
     variants = {chosen[key]: variants[chosen[key]] for key in args.presets}
     print(
         f"torch {torch.__version__}, {args.threads} threads; {base.num_envs} envs x {base.num_steps} steps, "
