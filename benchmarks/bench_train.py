@@ -7,7 +7,7 @@ updates, and the seconds per iteration spent in the world's step, the uncertaint
 DtACI + tokens), the rollout's network forwards and the update. The reference is CrowdNav++'s reported
 training speed (about 204 env-steps/s on a desktop with a GPU, its shipped progress logs).
 
-    python benchmarks/bench_train.py [--iterations 3] [--threads 2] [--presets cv gst paper] [--check]
+    python benchmarks/bench_train.py [--iterations 3] [--threads 2] [--presets cv plain gst paper] [--check]
 """
 
 from __future__ import annotations
