@@ -88,11 +88,3 @@ class GSTPredictor:
             scene, slot = np.nonzero(np.take_along_axis(seen[scenes], order, axis=1))
             out[scenes[scene], order[scene, slot]] = positions.numpy()[scene, slot]
         return out
-        order = np.argsort(~seen, axis=1, kind="stable")[:, :kept]  # seen people first, in slot order
-        packed_pos = np.take_along_axis(pos, order[:, :, None, None], axis=1)
-        packed_valid = np.take_along_axis(valid, order[:, :, None], axis=1)
-        with torch.inference_mode():
-            *_, positions = self.model(torch.as_tensor(packed_pos, dtype=torch.float32), torch.as_tensor(packed_valid))
-        scene, slot = np.nonzero(np.take_along_axis(seen, order, axis=1))
-        out[scene, order[scene, slot]] = positions.numpy()[scene, slot]
-        return out
