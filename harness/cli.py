@@ -531,7 +531,8 @@ def _main(argv: list[str] | None) -> int:
     else:
         _record_added_methods(out, methods, cross)
 
-    cells = [(m, s) for m in methods for s in scenarios] + cross
+    grid = [(m, s) for m in methods for s in scenarios]
+    cells = list({(m, s.name): (m, s) for m, s in grid + cross}.values())  # a cross cell may repeat one of the grid
     wanted = {(m, s.name, seed, e) for m, s in cells for seed in args.seeds for e in range(args.episodes)}
     done = {episode_key(r) for r in existing} & wanted
     jobs = []
