@@ -133,9 +133,9 @@ class Trainer:
         self.optimizer = torch.optim.Adam(self.policy.parameters(), lr=c.lr, eps=1e-5)
         self.cost_optimizer = torch.optim.Adam(self.cost_critic.parameters(), lr=c.cost_lr, eps=1e-5)
         self.multiplier = c.lambda_init if c.lagrangian else 0.0
+        # plain PPO (λ = 0) never reads the cost critic, so its update (more than half of an update's time)
+        # is skipped; the policy's training is the same to the bit either way (tested)
         self.trains_cost_critic = c.lagrangian
-        """Plain PPO (λ = 0) never reads the cost critic, so its update is skipped (about 40 % of an update);
-        the policy's training is the same to the bit either way (tested)."""
         self.iteration = 0
         self.global_step = 0
         self.stats = EpisodeStats(c.lambda_window)
