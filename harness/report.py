@@ -442,7 +442,8 @@ def shipped_policies(methods: list[str], img: Path) -> dict:
             policies[method]["final_lambda"] = float(np.mean([h["lambda"] for h in last])) if last else None
     if histories:
         img.mkdir(parents=True, exist_ok=True)
-        plot_curves(histories, img / "learning_curves.png")
+        limits = {method: policies[method]["cost_limit"] for method in histories}  # None: no Lagrangian
+        plot_curves(histories, img / "learning_curves.png", limits=limits)
     return policies
 
 

@@ -39,7 +39,11 @@ def smooth(values: np.ndarray, window: int) -> np.ndarray:
     return np.where(count > 0, total / np.maximum(count, 1), np.nan)
 
 
-def plot_curves(runs: dict[str, list[dict]], path: Path, window: int = 20) -> None:
+def plot_curves(
+    runs: dict[str, list[dict]], path: Path, window: int = 20, limits: dict[str, float | None] | None = None
+) -> None:
+    """One panel per entry of ``PANELS``, a line per run; the cost panel marks each run's cost limit
+    (``limits[label]``, None for a run without the Lagrangian; by default the limit its history logs)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -52,7 +56,7 @@ def plot_curves(runs: dict[str, list[dict]], path: Path, window: int = 20) -> No
             values = np.array([np.nan if r.get(key) is None else r.get(key, np.nan) for r in rows], dtype=float)
             (line,) = ax.plot(steps, smooth(values, window), label=label, lw=1.2)
             if key == "episode_cost" and rows and rows[0].get("lambda") is not None:
-                limit = rows[-1].get("cost_limit")
+                limit = rows[-1].get("cost_limit") if limits is None else limits.get(label)
                 if limit is not None:
                     ax.axhline(limit, color=line.get_color(), ls=":", lw=1)
     for ax, (_, title) in zip(axes, PANELS):
