@@ -458,25 +458,25 @@ def _update_run_file(out: Path, change) -> None:
     write_atomic(out / RUN_FILE, json.dumps(meta, indent=2) + "\n")
 
 
+def _canonical(entry) -> str:
+    """A run-description entry as comparable text (dicts in key order)."""
+    return json.dumps(entry, sort_keys=True)
+
+
 def _grows(previous: list | None, wanted: list) -> bool:
     """Whether ``wanted`` keeps every entry of ``previous`` (None: an older run.json without the entry)."""
-    keep = [json.dumps(item, sort_keys=True) for item in previous or []]
-    return set(keep) <= {json.dumps(item, sort_keys=True) for item in wanted}
+    return {_canonical(item) for item in previous or []} <= {_canonical(item) for item in wanted}
 
 
-def _record_added_methods(out: Path, methods: list[str], cross: list[tuple[str, Scenario]]) -> None:
+def _record_added_methods(out: Path, description: dict) -> None:
     """A resume that adds methods (or cross cells) extends run.json: its lists, and when (at which commit)
     they came; a cross cell is named ``method on scenario``."""
+    methods, cells = description["methods"], description["cross_cells"]
 
     def add(meta: dict) -> None:
         added = [m for m in methods if m not in meta["methods"]]
-        cells = [[m, s.to_dict()] for m, s in cross]
-        known = {json.dumps(c, sort_keys=True) for c in meta.get("cross_cells") or []}
-        added += [
-            f"{m} on {s.name}"
-            for (m, s), c in zip(cross, cells, strict=True)
-            if json.dumps(c, sort_keys=True) not in known
-        ]
+        known = {_canonical(cell) for cell in meta.get("cross_cells") or []}
+        added += [f"{m} on {scenario['name']}" for m, scenario in cells if _canonical([m, scenario]) not in known]
         if added:
             meta["methods"] = methods
             meta["cross_cells"] = cells
@@ -529,7 +529,7 @@ def _main(argv: list[str] | None) -> int:
         }
         write_atomic(out / RUN_FILE, json.dumps(meta, indent=2) + "\n")
     else:
-        _record_added_methods(out, methods, cross)
+        _record_added_methods(out, description)
 
     grid = [(m, s) for m in methods for s in scenarios]
     cells = list({(m, s.name): (m, s) for m, s in grid + cross}.values())  # a cross cell may repeat one of the grid
