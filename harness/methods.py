@@ -97,13 +97,12 @@ LEARNED = {
 def train_command(method: str) -> str:
     """The ``train`` command that makes the shipped policy of a learned method (10 M steps, as shipped)."""
     base = method.removesuffix(FALLBACK_SUFFIX)
-    sets = {"ours-cv-visible": "env.scenario=default+visible"}.get(base, "")
-    preset = base
+    preset, sets = base, ["total_steps=10000000"]
     if base.startswith("ours-cv-limit"):
-        preset, sets = "ours-cv", f"cost_limit={base.removeprefix('ours-cv-limit')}"
+        preset, sets = "ours-cv", [f"cost_limit={base.removeprefix('ours-cv-limit')}", *sets]
     elif base == "ours-cv-visible":
-        preset = "ours-cv"
-    return f"train --method {preset} --set {sets + ' ' if sets else ''}total_steps=10000000 --out runs/train/{base}"
+        preset, sets = "ours-cv", ["env.scenario=default+visible", *sets]
+    return f"train --method {preset} --set {' '.join(sets)} --out runs/train/{base}"
 
 
 MPC_COST = {
