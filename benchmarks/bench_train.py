@@ -84,28 +84,23 @@ def main() -> int:
         nargs="+",
         choices=("cv", "plain", "gst", "paper"),
         default=["cv", "plain", "gst", "paper"],
-        help="which of the three to measure (default all; the paper preset takes minutes)",
+        help="which to measure (default all; the paper preset takes minutes)",
     )
     add_check_flag(parser)
     args = parser.parse_args()
     import tempfile
 
     base = TrainConfig(eval_every=0, checkpoint_minutes=1e9, torch_threads=args.threads)
-    variants = {
-        "cpu preset, CV": base,
-        "cpu preset, no λ": dataclasses.replace(base, lagrangian=False),  # rl-aci, rl-noaci, crowdnavpp
-        "cpu preset, GST": dataclasses.replace(base, env=dataclasses.replace(base.env, predictor="gst")),
-        "paper preset, CV": dataclasses.replace(
-            base, network="paper", minibatches=32, clip=0.08, lr=3e-5, cost_lr=1.5e-5
+    presets = {
+        "cv": ("cpu preset, CV", base),
+        "plain": ("cpu preset, no λ", dataclasses.replace(base, lagrangian=False)),  # rl-aci, rl-noaci, crowdnavpp
+        "gst": ("cpu preset, GST", dataclasses.replace(base, env=dataclasses.replace(base.env, predictor="gst"))),
+        "paper": (
+            "paper preset, CV",
+            dataclasses.replace(base, network="paper", minibatches=32, clip=0.08, lr=3e-5, cost_lr=1.5e-5),
         ),
     }
-    chosen = {
-        "cv": "cpu preset, CV",
-        "plain": "cpu preset, no λ",
-        "gst": "cpu preset, GST",
-        "paper": "paper preset, CV",
-    }
-    variants = {chosen[key]: variants[chosen[key]] for key in args.presets}
+    variants = dict(presets[key] for key in args.presets)
     print(
         f"torch {torch.__version__}, {args.threads} threads; {base.num_envs} envs x {base.num_steps} steps, "
         f"{base.epochs} epochs per iteration"
