@@ -78,13 +78,14 @@ class GSTPredictor:
             kept = int(counts[scenes].max(initial=0))
             if kept == 0:
                 continue
-            order = np.argsort(~seen[scenes], axis=1, kind="stable")[:, :kept]  # seen first, slot order
+            scene_seen = seen[scenes]
+            order = np.argsort(~scene_seen, axis=1, kind="stable")[:, :kept]  # seen first, slot order
             packed_pos = np.take_along_axis(pos[scenes], order[:, :, None, None], axis=1)
             packed_valid = np.take_along_axis(valid[scenes], order[:, :, None], axis=1)
             with torch.inference_mode():
                 *_, positions = self.model(
                     torch.as_tensor(packed_pos, dtype=torch.float32), torch.as_tensor(packed_valid)
                 )
-            scene, slot = np.nonzero(np.take_along_axis(seen[scenes], order, axis=1))
+            scene, slot = np.nonzero(np.take_along_axis(scene_seen, order, axis=1))
             out[scenes[scene], order[scene, slot]] = positions.numpy()[scene, slot]
         return out
