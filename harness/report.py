@@ -303,7 +303,8 @@ def sweep_section(policies: dict, summary: dict, scenarios: list[str]) -> str:
 
 
 def cross_section(summary: dict, methods: tuple[str, ...], scenarios: tuple[str, ...]) -> str:
-    """Each policy of ``methods`` (trained one way) on each of ``scenarios`` (evaluated each way)."""
+    """Each policy of ``methods`` (the one trained with the robot invisible, then the one trained visible, on
+    the last of ``scenarios``) on each of ``scenarios`` (evaluated each way)."""
     ran = [m for m in methods if all(s in summary.get(m, {}) for s in scenarios)]
     if len(ran) < len(methods):
         absent = ", ".join(f"`{m}`" for m in methods if m not in ran)
@@ -312,9 +313,10 @@ def cross_section(summary: dict, methods: tuple[str, ...], scenarios: tuple[str,
             return lead + ".\n"
         lead += "; the half that is:"
     else:
+        invisible, visible = methods
         lead = (
-            "### Visible-robot cross-evaluation\n\nTrained with the robot invisible to humans (`ours-cv`) or "
-            "visible (`ours-cv-visible`, trained on `default+visible`), each evaluated both ways. SR / CR %, "
+            f"### Visible-robot cross-evaluation\n\nTrained with the robot invisible to humans (`{invisible}`) or "
+            f"visible (`{visible}`, trained on `{scenarios[-1]}`), each evaluated both ways. SR / CR %, "
             "mean ± std across seeds:"
         )
     lines = [
