@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import shlex
 import signal
 import sys
 from pathlib import Path
@@ -149,8 +150,9 @@ def main(argv: list[str] | None = None) -> int:
     except MissingExtraError as err:
         print(f"train: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    command = shlex.join(["train", *(sys.argv[1:] if argv is None else argv)])
     if args.sweep is not None:
-        return _sweep_main(args)
+        return _sweep_main(args, command)
     try:
         if args.resume is not None:
             if not (Path(args.resume) / "checkpoint.pt").is_file():
@@ -174,7 +176,7 @@ def main(argv: list[str] | None = None) -> int:
     except (RLConfigError, MissingExtraError) as err:
         print(f"train: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    return _train(config, out, args.threads, extend)
+    return _train(config, out, args.threads, extend, command=command)
 
 
 def _check_scenario(name: str) -> None:
@@ -225,7 +227,7 @@ def sweep_runs(
     return runs
 
 
-def _sweep_main(args) -> int:
+def _sweep_main(args, command: str) -> int:
     try:
         if args.out is None:
             raise RLConfigError("--sweep needs --out (the directory the runs go under)")
@@ -239,10 +241,10 @@ def _sweep_main(args) -> int:
     root.mkdir(parents=True, exist_ok=True)
     print(f"{len(runs)} runs under {root}: {', '.join(name for name, _ in runs)}")
     if args.backend == "local":
-        codes = [
-            _train(None if (root / name / "checkpoint.pt").is_file() else config, root / name, args.threads)
-            for name, config in runs
-        ]
+        codes = []
+        for name, config in runs:
+            resuming = (root / name / "checkpoint.pt").is_file()
+            codes.append(_train(None if resuming else config, root / name, args.threads, command=command))
         return max(codes)
     import ray
 
@@ -255,7 +257,7 @@ def _sweep_main(args) -> int:
     )
     threads = args.threads or 1
     task = ray.remote(num_cpus=threads, max_retries=2)(_sweep_task)
-    refs = {task.remote(config, str(root / name), threads): name for name, config in runs}
+    refs = {task.remote(config, str(root / name), threads, command): name for name, config in runs}
     codes = []
     try:
         while refs:
@@ -269,13 +271,19 @@ def _sweep_main(args) -> int:
     return max(codes) if codes else 0
 
 
-def _sweep_task(config: TrainConfig, out: str, threads: int) -> int:
+def _sweep_task(config: TrainConfig, out: str, threads: int, command: str | None = None) -> int:
     """One sweep run on a Ray worker: resumes its own checkpoint if it has one (a retried task too)."""
     path = Path(out)
-    return _train(None if (path / "checkpoint.pt").is_file() else config, path, threads)
+    return _train(None if (path / "checkpoint.pt").is_file() else config, path, threads, command=command)
 
 
-def _train(config: TrainConfig | None, out: Path, threads: int | None = None, total_steps: int | None = None) -> int:
+def _train(
+    config: TrainConfig | None,
+    out: Path,
+    threads: int | None = None,
+    total_steps: int | None = None,
+    command: str | None = None,
+) -> int:
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
     from .ppo_lag import Trainer, config_to_dict
@@ -305,7 +313,8 @@ def _train(config: TrainConfig | None, out: Path, threads: int | None = None, to
     signal.signal(signal.SIGINT, request_stop)
     signal.signal(signal.SIGTERM, request_stop)
     log(
-        f"{'resumed' if trainer.iteration else 'started'} {config.method} at step {trainer.global_step}: "
+        f"{'resumed' if trainer.iteration else 'started'} {config.method} at step {trainer.global_step}"
+        f"{f' (command: {command})' if command else ''}: "
         f"{json.dumps(dataclasses.asdict(config))}"
     )
     columns = (

@@ -404,3 +404,34 @@ def test_an_unknown_training_scenario_is_one_line_before_anything_is_written(tmp
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "env.scenario: unknown scenario 'nope'" in err[0], err
     assert not out.exists()
+
+
+def test_ship_writes_the_policy_and_its_provenance_from_the_run(tmp_path, capsys):
+    from rl.cli import main
+    from rl.policy import LoadedPolicy
+    from rl.ship import main as ship_main
+
+    run = tmp_path / "run"
+    first = ["--method", "rl-noaci", "--threads", "1", "--out", str(run), "--set", f"env.scenario={TINY}"]
+    small = ["num_envs=4", "num_steps=8", "minibatches=2", "epochs=1", "total_steps=32", "eval_every=2"]
+    assert main([*first, *small]) == 0
+    assert main(["--resume", str(run), "--threads", "1", "--set", "total_steps=64"]) == 0
+    dest = tmp_path / "policies"
+    assert ship_main([str(run), "tiny-noaci", "--title", "a tiny test", "--dest", str(dest)]) == 0
+    folder = dest / "tiny-noaci"
+    assert sorted(p.name for p in folder.iterdir()) == ["COMMAND.md", "config.json", "history.jsonl", "policy.pt"]
+    text = (folder / "COMMAND.md").read_text()
+    started = " ".join(["train", *first, *small])
+    assert text.startswith("# tiny-noaci: a tiny test\n") and f"`{started}`" in text, text
+    assert "Budget: 64 environment steps (2 iterations of 4 envs x 8 steps)" in text, text
+    assert "resumed 1 time(s) (at step 32)" in text and "no Lagrangian" in text, text
+    assert "Last periodic evaluation" in text, text
+    assert LoadedPolicy.load(folder / "policy.pt").steps == 64
+
+    assert main(["--resume", str(run), "--threads", "1", "--set", "total_steps=96"]) == 0
+    (run / "train.log").write_text((run / "train.log").read_text().rsplit("finished", 1)[0])  # killed mid-run
+    capsys.readouterr()
+    assert ship_main([str(run), "tiny-noaci", "--title", "again", "--dest", str(dest)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "has not finished" in err[0], err
+    assert (folder / "COMMAND.md").read_text() == text  # the shipped policy is untouched
