@@ -133,8 +133,9 @@ class Trainer:
         self.optimizer = torch.optim.Adam(self.policy.parameters(), lr=c.lr, eps=1e-5)
         self.cost_optimizer = torch.optim.Adam(self.cost_critic.parameters(), lr=c.cost_lr, eps=1e-5)
         self.multiplier = c.lambda_init if c.lagrangian else 0.0
-        # plain PPO (λ = 0) never reads the cost critic, so its update (more than half of an update's time)
-        # is skipped; the policy's training is the same to the bit either way (tested)
+        # plain PPO (λ = 0) never reads the cost critic, so it neither runs it in rollouts nor trains it
+        # (its update is more than half of an update's time); the policy's training is the same to the bit
+        # either way (tested)
         self.trains_cost_critic = c.lagrangian
         self.iteration = 0
         self.global_step = 0
@@ -175,9 +176,7 @@ class Trainer:
             buf["humans"][t], buf["mask"][t], buf["robot"][t], buf["starts"][t] = humans, mask, robot, starts
             with torch.no_grad():
                 mean, value, state = self.policy(humans[None], mask[None], robot[None], self.state, starts[None])
-                _, cost_value, cost_state = self.cost_critic(
-                    humans[None], mask[None], robot[None], self.cost_state, starts[None]
-                )
+                cost_value, cost_state = self._cost_values(humans, mask, robot, self.cost_state, starts[None])
                 dist = self.policy.distribution(mean[0])
                 action = dist.sample()
                 buf["logprobs"][t] = dist.log_prob(action).sum(-1)
@@ -192,7 +191,7 @@ class Trainer:
                 no_start = torch.zeros(1, len(rows), dtype=torch.bool)
                 with torch.no_grad():
                     _, v_last, _ = self.policy(h[None], m[None], r[None], state[rows], no_start)
-                    _, c_last, _ = self.cost_critic(h[None], m[None], r[None], cost_state[rows], no_start)
+                    c_last, _ = self._cost_values(h, m, r, cost_state[rows], no_start)
                 reward[rows] += c.gamma * v_last[0]
                 cost[rows] += c.cost_gamma * c_last[0]
             done = terminated | truncated
@@ -204,10 +203,18 @@ class Trainer:
             humans, mask, robot = _tensors(self.obs)
             starts = torch.from_numpy(self.starts)[None]
             _, last_value, _ = self.policy(humans[None], mask[None], robot[None], self.state, starts)
-            _, last_cost_value, _ = self.cost_critic(humans[None], mask[None], robot[None], self.cost_state, starts)
+            last_cost_value, _ = self._cost_values(humans, mask, robot, self.cost_state, starts)
         buf["last_value"], buf["last_cost_value"] = last_value[0], last_cost_value[0]
         self.global_step += T * B
         return buf
+
+    def _cost_values(self, humans, mask, robot, cost_state, starts):
+        """The cost critic's values (1, B) and next state for one step, or zeros and the state unchanged when
+        nothing reads them (plain PPO)."""
+        if not self.trains_cost_critic:
+            return torch.zeros(1, humans.shape[0]), cost_state
+        _, value, state = self.cost_critic(humans[None], mask[None], robot[None], cost_state, starts)
+        return value, state
 
     # ------------------------------------------------------------------ update
     def update(self, buf: dict[str, torch.Tensor]) -> dict[str, float]:

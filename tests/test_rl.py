@@ -233,7 +233,7 @@ def test_truncated_episodes_are_bootstrapped_with_the_critics(tmp_path, monkeypa
     scenario = get_scenario("default")
     short = dataclasses.replace(scenario, config=dataclasses.replace(scenario.config, time_limit=2.0))  # 8 moves
     monkeypatch.setattr("rl.env.get_scenario", lambda name: short)
-    trainer = Trainer(_tiny_config(lagrangian=False), tmp_path)
+    trainer = Trainer(_tiny_config(lambda_init=0.0), tmp_path)  # Lagrangian: both critics run
     with torch.no_grad():  # a critic that says 100 everywhere makes the bootstrap visible
         trainer.policy.value.bias.fill_(100.0)
         trainer.policy.value.weight.zero_()
@@ -249,8 +249,8 @@ def test_truncated_episodes_are_bootstrapped_with_the_critics(tmp_path, monkeypa
 
 
 def test_plain_ppo_skips_the_cost_critic_and_trains_the_same_policy(tmp_path):
-    """Without the Lagrangian (λ = 0) the cost critic is never read: skipping its update leaves the
-    policy's training bit for bit what it is with the cost critic trained beside it."""
+    """Without the Lagrangian (λ = 0) the cost critic is never read: skipping it (its rollout forwards and
+    its update) leaves the policy's training bit for bit what it is with the cost critic run beside it."""
     config = _tiny_config(lagrangian=False, total_steps=8 * 16 * 2)
     skipping = Trainer(config, tmp_path / "a")  # one after the other: each seeds torch's generator
     assert not skipping.trains_cost_critic
