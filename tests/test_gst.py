@@ -141,3 +141,20 @@ def test_packing_seen_people_gives_the_full_scene_prediction(buckets):
     assert packed.shape == (S, N, 5, 2) and np.isfinite(packed).all()
     np.testing.assert_allclose(packed[tracked], full[tracked], atol=2e-5)
     np.testing.assert_array_equal(packed[~valid.any(-1)], np.repeat(pos[:, :, -1:], 5, axis=2)[~valid.any(-1)])
+
+
+def test_the_traced_predictor_gives_the_eager_model_numbers_to_the_bit():
+    """predict() runs a trace of the model made on its first call (here on one scene of two people); any
+    later scene count or crowd size must give exactly the eager model's predictions."""
+    eager, traced = GSTPredictor.load(DEFAULT_WEIGHTS), GSTPredictor.load(DEFAULT_WEIGHTS)
+    eager.traced = False
+    rng = np.random.default_rng(5)
+    for S, N in [(1, 2), (1, 20), (7, 13), (32, 20)]:
+        pos = np.cumsum(rng.normal(0, 0.2, (S, N, 5, 2)), axis=2) + rng.uniform(-5, 5, (S, N, 1, 2))
+        valid = rng.random((S, N, 5)) < 0.7
+        history = History(pos, valid, 0.25)
+        np.testing.assert_array_equal(traced.predict(history), eager.predict(history), err_msg=f"{S} x {N}")
+    from conformal.gst.predictor import _TRACES
+
+    assert isinstance(_TRACES[traced.model], torch.jit.ScriptModule) and eager.model not in _TRACES
+    assert GSTPredictor.pretrained().model is GSTPredictor.pretrained().model  # loaded once, traced once

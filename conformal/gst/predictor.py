@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import functools
+import warnings
+import weakref
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -32,11 +35,20 @@ class GSTPredictor:
     """Scenes are run in this many groups of similar head counts (fewer padded people per call)."""
     min_bucket: int = 16
     """Fewest scenes per group: a call on a few scenes costs about as much as on many."""
+    traced: bool = True
+    """Run the model as a TorchScript trace (made on the first call, shared by every predictor of the same
+    model): the same kernels on the same inputs, so the same numbers to the bit (tested), with less of
+    Python's per-operation cost, which is most of a call's time on one scene (about 1.5x faster there)."""
     horizon: int = field(init=False)
 
     def __post_init__(self) -> None:
         self.model.eval()
         self.horizon = self.model.cfg.pred_len
+
+    def _run(self, pos: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        """Predicted positions (S, N, K, 2) of the model (its trace unless ``traced`` is off)."""
+        forward = _trace(self.model, pos, valid) if self.traced else self.model
+        return forward(pos, valid)[-1]
 
     @classmethod
     def load(cls, path: str | Path, dt: float | None = None) -> GSTPredictor:
@@ -48,14 +60,16 @@ class GSTPredictor:
         model = GumbelSocialTransformer(GSTConfig(**checkpoint["config"]))
         model.load_state_dict(checkpoint["state_dict"])
         trained_dt = float(checkpoint["dt"])
-        if dt is not None and abs(dt - trained_dt) > 1e-9:
-            raise ValueError(f"these GST weights were trained at dt = {trained_dt} s; the scenario uses dt = {dt} s")
+        _check_dt(trained_dt, dt)
         return cls(model=model, dt=trained_dt)
 
     @classmethod
     def pretrained(cls, dt: float | None = None) -> GSTPredictor:
-        """The weights shipped with the package (no download)."""
-        return cls.load(DEFAULT_WEIGHTS, dt)
+        """The weights shipped with the package (no download). Loaded once per process: every predictor
+        made here shares one model (and its trace), read-only; an episode's planner makes one each."""
+        model, trained_dt = _shipped_model()
+        _check_dt(trained_dt, dt)
+        return cls(model=model, dt=trained_dt)
 
     def predict(self, history: History) -> np.ndarray:
         T = self.model.cfg.obs_len
@@ -83,9 +97,36 @@ class GSTPredictor:
             packed_pos = np.take_along_axis(pos[scenes], order[:, :, None, None], axis=1)
             packed_valid = np.take_along_axis(valid[scenes], order[:, :, None], axis=1)
             with torch.inference_mode():
-                *_, positions = self.model(
-                    torch.as_tensor(packed_pos, dtype=torch.float32), torch.as_tensor(packed_valid)
-                )
+                positions = self._run(torch.as_tensor(packed_pos, dtype=torch.float32), torch.as_tensor(packed_valid))
             scene, slot = np.nonzero(np.take_along_axis(scene_seen, order, axis=1))
             out[scenes[scene], order[scene, slot]] = positions.numpy()[scene, slot]
         return out
+
+
+@functools.cache
+def _shipped_model() -> tuple[GumbelSocialTransformer, float]:
+    predictor = GSTPredictor.load(DEFAULT_WEIGHTS)
+    return predictor.model, predictor.dt
+
+
+_TRACES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+"""The trace of each model, made once however many predictors run it."""
+
+
+def _trace(model: GumbelSocialTransformer, pos: torch.Tensor, valid: torch.Tensor):
+    """``model`` as a TorchScript trace, recorded on this input the first time. The model has no
+    data-dependent branches and the trace keeps its shapes symbolic, so it holds for any number of scenes
+    or people. torch.jit is deprecated (still in the pinned torch); where it is gone, the model runs as is."""
+    if model not in _TRACES:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)
+            try:
+                _TRACES[model] = torch.jit.trace(model, (pos, valid), check_trace=False)
+            except (AttributeError, RuntimeError):
+                _TRACES[model] = model
+    return _TRACES[model]
+
+
+def _check_dt(trained_dt: float, dt: float | None) -> None:
+    if dt is not None and abs(dt - trained_dt) > 1e-9:
+        raise ValueError(f"these GST weights were trained at dt = {trained_dt} s; the scenario uses dt = {dt} s")
