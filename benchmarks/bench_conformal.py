@@ -5,7 +5,9 @@ Prints, in one run,
     update run stream by stream, as the authors' code does it (one small object per human and horizon,
     numpy over its 3 experts), and next to a scalar-Python loop over streams and experts; with ratios;
   - the uncertainty pipeline's time per batched step (tracking, scoring, DtACI, prediction) with the
-    constant-velocity predictor and with GST (B = 128, H = 20).
+    constant-velocity predictor and with GST (B = 128, H = 20), GST's packing beside the full scene;
+  - the same on one scene (what an evaluated GST policy runs each step): the traced model beside the
+    model run op by op.
 Run: ``python benchmarks/bench_conformal.py [--repeats 20]``.
 """
 
@@ -101,14 +103,14 @@ def full_scene_prediction(gst, history):
     return positions.numpy().astype(np.float64)
 
 
-def bench_pipeline(predictor, steps: int) -> float:
-    world = CrowdWorld(WorldConfig(), ENVS)
-    world.reset([episode_seed(0, e) for e in range(ENVS)])
-    pipeline = UncertaintyPipeline(ENVS, HUMANS, predictor, 0.25)
+def bench_pipeline(predictor, steps: int, envs: int = ENVS) -> float:
+    world = CrowdWorld(WorldConfig(), envs)
+    world.reset([episode_seed(0, e) for e in range(envs)])
+    pipeline = UncertaintyPipeline(envs, HUMANS, predictor, 0.25)
     observations = []
     for _ in range(steps + 3):
         observations.append(world.observe())
-        world.step(np.zeros((ENVS, 2)))
+        world.step(np.zeros((envs, 2)))
     for obs in observations[:3]:  # warm-up
         pipeline.update(obs.human_pos, obs.human_id, obs.human_mask)
     start = time.perf_counter()
@@ -132,7 +134,7 @@ def main() -> int:
     cv = bench_pipeline(ConstantVelocityPredictor(), args.steps)
     print(f"pipeline step (B={ENVS}, H={HUMANS}) with CV:  {cv * 1e3:.2f} ms")
     try:
-        from conformal.gst import GSTPredictor
+        from conformal.gst import DEFAULT_WEIGHTS, GSTPredictor
 
         packed = GSTPredictor.pretrained()
         full = GSTPredictor.pretrained()
@@ -143,6 +145,14 @@ def main() -> int:
             f"pipeline step (B={ENVS}, H={HUMANS}) with GST: {gst * 1e3:.2f} ms (only people seen in the window, "
             f"scenes grouped by head count); every slot of every scene {gst_full * 1e3:.2f} ms, ratio "
             f"{gst_full / gst:.2f}x"
+        )
+        eager = GSTPredictor.load(DEFAULT_WEIGHTS)
+        eager.traced = False
+        one_traced = bench_pipeline(GSTPredictor.load(DEFAULT_WEIGHTS), args.steps, envs=1)
+        one_eager = bench_pipeline(eager, args.steps, envs=1)
+        print(
+            f"pipeline step (B=1, H={HUMANS}, an evaluated policy's call) with GST: traced {one_traced * 1e3:.2f} ms; "
+            f"the model run op by op {one_eager * 1e3:.2f} ms, ratio {one_eager / one_traced:.2f}x"
         )
     except (ImportError, FileNotFoundError) as err:
         print(f"GST skipped: {err}")

@@ -47,8 +47,11 @@ class GSTPredictor:
 
     def _run(self, pos: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
         """Predicted positions (S, N, K, 2) of the model (its trace unless ``traced`` is off)."""
-        forward = _trace(self.model, pos, valid) if self.traced else self.model
-        return forward(pos, valid)[-1]
+        if not self.traced:
+            return self.model(pos, valid)[-1]
+        # the plain executor: the optimising one recompiles for every new crowd size (a few ms each)
+        with torch.jit.optimized_execution(False):
+            return _trace(self.model, pos, valid)(pos, valid)[-1]
 
     @classmethod
     def load(cls, path: str | Path, dt: float | None = None) -> GSTPredictor:
