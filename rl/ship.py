@@ -120,9 +120,10 @@ def command_markdown(
     lines.append(budget)
     if log.resumed_at:
         at = ", ".join(f"{step:,}" for step in log.resumed_at)
+        times = {1: "once", 2: "twice"}.get(len(log.resumed_at), f"{len(log.resumed_at)} times")
         lines.append(
-            f"- Stopped and resumed {len(log.resumed_at)} time(s) (at step {at}) with `train --resume`; a "
-            "resumed run continues the same curve (tested)."
+            f"- Stopped and resumed {times} (at step{'s' if len(log.resumed_at) > 1 else ''} {at}) with "
+            "`train --resume`; a resumed run continues the same curve (tested)."
         )
     lines.append(
         "- Configuration: `config.json` beside this file. Learning curve: `history.jsonl` (one row per "

@@ -424,7 +424,7 @@ def test_ship_writes_the_policy_and_its_provenance_from_the_run(tmp_path, capsys
     started = " ".join(["train", *first, *small])
     assert text.startswith("# tiny-noaci: a tiny test\n") and f"`{started}`" in text, text
     assert "Budget: 64 environment steps (2 iterations of 4 envs x 8 steps)" in text, text
-    assert "resumed 1 time(s) (at step 32)" in text and "no Lagrangian" in text, text
+    assert "resumed once (at step 32)" in text and "no Lagrangian" in text, text
     assert "Last periodic evaluation" in text, text
     assert LoadedPolicy.load(folder / "policy.pt").steps == 64
 
