@@ -158,3 +158,27 @@ def test_the_traced_predictor_gives_the_eager_model_numbers_to_the_bit():
 
     assert isinstance(_TRACES[traced.model], torch.jit.ScriptModule) and eager.model not in _TRACES
     assert GSTPredictor.pretrained().model is GSTPredictor.pretrained().model  # loaded once, traced once
+
+
+@pytest.mark.parametrize("trace_fails", [False, True])
+def test_a_dropped_predictor_frees_its_model_and_its_trace(monkeypatch, trace_fails):
+    """The trace cache must not keep a model alive once no predictor holds it, also where tracing is
+    unavailable and the model runs as is (a cache value holding its own key would never be freed)."""
+    import gc
+    import weakref
+
+    from conformal.gst import predictor as module
+
+    def no_jit(*args, **kwargs):
+        raise RuntimeError("torch.jit unavailable")
+
+    if trace_fails:
+        monkeypatch.setattr(torch.jit, "trace", no_jit)
+    predictor = GSTPredictor.load(DEFAULT_WEIGHTS)
+    pos = np.cumsum(np.full((1, 3, 5, 2), 0.1), axis=2)
+    predictor.predict(History(pos, np.ones((1, 3, 5), bool), 0.25))
+    assert predictor.model in module._TRACES
+    model = weakref.ref(predictor.model)
+    del predictor
+    gc.collect()
+    assert model() is None

@@ -126,8 +126,9 @@ def _trace(model: GumbelSocialTransformer, pos: torch.Tensor, valid: torch.Tenso
             try:
                 _TRACES[model] = torch.jit.trace(model, (pos, valid), check_trace=False)
             except (AttributeError, RuntimeError):
-                _TRACES[model] = model
-    return _TRACES[model]
+                _TRACES[model] = None  # not the model itself: a value holding its key would never be freed
+    traced = _TRACES[model]
+    return model if traced is None else traced
 
 
 def _check_dt(trained_dt: float, dt: float | None) -> None:
