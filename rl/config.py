@@ -107,6 +107,8 @@ class TrainConfig:
     """Network preset (``rl.network.PRESETS``): ``"cpu"`` or ``"paper"``."""
     log_std_init: float | None = None
     """Initial log standard deviation of the policy (None: the preset's, 0)."""
+    learn_std: bool | None = None
+    """Learn the policy's standard deviation (None: the preset's; the authors' code keeps it fixed)."""
     bc: CloneConfig = field(default_factory=CloneConfig)
     """Behaviour-cloning warm start from the conformal MPC (``bc.rounds`` 0: train from scratch)."""
     critic_warmup: int = 0
@@ -160,6 +162,8 @@ class TrainConfig:
             raise RLConfigError(f"network must be one of {sorted(PRESETS)}, got {self.network!r}")
         if not isinstance(self.critic_warmup, int) or self.critic_warmup < 0:
             raise RLConfigError(f"critic_warmup must be an integer >= 0, got {self.critic_warmup!r}")
+        if self.learn_std is not None and not isinstance(self.learn_std, bool):
+            raise RLConfigError(f"learn_std must be true, false or null, got {self.learn_std!r}")
         if self.log_std_init is not None and not -10 < self.log_std_init < 10:
             raise RLConfigError(f"log_std_init must lie in (-10, 10) or be null, got {self.log_std_init!r}")
         for name in (
@@ -223,8 +227,11 @@ PRESETS_TRAIN = {
 
 
 def network_config(config: TrainConfig) -> NetworkConfig:
-    """The network a training configuration builds: its preset, with ``log_std_init`` applied."""
+    """The network a training configuration builds: its preset, with ``log_std_init`` and ``learn_std``
+    applied where set."""
     net = PRESETS[config.network]
     if config.log_std_init is not None:
         net = dataclasses.replace(net, log_std_init=config.log_std_init)
+    if config.learn_std is not None:
+        net = dataclasses.replace(net, learn_std=config.learn_std)
     return net

@@ -266,6 +266,21 @@ def test_plain_ppo_skips_the_cost_critic_and_trains_the_same_policy(tmp_path):
     assert Trainer(_tiny_config(), tmp_path / "c").trains_cost_critic  # the Lagrangian needs it
 
 
+@pytest.mark.parametrize("learn_std", [None, False])
+def test_the_policy_std_is_learned_or_kept_fixed_as_configured(tmp_path, learn_std):
+    """The CPU preset learns its standard deviation; ``learn_std=False`` keeps it at exp(log_std_init) all
+    through training, as the authors' code does, while the rest of the policy trains."""
+    trainer = Trainer(_tiny_config(learn_std=learn_std, log_std_init=-0.5), tmp_path)
+    before = {k: v.clone() for k, v in trainer.policy.state_dict().items()}
+    trainer.run()
+    after = trainer.policy.state_dict()
+    assert torch.equal(before["log_std"], torch.full((2,), -0.5))
+    assert torch.equal(after["log_std"], before["log_std"]) == (learn_std is False)
+    assert not torch.equal(after["mean.weight"], before["mean.weight"])
+    with pytest.raises(RLConfigError, match="learn_std"):
+        TrainConfig(learn_std="no")
+
+
 def test_checkpoint_and_resume_continue_the_same_run(tmp_path):
     config = _tiny_config(total_steps=8 * 16 * 4)
     straight = Trainer(config, tmp_path / "a")
