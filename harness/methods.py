@@ -91,17 +91,21 @@ LEARNED = {
         for limit in COST_LIMIT_SWEEP
     },
     "ours-cv-visible": "ours-cv trained with the robot visible to humans (the visible-robot cross-evaluation)",
+    "ours-cv-20m": "ours-cv trained on to the paper's budget, 20 M steps (every other learned method has 10 M)",
 }
 
 
 def train_command(method: str) -> str:
-    """The ``train`` command that makes the shipped policy of a learned method (10 M steps, as shipped)."""
+    """The ``train`` command that makes the shipped policy of a learned method (10 M steps, as shipped,
+    unless the name says otherwise)."""
     base = method.removesuffix(FALLBACK_SUFFIX)
     preset, sets = base, ["total_steps=10000000"]
     if base.startswith("ours-cv-limit"):
         preset, sets = "ours-cv", [f"cost_limit={base.removeprefix('ours-cv-limit')}", *sets]
     elif base == "ours-cv-visible":
         preset, sets = "ours-cv", ["env.scenario=default+visible", *sets]
+    elif base == "ours-cv-20m":
+        preset, sets = "ours-cv", ["total_steps=20000000"]
     return f"train --method {preset} --set {' '.join(sets)} --out runs/train/{base}"
 
 

@@ -7,6 +7,7 @@ records for any ``--workers``.
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing as mp
 import os
 import queue as queue_module
@@ -158,8 +159,42 @@ def run_job(
     if observer is not None:
         observer.setup(world)
     planners, batched = make_planners(job.method, B, job.method_options)
-    if _single_threaded and "torch" in sys.modules:  # a GST planner: its threads would fight the other workers
-        sys.modules["torch"].set_num_threads(1)
+    with _torch_on_one_thread():
+        yield from _run_episodes(job, outputs, world, recorder, info, planners, batched, stop, observer)
+
+
+@contextlib.contextmanager
+def _torch_on_one_thread():
+    """Torch (the learned policies, GST) on one thread while episodes run, then as it was. Each call
+    infers for one scene, where a second thread gains nothing on an idle machine (GST: 3.0 against
+    3.0 ms) and loses badly on a busy one (OpenMP's threads wait on each other: 65 to 165 ms against
+    3 to 4 ms beside one training run); workers stay on one thread for good."""
+    torch = sys.modules.get("torch")  # the methods that use it imported it while their planners were made
+    if torch is None:
+        yield
+        return
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        if not _single_threaded:
+            torch.set_num_threads(threads)
+
+
+def _run_episodes(
+    job: Job,
+    outputs: Outputs,
+    world: CrowdWorld,
+    recorder: TrajectoryRecorder,
+    info: EpisodeInfo,
+    planners: list,
+    batched: bool,
+    stop: Callable[[], bool],
+    observer: StepObserver | None,
+) -> Iterator[dict]:
+    """The episode loop of :func:`run_job`, its world and planners made."""
+    B = world.num_envs
     pending = deque(job.tasks)
     slot_task: list[tuple[int, int] | None] = [None] * B
     # per-step arrays a planner exposes (plans, disks) are kept for renders and trajectory files

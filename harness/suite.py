@@ -46,6 +46,7 @@ SUITES = {
             "ours-gst+fallback",
             *(f"ours-cv-limit{limit}" for limit in COST_LIMIT_SWEEP),
             "ours-cv-visible",
+            "ours-cv-20m",
         ),
         scenarios=("default", "rushing", "sf", "groups"),
         episodes=250,

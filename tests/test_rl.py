@@ -450,3 +450,30 @@ def test_ship_writes_the_policy_and_its_provenance_from_the_run(tmp_path, capsys
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "has not finished" in err[0], err
     assert (folder / "COMMAND.md").read_text() == text  # the shipped policy is untouched
+
+
+def test_episodes_run_torch_on_one_thread_and_leave_it_as_found():
+    """Evaluation infers for one scene per call, where torch's second thread only waits on the first (and
+    stalls on a busy machine); the caller's thread count comes back when the job ends."""
+    from harness.runner import Job, Outputs, run_job
+    from sim.scenario import get_scenario
+
+    seen = []
+
+    class CountThreads:
+        def setup(self, world): ...
+        def start(self, envs, tasks): ...
+        def step(self, observation, active):
+            seen.append(torch.get_num_threads())
+
+        def finish(self, env, task, trajectory): ...
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        job = Job("ours-cv", get_scenario("default"), ((0, 0),))
+        assert len(list(run_job(job, Outputs(), observer=CountThreads()))) == 1
+        assert seen and set(seen) == {1}
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
