@@ -154,13 +154,11 @@ def run_job(
     config = job.scenario.config
     B = min(batch_size, len(job.tasks))
     world = CrowdWorld(config, B)
-    recorder = TrajectoryRecorder(world)
-    info = EpisodeInfo.from_scenario(job.scenario)
     if observer is not None:
         observer.setup(world)
     planners, batched = make_planners(job.method, B, job.method_options)
     with _torch_on_one_thread():
-        yield from _run_episodes(job, outputs, world, recorder, info, planners, batched, stop, observer)
+        yield from _run_episodes(job, outputs, world, planners, batched, stop, observer)
 
 
 @contextlib.contextmanager
@@ -186,8 +184,6 @@ def _run_episodes(
     job: Job,
     outputs: Outputs,
     world: CrowdWorld,
-    recorder: TrajectoryRecorder,
-    info: EpisodeInfo,
     planners: list,
     batched: bool,
     stop: Callable[[], bool],
@@ -195,6 +191,8 @@ def _run_episodes(
 ) -> Iterator[dict]:
     """The episode loop of :func:`run_job`, its world and planners made."""
     B = world.num_envs
+    recorder = TrajectoryRecorder(world)
+    info = EpisodeInfo.from_scenario(job.scenario)
     pending = deque(job.tasks)
     slot_task: list[tuple[int, int] | None] = [None] * B
     # per-step arrays a planner exposes (plans, disks) are kept for renders and trajectory files
