@@ -96,6 +96,10 @@ class CloneConfig:
     """Sequences per gradient step."""
 
 
+COST_ADVANTAGE_SCALINGS = ("centre", "standardise")
+"""Values of :attr:`TrainConfig.cost_advantage`."""
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """Every hyperparameter of a training run. ``PRESETS_TRAIN["paper"]`` holds the authors' values."""
@@ -150,6 +154,10 @@ class TrainConfig:
     rises by 0.0026 per iteration (the authors' Adam moves it by at most 0.0016 per update)."""
     lambda_window: int = 100
     """Finished episodes whose mean cost drives the multiplier."""
+    cost_advantage: str = "centre"
+    """How the cost advantage is scaled before it meets lambda: ``"centre"`` subtracts its mean (OmniSafe,
+    safety-starter-agents), ``"standardise"`` also divides by its standard deviation (the authors' code), so
+    that lambda = 1 weighs cost and reward alike whatever the cost's units."""
     torch_threads: int = 2
     checkpoint_minutes: float = 5.0
     eval_every: int = 50
@@ -193,6 +201,10 @@ class TrainConfig:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and 0 <= value < math.inf):
                 raise RLConfigError(f"{name} must be a finite number >= 0, got {value!r}")
+        if self.cost_advantage not in COST_ADVANTAGE_SCALINGS:
+            raise RLConfigError(
+                f"cost_advantage must be one of {list(COST_ADVANTAGE_SCALINGS)}, got {self.cost_advantage!r}"
+            )
         if self.target_kl is not None and not 0 < self.target_kl < math.inf:
             raise RLConfigError(f"target_kl must be a finite number > 0 or null, got {self.target_kl!r}")
         if not isinstance(self.eval_every, int) or self.eval_every < 0 or self.eval_episodes < 1:
@@ -221,6 +233,7 @@ PRESETS_TRAIN = {
         "lr": 3e-5,
         "cost_lr": 1.5e-5,
         "total_steps": 20_000_000,
+        "cost_advantage": "standardise",
     },
 }
 """Overrides of :class:`TrainConfig` per preset."""

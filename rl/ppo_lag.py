@@ -5,7 +5,8 @@
 - Policy: :class:`~rl.network.CrowdNavNet` (actor + reward critic); a second network of the same kind is
   the cost critic, with its own optimiser and learning rate.
 - Advantages: reward and cost each by GAE; the reward advantage is standardised, the cost advantage
-  centred; the actor follows the clipped surrogate of ``(A_r - lambda A_c) / (1 + lambda)``.
+  centred (``cost_advantage="standardise"``: standardised too, as in the authors' code); the actor
+  follows the clipped surrogate of ``(A_r - lambda A_c) / (1 + lambda)``.
 - Lagrange multiplier: before each policy update, ``lambda <- max(0, lambda + lr_lambda (J_c - limit))``
   with ``J_c`` the mean cost of the last ``lambda_window`` finished episodes. A rollout in which no episode
   finished leaves lambda as it is. ``lagrangian=False`` keeps lambda at 0 (plain PPO).
@@ -65,6 +66,17 @@ def gae(
 def combined_advantage(adv_reward: torch.Tensor, adv_cost: torch.Tensor, multiplier: float) -> torch.Tensor:
     """``(A_r - lambda A_c) / (1 + lambda)``: the Lagrangian's advantage, its scale kept as lambda grows."""
     return (adv_reward - multiplier * adv_cost) / (1.0 + multiplier)
+
+
+def scale_cost_advantage(adv_cost: torch.Tensor, scaling: str) -> torch.Tensor:
+    """The cost advantage centred (``"centre"``) or standardised (``"standardise"``); see
+    :attr:`rl.config.TrainConfig.cost_advantage`. A batch without any cost stays all zeros."""
+    centred = adv_cost - adv_cost.mean()
+    if scaling == "centre":
+        return centred
+    if scaling == "standardise":
+        return centred / (adv_cost.std() + 1e-8)
+    raise ValueError(f"unknown cost advantage scaling {scaling!r}")
 
 
 def lagrange_step(multiplier: float, mean_episode_cost: float | None, limit: float, lr: float) -> float:
@@ -224,7 +236,8 @@ class Trainer:
             buf["costs"], buf["cost_values"], buf["dones"], buf["last_cost_value"], c.cost_gamma, c.cost_gae_lambda
         )
         adv_r = (adv_r - adv_r.mean()) / (adv_r.std() + 1e-8)
-        adv_c = adv_c - adv_c.mean()
+        cost_advantage_std = float(adv_c.std())
+        adv_c = scale_cost_advantage(adv_c, c.cost_advantage)
         # lambda moves first, from the costs of the episodes that just finished, then the policy follows it
         if c.lagrangian:
             self.multiplier = lagrange_step(self.multiplier, self.stats.mean_cost(), c.cost_limit, c.lambda_lr)
@@ -289,6 +302,7 @@ class Trainer:
             if c.target_kl is not None and approx_kl > c.target_kl:
                 break
         out = {k: v / max(count, 1) for k, v in sums.items()}
+        out["cost_advantage_std"] = cost_advantage_std
         var = ret_r.var()
         out["explained_variance"] = float(1 - (ret_r - buf["values"]).var() / var) if var > 0 else float("nan")
         return out

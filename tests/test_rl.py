@@ -12,11 +12,11 @@ import pytest
 import torch
 
 from conformal import ConstantVelocityPredictor, UncertaintyPipeline
-from rl.config import PRESETS, TrainConfig
+from rl.config import PRESETS, PRESETS_TRAIN, TrainConfig
 from rl.env import EnvConfig, RLConfigError, SafeCrowdVectorEnv
 from rl.features import FAR, human_tokens, robot_token
 from rl.network import CrowdNavNet
-from rl.ppo_lag import Trainer, combined_advantage, gae, lagrange_step
+from rl.ppo_lag import Trainer, combined_advantage, gae, lagrange_step, scale_cost_advantage
 from rl.signals import crowdnavpp_reward, intrusion_cost
 from sim.world import RUNNING, SUCCESS, StepResult
 
@@ -162,6 +162,21 @@ def test_combined_advantage():
     a_r, a_c = torch.tensor([1.0, -2.0]), torch.tensor([0.5, 1.0])
     torch.testing.assert_close(combined_advantage(a_r, a_c, 0.0), a_r)
     torch.testing.assert_close(combined_advantage(a_r, a_c, 3.0), torch.tensor([(1 - 1.5) / 4, (-2 - 3) / 4]))
+
+
+def test_cost_advantage_centred_or_standardised():
+    a_c = torch.tensor([0.0, 0.1, 0.2, 0.5])
+    centred = scale_cost_advantage(a_c, "centre")
+    torch.testing.assert_close(centred, a_c - 0.2)
+    standardised = scale_cost_advantage(a_c, "standardise")
+    torch.testing.assert_close(standardised, (a_c - 0.2) / a_c.std(), atol=1e-6, rtol=1e-5)
+    assert float(standardised.std()) == pytest.approx(1.0, abs=1e-5)
+    # a rollout without any cost: no division by zero, the cost term vanishes
+    assert torch.equal(scale_cost_advantage(torch.zeros(4), "standardise"), torch.zeros(4))
+    assert PRESETS_TRAIN["paper"]["cost_advantage"] == "standardise"  # the authors' code
+    assert TrainConfig().cost_advantage == "centre"
+    with pytest.raises(RLConfigError, match="cost_advantage must be one of"):
+        TrainConfig(cost_advantage="normalise")
 
 
 def test_lagrange_step_moves_with_the_cost_and_stays_non_negative():
