@@ -47,6 +47,7 @@ SUITES = {
             *(f"ours-cv-limit{limit}" for limit in COST_LIMIT_SWEEP),
             "ours-cv-visible",
             "ours-cv-20m",
+            "ours-cv-stdadv",
         ),
         scenarios=("default", "rushing", "sf", "groups"),
         episodes=250,
