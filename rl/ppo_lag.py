@@ -68,14 +68,18 @@ def combined_advantage(adv_reward: torch.Tensor, adv_cost: torch.Tensor, multipl
     return (adv_reward - multiplier * adv_cost) / (1.0 + multiplier)
 
 
+def standardise(advantages: torch.Tensor) -> torch.Tensor:
+    """Zero mean, unit standard deviation (an all-zero batch stays all zeros)."""
+    return (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+
+
 def scale_cost_advantage(adv_cost: torch.Tensor, scaling: str) -> torch.Tensor:
     """The cost advantage centred (``"centre"``) or standardised (``"standardise"``); see
-    :attr:`rl.config.TrainConfig.cost_advantage`. A batch without any cost stays all zeros."""
-    centred = adv_cost - adv_cost.mean()
+    :attr:`rl.config.TrainConfig.cost_advantage`."""
     if scaling == "centre":
-        return centred
+        return adv_cost - adv_cost.mean()
     if scaling == "standardise":
-        return centred / (adv_cost.std() + 1e-8)
+        return standardise(adv_cost)
     raise ValueError(f"unknown cost advantage scaling {scaling!r}")
 
 
@@ -235,7 +239,7 @@ class Trainer:
         adv_c, ret_c = gae(
             buf["costs"], buf["cost_values"], buf["dones"], buf["last_cost_value"], c.cost_gamma, c.cost_gae_lambda
         )
-        adv_r = (adv_r - adv_r.mean()) / (adv_r.std() + 1e-8)
+        adv_r = standardise(adv_r)
         cost_advantage_std = float(adv_c.std())
         adv_c = scale_cost_advantage(adv_c, c.cost_advantage)
         # lambda moves first, from the costs of the episodes that just finished, then the policy follows it
