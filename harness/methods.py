@@ -92,6 +92,7 @@ LEARNED = {
     },
     "ours-cv-visible": "ours-cv trained with the robot visible to humans (the visible-robot cross-evaluation)",
     "ours-cv-20m": "ours-cv trained on to the paper's budget, 20 M steps (every other learned method has 10 M)",
+    "ours-gst-20m": "ours-gst trained on to the paper's budget, 20 M steps (every other learned method has 10 M)",
     "ours-cv-stdadv": "ours-cv with the cost advantage standardised, as in the authors' code (ours-cv centres it)",
 }
 
@@ -105,8 +106,8 @@ def train_command(method: str) -> str:
         preset, sets = "ours-cv", [f"cost_limit={base.removeprefix('ours-cv-limit')}", *sets]
     elif base == "ours-cv-visible":
         preset, sets = "ours-cv", ["env.scenario=default+visible", *sets]
-    elif base == "ours-cv-20m":
-        preset, sets = "ours-cv", ["total_steps=20000000"]
+    elif base in ("ours-cv-20m", "ours-gst-20m"):
+        preset, sets = base.removesuffix("-20m"), ["total_steps=20000000"]
     elif base == "ours-cv-stdadv":
         preset, sets = "ours-cv", ["cost_advantage=standardise", *sets]
     return f"train --method {preset} --set {' '.join(sets)} --out runs/train/{base}"

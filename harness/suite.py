@@ -48,6 +48,8 @@ SUITES = {
             "ours-cv-visible",
             "ours-cv-20m",
             "ours-cv-stdadv",
+            "ours-gst-20m",
+            "ours-gst-20m+fallback",
         ),
         scenarios=("default", "rushing", "sf", "groups"),
         episodes=250,

@@ -5,6 +5,7 @@
     train --config my_run.yaml --out runs/train/mine
     train --resume runs/train/ours-cv          # after a kill: continues the same run
     train --resume runs/train/ours-cv --set total_steps=20000000   # a finished run, trained further
+    train --resume DIR --set anneal_lr=true anneal_from_step=N total_steps=M   # ... with the rates decaying from N
 
 Writes into ``--out``: ``config.json`` (the resolved configuration), ``checkpoint.pt`` (every
 ``checkpoint_minutes`` and at the end), ``policy.pt`` (the weights ``evaluate --method rl --checkpoint``
@@ -25,7 +26,7 @@ import yaml
 
 from common import MissingExtraError, require, version
 
-from .config import PRESETS_TRAIN, TrainConfig
+from .config import PRESETS_TRAIN, RESUME_SETTINGS, TrainConfig
 from .env import RLConfigError
 from .methods import METHOD_PRESETS
 
@@ -117,7 +118,7 @@ def main(argv: list[str] | None = None) -> int:
         default=[],
         metavar="KEY=VALUE",
         help="override any TrainConfig field, nested with dots (env.predictor=gst); with --resume only "
-        "total_steps=N, to train a run further",
+        "total_steps=N (train a run further), anneal_lr and anneal_from_step (fine-tune it)",
     )
     parser.add_argument("--out", default=None, help="run directory (required unless --resume)")
     parser.add_argument("--resume", default=None, metavar="DIR", help="continue the run saved in DIR")
@@ -159,9 +160,9 @@ def main(argv: list[str] | None = None) -> int:
                 raise RLConfigError(f"--resume {args.resume!r}: no checkpoint.pt there")
             out = Path(args.resume)
             config = None
-            extend = _resume_budget(args.set)
+            changes = resume_changes(out, args.set)
         else:
-            extend = None
+            changes = {}
             if args.out is None:
                 raise RLConfigError("--out is required (or --resume DIR)")
             config = build_config(args.method, args.preset, args.config, args.set)
@@ -176,7 +177,7 @@ def main(argv: list[str] | None = None) -> int:
     except (RLConfigError, MissingExtraError) as err:
         print(f"train: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    return _train(config, out, args.threads, extend, command=command)
+    return _train(config, out, args.threads, changes, command=command)
 
 
 def _check_scenario(name: str) -> None:
@@ -190,20 +191,28 @@ def _check_scenario(name: str) -> None:
         raise RLConfigError(f"env.scenario: {err}") from None
 
 
-def _resume_budget(assignments: list[str]) -> int | None:
-    """``--set total_steps=N`` is the one setting a resumed run may change (to train it further)."""
-    budget = None
-    for item in assignments:
-        key, _, value = item.partition("=")
-        if key != "total_steps":
-            raise RLConfigError(f"--resume keeps the run's settings; only total_steps may change, got {item!r}")
+def resume_changes(run: Path, assignments: list[str]) -> dict:
+    """The settings ``--set`` may change on ``--resume``: the budget (to train a finished run further) and
+    the learning-rate schedule (to fine-tune it), checked against the run's own config."""
+    from common.config import ConfigError
+
+    from .ppo_lag import config_from_dict
+
+    changes = nested(assignments)
+    refused = sorted(set(changes) - set(RESUME_SETTINGS))
+    if refused:
+        raise RLConfigError(
+            f"--resume keeps the run's settings; only {', '.join(RESUME_SETTINGS)} may change, got {refused[0]!r}"
+        )
+    if changes:
+        if not (run / "config.json").is_file():
+            raise RLConfigError(f"--resume {str(run)!r}: no config.json there")
+        saved = json.loads((run / "config.json").read_text())
         try:
-            budget = int(value)
-        except ValueError:
-            raise RLConfigError(f"total_steps must be an integer, got {value!r}") from None
-        if budget <= 0:
-            raise RLConfigError(f"total_steps must be positive, got {budget}")
-    return budget
+            config_from_dict({**saved, **changes})
+        except (ConfigError, ValueError) as err:
+            raise RLConfigError(str(err)) from None
+    return changes
 
 
 def sweep_runs(
@@ -281,7 +290,7 @@ def _train(
     config: TrainConfig | None,
     out: Path,
     threads: int | None = None,
-    total_steps: int | None = None,
+    changes: dict | None = None,
     command: str | None = None,
 ) -> int:
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
@@ -298,11 +307,11 @@ def _train(
     if config is not None and threads is not None:
         config = dataclasses.replace(config, torch_threads=threads)
     if config is None:
-        trainer = Trainer.resume(out, log=log, threads=threads, total_steps=total_steps)
+        trainer = Trainer.resume(out, log=log, threads=threads, schedule=changes)
     else:
         trainer = Trainer(config, out, log=log)
     config = trainer.config
-    if not (out / "config.json").exists() or total_steps is not None:
+    if not (out / "config.json").exists() or changes:
         (out / "config.json").write_text(json.dumps(config_to_dict(config), indent=2) + "\n")
     writer = _tensorboard(out, trainer.global_step)
     stop = {"now": False}

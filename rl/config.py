@@ -100,6 +100,10 @@ COST_ADVANTAGE_SCALINGS = ("centre", "standardise")
 """Values of :attr:`TrainConfig.cost_advantage`."""
 
 
+RESUME_SETTINGS = ("total_steps", "anneal_lr", "anneal_from_step")
+"""The :class:`TrainConfig` fields ``train --resume`` may change: the budget and the learning-rate schedule."""
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """Every hyperparameter of a training run. ``PRESETS_TRAIN["paper"]`` holds the authors' values."""
@@ -131,7 +135,11 @@ class TrainConfig:
     cost_lr: float = 1.5e-4
     """Adam learning rate of the cost critic (paper: 1.5e-5)."""
     anneal_lr: bool = False
-    """Decay both learning rates linearly to 0 over the run."""
+    """Decay both learning rates linearly to 0 at ``total_steps`` (from ``anneal_from_step``)."""
+    anneal_from_step: int = 0
+    """With ``anneal_lr``: the step the decay starts from (the rates hold until then). 0 anneals over the
+    whole run; a later step fine-tunes a run that has plateaued, set when it is resumed
+    (``train --resume DIR --set anneal_lr=true anneal_from_step=N total_steps=M``)."""
     clip: float = 0.2
     """PPO ratio clip, also used to clip the value updates (paper: 0.08)."""
     gamma: float = 0.99
@@ -187,6 +195,12 @@ class TrainConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise RLConfigError(f"{name} must be a positive integer, got {value!r}")
+        if not isinstance(self.anneal_from_step, int) or isinstance(self.anneal_from_step, bool):
+            raise RLConfigError(f"anneal_from_step must be an integer, got {self.anneal_from_step!r}")
+        if not 0 <= self.anneal_from_step < self.total_steps:
+            raise RLConfigError(
+                f"anneal_from_step must lie in [0, total_steps = {self.total_steps}), got {self.anneal_from_step!r}"
+            )
         if self.num_envs % self.minibatches:
             raise RLConfigError(f"minibatches ({self.minibatches}) must divide num_envs ({self.num_envs})")
         for name in ("lr", "cost_lr", "clip", "max_grad_norm", "checkpoint_minutes"):
@@ -219,6 +233,13 @@ class TrainConfig:
     @property
     def iterations(self) -> int:
         return max(1, self.total_steps // self.batch_size)
+
+    def lr_fraction(self, iteration: int) -> float:
+        """The share of ``lr`` and ``cost_lr`` used by the update of ``iteration`` (0-based)."""
+        if not self.anneal_lr:
+            return 1.0
+        start = min(self.anneal_from_step // self.batch_size, self.iterations - 1)
+        return 1.0 - max(0, iteration - start) / (self.iterations - start)
 
 
 PRESETS_TRAIN = {

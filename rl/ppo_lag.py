@@ -247,7 +247,7 @@ class Trainer:
             self.multiplier = lagrange_step(self.multiplier, self.stats.mean_cost(), c.cost_limit, c.lambda_lr)
         advantages = combined_advantage(adv_r, adv_c, self.multiplier)
         if c.anneal_lr:
-            frac = 1.0 - self.iteration / c.iterations
+            frac = c.lr_fraction(self.iteration)
             for group in self.optimizer.param_groups:
                 group["lr"] = frac * c.lr
             for group in self.cost_optimizer.param_groups:
@@ -374,6 +374,7 @@ class Trainer:
             "step": self.global_step,
             "lambda": float(self.multiplier),
             "cost_limit": float(c.cost_limit),
+            "lr": float(self.optimizer.param_groups[0]["lr"]),
             "sps": c.batch_size / step_time,
             "rollout_sps": c.batch_size / rollout_time,
             "episodes": float(len(episodes)),
@@ -449,10 +450,12 @@ class Trainer:
         log: Callable[[str], None] = print,
         threads: int | None = None,
         total_steps: int | None = None,
+        schedule: dict | None = None,
     ) -> Trainer:
         """The run saved in ``out_dir``, continuing where its checkpoint left off (``threads``: run with
         another torch thread count; the numbers then match the uninterrupted run only to rounding;
-        ``total_steps``: a new budget, to train a finished run further)."""
+        ``total_steps``: a new budget, to train a finished run further; ``schedule``: new values of
+        :data:`RESUME_SETTINGS`, to fine-tune it)."""
         path = Path(out_dir) / "checkpoint.pt"
         if not path.is_file():
             raise FileNotFoundError(f"no checkpoint to resume at {str(path)!r}")
@@ -462,6 +465,8 @@ class Trainer:
             config = dataclasses.replace(config, torch_threads=threads)
         if total_steps is not None:
             config = dataclasses.replace(config, total_steps=total_steps)
+        if schedule:
+            config = dataclasses.replace(config, **schedule)
         trainer = cls(config, out_dir, predictor=predictor, log=log)
         trainer.load_state_dict(state)
         return trainer

@@ -321,6 +321,7 @@ def test_an_unshipped_learned_method_is_one_line_with_the_train_command(tmp_path
         ("ours-cv-limit1.2+fallback", "train --method ours-cv --set cost_limit=1.2 total_steps", "rl+fallback"),
         ("ours-cv-visible", "train --method ours-cv --set env.scenario=default+visible", "--method rl "),
         ("ours-cv-20m", "train --method ours-cv --set total_steps=20000000 --out", "--method rl "),
+        ("ours-gst-20m+fallback", "train --method ours-gst --set total_steps=20000000 --out", "rl+fallback"),
         ("ours-cv-stdadv", "train --method ours-cv --set cost_advantage=standardise total_steps", "--method rl "),
     ):
         out = tmp_path / "never"

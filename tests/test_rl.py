@@ -420,10 +420,47 @@ def test_resume_may_extend_the_budget_and_nothing_else(tmp_path, capsys):
     small = ["num_envs=4", "num_steps=8", "minibatches=2", "epochs=1", "total_steps=32", "eval_every=0"]
     assert main([*first, *small]) == 0
     assert main(["--resume", str(run), "--set", "lr=0.1"]) == 2
-    assert "only total_steps may change" in capsys.readouterr().err
+    assert "only total_steps, anneal_lr, anneal_from_step may change, got 'lr'" in capsys.readouterr().err
     assert main(["--resume", str(run), "--threads", "1", "--set", "total_steps=64"]) == 0
     history = [json.loads(line) for line in (run / "history.jsonl").read_text().splitlines()]
     assert history[-1]["step"] == 64 and json.loads((run / "config.json").read_text())["total_steps"] == 64
+
+
+def test_the_learning_rate_holds_then_decays_linearly_to_zero_from_anneal_from_step():
+    from rl.config import TrainConfig
+
+    steps = dict(num_envs=4, num_steps=8, minibatches=2)  # 32 steps per iteration
+    assert [TrainConfig(**steps, total_steps=320).lr_fraction(i) for i in (0, 5, 9)] == [1.0, 1.0, 1.0]
+    whole = TrainConfig(**steps, total_steps=320, anneal_lr=True)
+    assert [whole.lr_fraction(i) for i in (0, 5, 9)] == pytest.approx([1.0, 0.5, 0.1])  # 1 - i / iterations, as before
+    late = TrainConfig(**steps, total_steps=320, anneal_lr=True, anneal_from_step=192)  # iteration 6 on
+    assert [late.lr_fraction(i) for i in (0, 5, 6, 7, 9)] == pytest.approx([1.0, 1.0, 1.0, 0.75, 0.25])
+    with pytest.raises(RLConfigError, match="anneal_from_step must lie in \\[0, total_steps = 320\\), got 320"):
+        TrainConfig(**steps, total_steps=320, anneal_from_step=320)
+
+
+def test_a_resumed_run_may_anneal_its_learning_rate_from_where_it_stopped(tmp_path, capsys):
+    from rl.cli import main
+    from rl.ppo_lag import Trainer
+
+    run = tmp_path / "run"
+    first = ["--method", "rl-noaci", "--threads", "1", "--out", str(run), "--set", f"env.scenario={TINY}"]
+    small = ["num_envs=4", "num_steps=8", "minibatches=2", "epochs=1", "total_steps=32", "eval_every=0", "lr=0.001"]
+    assert main([*first, *small]) == 0
+    bad = ["--resume", str(run), "--set", "anneal_lr=true", "anneal_from_step=96", "total_steps=96"]
+    assert main(bad) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "anneal_from_step must lie in [0, total_steps = 96), got 96" in err[0], err
+    assert json.loads((run / "config.json").read_text())["total_steps"] == 32  # nothing changed
+    fine_tune = ["--resume", str(run), "--threads", "1", "--set", "anneal_lr=true", "anneal_from_step=32"]
+    assert main([*fine_tune, "total_steps=96"]) == 0  # iterations 1 and 2 at the full rate and half of it
+    trainer = Trainer.resume(run)
+    saved = json.loads((run / "config.json").read_text())
+    assert (saved["anneal_lr"], saved["anneal_from_step"], saved["total_steps"]) == (True, 32, 96)
+    assert trainer.optimizer.param_groups[0]["lr"] == pytest.approx(0.001 / 2)  # the last update's rate
+    history = [json.loads(line) for line in (run / "history.jsonl").read_text().splitlines()]
+    assert [row["lr"] for row in history] == pytest.approx([0.001, 0.001, 0.0005])
+    assert trainer.cost_optimizer.param_groups[0]["lr"] == pytest.approx(trainer.config.cost_lr / 2)
 
 
 def test_an_unknown_training_scenario_is_one_line_before_anything_is_written(tmp_path, capsys):
