@@ -93,8 +93,18 @@ LEARNED = {
     "ours-cv-visible": "ours-cv trained with the robot visible to humans (the visible-robot cross-evaluation)",
     "ours-cv-20m": "ours-cv trained on to the paper's budget, 20 M steps (every other learned method has 10 M)",
     "ours-gst-20m": "ours-gst trained on to the paper's budget, 20 M steps (every other learned method has 10 M)",
+    "ours-gst-20m-anneal": "ours-gst-20m with its learning rates annealed to 0 over the last 2.4 M of its 20 M steps",
+    "ours-cv-26m-anneal": "ours-cv trained on to 26 M steps, its learning rates annealed to 0 over the last 3.2 M",
     "ours-cv-stdadv": "ours-cv with the cost advantage standardised, as in the authors' code (ours-cv centres it)",
 }
+
+
+ANNEALED = {
+    "ours-gst-20m-anneal": ["total_steps=20000000", "anneal_lr=true", "anneal_from_step=17633280"],
+    "ours-cv-26m-anneal": ["total_steps=26000000", "anneal_lr=true", "anneal_from_step=22824960"],
+}
+"""Settings of the annealed runs: a constant learning rate to ``anneal_from_step`` (where each was forked
+from its constant-rate run), then a linear decay to 0 at ``total_steps``."""
 
 
 def train_command(method: str) -> str:
@@ -108,6 +118,8 @@ def train_command(method: str) -> str:
         preset, sets = "ours-cv", ["env.scenario=default+visible", *sets]
     elif base in ("ours-cv-20m", "ours-gst-20m"):
         preset, sets = base.removesuffix("-20m"), ["total_steps=20000000"]
+    elif base in ANNEALED:
+        preset, sets = "-".join(base.split("-")[:2]), ANNEALED[base]
     elif base == "ours-cv-stdadv":
         preset, sets = "ours-cv", ["cost_advantage=standardise", *sets]
     return f"train --method {preset} --set {' '.join(sets)} --out runs/train/{base}"
