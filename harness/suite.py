@@ -51,7 +51,6 @@ SUITES = {
             "ours-gst-20m",
             "ours-gst-20m+fallback",
             "ours-gst-20m-anneal",
-            "ours-gst-20m-anneal+fallback",
             "ours-cv-26m-anneal",
         ),
         scenarios=("default", "rushing", "sf", "groups"),
