@@ -100,11 +100,11 @@ LEARNED = {
 
 
 ANNEALED = {
-    "ours-gst-20m-anneal": ["total_steps=20000000", "anneal_lr=true", "anneal_from_step=17633280"],
-    "ours-cv-26m-anneal": ["total_steps=26000000", "anneal_lr=true", "anneal_from_step=22824960"],
+    "ours-gst-20m-anneal": ("ours-gst", ["total_steps=20000000", "anneal_lr=true", "anneal_from_step=17633280"]),
+    "ours-cv-26m-anneal": ("ours-cv", ["total_steps=26000000", "anneal_lr=true", "anneal_from_step=22824960"]),
 }
-"""Settings of the annealed runs: a constant learning rate to ``anneal_from_step`` (where each was forked
-from its constant-rate run), then a linear decay to 0 at ``total_steps``."""
+"""Preset and settings of the annealed runs: a constant learning rate to ``anneal_from_step`` (where each
+was forked from its constant-rate run), then a linear decay to 0 at ``total_steps``."""
 
 
 def train_command(method: str) -> str:
@@ -119,7 +119,7 @@ def train_command(method: str) -> str:
     elif base in ("ours-cv-20m", "ours-gst-20m"):
         preset, sets = base.removesuffix("-20m"), ["total_steps=20000000"]
     elif base in ANNEALED:
-        preset, sets = "-".join(base.split("-")[:2]), ANNEALED[base]
+        preset, sets = ANNEALED[base]
     elif base == "ours-cv-stdadv":
         preset, sets = "ours-cv", ["cost_advantage=standardise", *sets]
     return f"train --method {preset} --set {' '.join(sets)} --out runs/train/{base}"

@@ -307,7 +307,7 @@ def _train(
     if config is not None and threads is not None:
         config = dataclasses.replace(config, torch_threads=threads)
     if config is None:
-        trainer = Trainer.resume(out, log=log, threads=threads, schedule=changes)
+        trainer = Trainer.resume(out, log=log, threads=threads, changes=changes)
     else:
         trainer = Trainer(config, out, log=log)
     config = trainer.config

@@ -449,13 +449,12 @@ class Trainer:
         predictor=None,
         log: Callable[[str], None] = print,
         threads: int | None = None,
-        total_steps: int | None = None,
-        schedule: dict | None = None,
+        changes: dict | None = None,
     ) -> Trainer:
         """The run saved in ``out_dir``, continuing where its checkpoint left off (``threads``: run with
         another torch thread count; the numbers then match the uninterrupted run only to rounding;
-        ``total_steps``: a new budget, to train a finished run further; ``schedule``: new values of
-        :data:`RESUME_SETTINGS`, to fine-tune it)."""
+        ``changes``: new values of :data:`rl.config.RESUME_SETTINGS`, a larger ``total_steps`` to train a
+        finished run further, ``anneal_lr`` and ``anneal_from_step`` to fine-tune it)."""
         path = Path(out_dir) / "checkpoint.pt"
         if not path.is_file():
             raise FileNotFoundError(f"no checkpoint to resume at {str(path)!r}")
@@ -463,10 +462,8 @@ class Trainer:
         config = config_from_dict(state["config"])
         if threads is not None:
             config = dataclasses.replace(config, torch_threads=threads)
-        if total_steps is not None:
-            config = dataclasses.replace(config, total_steps=total_steps)
-        if schedule:
-            config = dataclasses.replace(config, **schedule)
+        if changes:
+            config = dataclasses.replace(config, **changes)
         trainer = cls(config, out_dir, predictor=predictor, log=log)
         trainer.load_state_dict(state)
         return trainer

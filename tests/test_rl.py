@@ -302,7 +302,8 @@ def test_checkpoint_and_resume_continue_the_same_run(tmp_path):
     straight.run()
     half = Trainer(dataclasses.replace(config, total_steps=8 * 16 * 2), tmp_path / "b")
     half.run()
-    resumed = Trainer.resume(tmp_path / "b", total_steps=config.total_steps)  # the finished half, trained further
+    # the finished half, trained further
+    resumed = Trainer.resume(tmp_path / "b", changes={"total_steps": config.total_steps})
     resumed.run()
     for (name, p), q in zip(straight.policy.state_dict().items(), resumed.policy.state_dict().values()):
         torch.testing.assert_close(p, q, msg=name)
