@@ -407,6 +407,12 @@ def test_bad_options_are_clear_errors():
         MPCConfig(slack_decay=0.0)
     with pytest.raises(ValueError, match="nlp_solver"):
         MPCConfig(nlp_solver="snopt")
+    with pytest.raises(ValueError, match=r"evasion_steps must lie in \[1, horizon = 8\], got 9"):
+        MPCConfig(evasion_steps=9)
+    with pytest.raises(ValueError, match="evasion_gap must be >= 0, got -0.1"):
+        MPCConfig(evasion_gap=-0.1)
+    with pytest.raises(ValueError, match="evasion_directions must be >= 4, got 2"):
+        MPCConfig(evasion_directions=2)
 
 
 def observations(seed=0, steps=12):
@@ -634,3 +640,72 @@ def test_fallback_takes_over_a_policy_that_froze_and_hands_back():
     off = SafetyFallback(Straight([0.0, 0.0]), mpc=ConformalMPC(config=MPCConfig(time_limit=30.0)), stuck_steps=0)
     positions, intervened = drive(off, person=np.array([50.0, 50.0]), steps=30)
     assert not intervened.any() and np.allclose(positions, 0.0)
+
+
+def test_held_velocity_gaps_by_hand():
+    from planners.mpc.problem import candidate_velocities, held_velocity_gaps
+
+    N = CONFIG.horizon
+    centers = np.zeros((2, N + 1, 2))
+    centers[0, 1:] = [1.0, 0.0]  # standing 1 m ahead (column 0, the current position, is not used)
+    centers[1, 1:] = [0.0, 0.5]  # inactive
+    data = StepData(
+        position=np.zeros(2),
+        velocity=np.zeros(2),
+        reference=np.zeros((N, 2)),
+        centers=centers,
+        clearance=np.ones((2, N + 1)),
+        steps=disk_steps(CONFIG),
+        active=np.array([True, False]),
+        dt=0.25,
+        v_max=1.0,
+    )
+    reach = np.array([0.6, 0.6])
+    velocities = np.array([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]])
+    # held at 1 m/s towards the person for 2 steps: 0.5 m left between centres, less 0.6 of radii
+    np.testing.assert_allclose(held_velocity_gaps(data, reach, velocities, 2), [-0.1, np.hypot(1.0, 0.25) - 0.6, 0.4])
+    data = dataclasses.replace(data, active=np.zeros(2, bool))
+    assert np.all(np.isinf(held_velocity_gaps(data, reach, velocities, 2)))
+    candidates = candidate_velocities(8, 2.0)
+    assert candidates.shape == (33, 2) and np.all(candidates[0] == 0)
+    np.testing.assert_allclose(np.linalg.norm(candidates[1:], axis=1), np.repeat([0.5, 1.0, 1.5, 2.0], 8))
+
+
+def approaching(t, start=1.75, speed=1.0):
+    """The robot at the origin, goal 8 m ahead; one person walking straight at it along x."""
+    return one_person([0.0, 0.0], [start - speed * 0.25 * t, 0.0], t)
+
+
+@pytest.mark.parametrize("evasion", [True, False])
+def test_a_brake_into_a_person_walking_at_the_robot_is_replaced_by_the_best_held_velocity(evasion):
+    from planners.mpc.problem import failed_result
+
+    mpc = ConformalMPC(config=MPCConfig(time_limit=30.0, evasion=evasion))
+    mpc.reset(0, INFO)
+    mpc._ensure(20)
+    mpc._solver.solve = lambda data, guess=None: failed_result("injected", 0, 0.0, mpc.config.horizon, 20)
+    for t in range(3):  # the predictor learns the person's 1 m/s from its positions
+        action = mpc.act(approaching(t))
+    # the person's predicted x over the next steps: 1.0, 0.75, 0.5, ...; braking meets them at 0.6 m
+    if not evasion:
+        assert mpc.last.safe_action == "brake" and np.all(action == 0)
+        assert mpc.episode_diagnostics()["mpc_evasion_rate"] == 0
+        return
+    assert mpc.last.safe_action == "evade" and not mpc.last.ok
+    assert np.linalg.norm(action) <= 1.0 + 1e-9
+    k = np.arange(mpc.config.evasion_steps)
+    robot = (k + 1)[:, None] * 0.25 * action  # held for the checked steps
+    person = np.stack([1.0 - 0.25 * k, np.zeros_like(k, dtype=float)], axis=1)
+    assert np.linalg.norm(robot - person, axis=1).min() - 0.6 >= mpc.config.evasion_gap - 1e-6
+    assert action[0] > 0  # of the velocities that keep the gap, it takes one that gains towards the goal
+    # at t = 0 the person seems to stand (no velocity yet); from t = 1 braking would meet them
+    assert mpc.episode_diagnostics()["mpc_evasion_rate"] == pytest.approx(2 / 3)
+
+
+def test_a_command_that_keeps_the_gap_is_left_alone():
+    mpc = ConformalMPC(config=MPCConfig(time_limit=30.0, evasion=True))
+    mpc.reset(0, INFO)
+    for t in range(3):
+        mpc.act(approaching(t, start=6.0))  # far enough that the plan's own command keeps clear
+        assert mpc.last.ok and mpc.last.safe_action == ""
+    assert mpc.episode_diagnostics()["mpc_evasion_rate"] == 0

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -16,8 +17,11 @@ from .problem import (
     MPCConfig,
     MPCResult,
     StepData,
+    candidate_velocities,
+    clip_speed,
     disk_steps,
     extend_predictions,
+    held_velocity_gaps,
     reference_path,
 )
 from .route import route, walk
@@ -37,7 +41,15 @@ def make_solver(backend: str, config: MPCConfig, num_humans: int, dt: float, v_m
 
 
 def _fresh_stats() -> dict:
-    return {"steps": 0, "failures": 0, "solve_time": 0.0, "max_solve_time": 0.0, "slack_steps": 0, "late_steps": 0}
+    return {
+        "steps": 0,
+        "failures": 0,
+        "solve_time": 0.0,
+        "max_solve_time": 0.0,
+        "slack_steps": 0,
+        "late_steps": 0,
+        "evasions": 0,
+    }
 
 
 @dataclass
@@ -177,6 +189,8 @@ class ConformalMPC:
             self._plan, self._plan_controls, self._plan_step = result.positions, result.controls, self._step
         else:
             result = self._safe(result)
+        if self.config.evasion:
+            result = self._evade(result, data, observation)
         self._record(result)
         self.last = result
         return result
@@ -200,6 +214,29 @@ class ConformalMPC:
             )
         return result
 
+    def _evade(self, result: MPCResult, data: StepData, observation: Observation) -> MPCResult:
+        """``result``, or, when its command held for ``evasion_steps`` would bring the bodies within
+        ``evasion_gap`` and some held velocity does better, that velocity: of those that keep the gap (or
+        come closest to it), the one that gains most towards the goal. The plan is kept for warm starts."""
+        if not data.active.any():
+            return result
+        c = self.config
+        reach = self.info.robot_radius + observation.human_radius
+        command = clip_speed(result.action, data.v_max)
+        own = held_velocity_gaps(data, reach, command[None], c.evasion_steps)[0]
+        if own >= c.evasion_gap:
+            return result
+        candidates = candidate_velocities(c.evasion_directions, data.v_max)
+        gaps = held_velocity_gaps(data, reach, candidates, c.evasion_steps)
+        best = float(gaps.max())
+        if best <= own:
+            return result
+        keeps = np.flatnonzero(gaps >= min(best, c.evasion_gap))
+        to_goal = observation.robot_goal - observation.robot_pos
+        progress = candidates[keeps] @ (to_goal / max(float(np.linalg.norm(to_goal)), 1e-9))
+        chosen = candidates[keeps[np.argmax(progress)]]
+        return dataclasses.replace(result, action=chosen, safe_action="evade")
+
     def _record(self, result: MPCResult) -> None:
         s = self._stats
         s["steps"] += 1
@@ -208,6 +245,7 @@ class ConformalMPC:
         s["max_solve_time"] = max(s["max_solve_time"], result.solve_time)
         s["slack_steps"] += int(result.ok and float(result.violation.max(initial=0.0)) > INSIDE_TOLERANCE)
         s["late_steps"] += int(result.solve_time > self.config.time_limit)
+        s["evasions"] += int(result.safe_action == "evade")
 
     # ------------------------------------------------------------------ reporting
     @property
@@ -237,6 +275,7 @@ class ConformalMPC:
             "mpc_max_solve_ms": 1e3 * s["max_solve_time"],
             "mpc_slack_rate": s["slack_steps"] / steps,
             "mpc_late_rate": s["late_steps"] / steps,
+            "mpc_evasion_rate": s["evasions"] / steps,
         }
 
     def step_record(self) -> dict[str, np.ndarray]:

@@ -77,6 +77,18 @@ class MPCConfig:
     exact cost (the disks are non-convex: which side to pass a person on is decided by the start)."""
     restart_steps: int = 3
     """A plan that enters a disk within this many steps triggers the restarts."""
+    evasion: bool = False
+    """Last resort against contact: when the chosen command, held for ``evasion_steps`` steps, would bring
+    the robot within ``evasion_gap`` of a person's predicted body (robot and human radii only: no DtACI
+    radius, margin or personal space), the held velocity with the largest worst gap is used instead
+    (:func:`held_velocity_gaps`). With every disk of a crowded scene violated at once, the slacks' summed
+    price may buy a deep cut into one disk for shallow cuts elsewhere; this step looks at the worst gap only."""
+    evasion_steps: int = 6
+    """Steps (of dt) each candidate velocity is held for the evasion check (6 x 0.25 s)."""
+    evasion_gap: float = 0.1
+    """Gap (m) between bodies below which the evasion check replaces the command."""
+    evasion_directions: int = 48
+    """Headings of the candidate velocities (each at 1/4, 1/2, 3/4 and all of v_max, plus standing still)."""
     route: bool = True
     """Reference along the shortest way round the people who stand still (:mod:`planners.mpc.route`),
     instead of the straight line to the goal, whenever one of them blocks that line: without it the
@@ -110,7 +122,15 @@ class MPCConfig:
             value = getattr(self, f.name)
             if isinstance(value, float) and not math.isfinite(value):
                 raise ValueError(f"mpc.{f.name} must be finite, got {value!r}")
-        for name in ("horizon", "polygon_sides", "sqp_iterations", "restart_steps", "max_iter"):
+        for name in (
+            "horizon",
+            "polygon_sides",
+            "sqp_iterations",
+            "restart_steps",
+            "max_iter",
+            "evasion_steps",
+            "evasion_directions",
+        ):
             value = getattr(self, name)
             if not isinstance(value, (int, np.integer)) or isinstance(value, bool):
                 raise ValueError(f"mpc.{name} must be an integer, got {value!r}")
@@ -135,6 +155,12 @@ class MPCConfig:
             raise ValueError(f"mpc.sqp_iterations must be >= 1, got {self.sqp_iterations!r}")
         if not 1 <= self.restart_steps <= self.horizon:
             raise ValueError(f"mpc.restart_steps must lie in [1, horizon = {self.horizon}], got {self.restart_steps!r}")
+        if not 1 <= self.evasion_steps <= self.horizon:
+            raise ValueError(f"mpc.evasion_steps must lie in [1, horizon = {self.horizon}], got {self.evasion_steps!r}")
+        if self.evasion_gap < 0:
+            raise ValueError(f"mpc.evasion_gap must be >= 0, got {self.evasion_gap!r}")
+        if self.evasion_directions < 4:
+            raise ValueError(f"mpc.evasion_directions must be >= 4, got {self.evasion_directions!r}")
         if self.max_iter < 1:
             raise ValueError(f"mpc.max_iter must be >= 1, got {self.max_iter!r}")
         if self.time_limit <= 0:
@@ -206,7 +232,8 @@ class MPCResult:
     solve_time: float
     """Seconds spent in the solver(s)."""
     safe_action: str = ""
-    """"", "previous plan" or "brake" when the solve failed, was late or did not converge."""
+    """"", "previous plan" or "brake" when the solve failed, was late or did not converge; "evade" when the
+    evasion check replaced the command (``action`` then differs from ``controls[0]``)."""
     extra: dict = field(default_factory=dict)
 
 
@@ -250,6 +277,26 @@ def disk_violation(positions: np.ndarray, data: StepData) -> np.ndarray:
     """(H, D) how far the planned positions lie inside each active disk (m, >= 0)."""
     dist = np.linalg.norm(positions[data.steps - 1][None] - data.centers, axis=-1)
     return np.where(data.active[:, None], np.maximum(data.clearance - dist, 0.0), 0.0)
+
+
+def candidate_velocities(directions: int, v_max: float) -> np.ndarray:
+    """(1 + 4 directions, 2) velocities the evasion check tries: standing still, then ``directions`` evenly
+    spaced headings at 1/4, 1/2, 3/4 and all of ``v_max``."""
+    heading = np.linspace(0.0, 2.0 * np.pi, directions, endpoint=False)
+    unit = np.stack([np.cos(heading), np.sin(heading)], axis=1)
+    return np.concatenate([np.zeros((1, 2))] + [s * v_max * unit for s in (0.25, 0.5, 0.75, 1.0)])
+
+
+def held_velocity_gaps(data: StepData, reach: np.ndarray, velocities: np.ndarray, steps: int) -> np.ndarray:
+    """(V,) for each velocity (V, 2) held from now, the smallest gap (m) over steps 1..``steps`` between the
+    robot and any active human's predicted position, less ``reach`` (H,), the sum of their radii; +inf
+    with nobody active. Negative: the bodies would overlap."""
+    k = np.arange(1, steps + 1)
+    positions = data.position + k[None, :, None] * data.dt * velocities[:, None]  # (V, S, 2)
+    centers = data.centers[:, 1 : steps + 1]  # (H, S, 2): the predictions (column 0 is the current position)
+    gaps = np.linalg.norm(positions[:, None] - centers[None], axis=-1) - reach[None, :, None]  # (V, H, S)
+    gaps = np.where(data.active[None, :, None], gaps, np.inf)
+    return gaps.min(axis=(1, 2))
 
 
 def start_plans(config: MPCConfig, data: StepData, guess: np.ndarray | None) -> list[np.ndarray]:
