@@ -52,6 +52,7 @@ SUITES = {
             "ours-gst-20m+fallback",
             "ours-gst-20m-anneal",
             "ours-cv-26m-anneal",
+            "ours-cv-20m-anneal",
         ),
         scenarios=("default", "rushing", "sf", "groups"),
         episodes=250,
