@@ -134,9 +134,11 @@ MPC_COST = {
     "personal_space": 0.0,
     "standing_personal_space": 0.0,
     "route": False,
+    "evasion": False,
 }
 """``mpc-cost``: intrusion into a conformal disk is priced 10 per square metre at every step, as a cost
-term the tracking can outweigh, instead of the near-hard constraint of ``mpc``."""
+term the tracking can outweigh, instead of the near-hard constraint of ``mpc``; none of ``mpc``'s additions
+(personal space, route, evasion check)."""
 
 METHODS: dict[str, MethodSpec] = {
     spec.name: spec
