@@ -11,7 +11,7 @@ from sim.observation import Observation
 
 from .base import EpisodeInfo, Planner
 from .mpc import ConformalMPC
-from .mpc.problem import INSIDE_TOLERANCE, clip_speed, disk_violation
+from .mpc.problem import INSIDE_TOLERANCE, clip_speed, disk_violation, held_positions
 
 
 @dataclass
@@ -98,7 +98,7 @@ class SafetyFallback:
         not checked)?"""
         action = clip_speed(action, data.v_max)
         n = min(self.check_steps, data.reference.shape[0])
-        held = data.position + np.arange(1, data.reference.shape[0] + 1)[:, None] * data.dt * action
+        held = held_positions(data, action[None], data.reference.shape[0])[0]
         checked = data.steps <= n
         return bool((disk_violation(held, data)[:, checked] > INSIDE_TOLERANCE).any())
 

@@ -287,12 +287,17 @@ def candidate_velocities(directions: int, v_max: float) -> np.ndarray:
     return np.concatenate([np.zeros((1, 2))] + [s * v_max * unit for s in (0.25, 0.5, 0.75, 1.0)])
 
 
+def held_positions(data: StepData, velocities: np.ndarray, steps: int) -> np.ndarray:
+    """(V, steps, 2) the robot's positions at steps 1..``steps`` with each velocity (V, 2) held from now."""
+    k = np.arange(1, steps + 1)
+    return data.position + k[None, :, None] * data.dt * velocities[:, None]
+
+
 def held_velocity_gaps(data: StepData, reach: np.ndarray, velocities: np.ndarray, steps: int) -> np.ndarray:
     """(V,) for each velocity (V, 2) held from now, the smallest gap (m) over steps 1..``steps`` between the
     robot and any active human's predicted position, less ``reach`` (H,), the sum of their radii; +inf
     with nobody active. Negative: the bodies would overlap."""
-    k = np.arange(1, steps + 1)
-    positions = data.position + k[None, :, None] * data.dt * velocities[:, None]  # (V, S, 2)
+    positions = held_positions(data, velocities, steps)  # (V, S, 2)
     centers = data.centers[:, 1 : steps + 1]  # (H, S, 2): the predictions (column 0 is the current position)
     gaps = np.linalg.norm(positions[:, None] - centers[None], axis=-1) - reach[None, :, None]  # (V, H, S)
     gaps = np.where(data.active[None, :, None], gaps, np.inf)
