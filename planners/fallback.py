@@ -86,7 +86,7 @@ class SafetyFallback:
                 self._distances.clear()  # the policy gets a fresh window
         self.interventions += 1
         self.last_intervened = True
-        return self.mpc.plan(observation, estimate).action
+        return self.mpc.plan(observation, estimate, data).action
 
     def stuck(self) -> bool:
         """The robot got less than ``stuck_progress`` m closer to its goal over the last ``stuck_steps``."""

@@ -175,9 +175,11 @@ class ConformalMPC:
         estimate = self.observe(observation)
         return self.plan(observation, estimate).action
 
-    def plan(self, observation: Observation, estimate: UncertaintyEstimate) -> MPCResult:
-        """Solve for this step (the pipeline must already have seen ``observation``)."""
-        data = self.step_data(observation, estimate)
+    def plan(self, observation: Observation, estimate: UncertaintyEstimate, data: StepData | None = None) -> MPCResult:
+        """Solve for this step (the pipeline must already have seen ``observation``); ``data``, when a
+        caller has already built this step's :meth:`step_data`, saves building it again."""
+        if data is None:
+            data = self.step_data(observation, estimate)
         guess = None
         age = self._step - self._plan_step
         if self._plan is not None and age < self.config.horizon:
