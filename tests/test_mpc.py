@@ -531,6 +531,18 @@ def test_fallback_overrides_a_policy_heading_into_a_person_in_time_and_gives_the
     assert np.linalg.norm(unguarded - person, axis=1).min() < 0.2  # (without the fallback: a collision)
 
 
+def test_fallback_builds_each_steps_data_once_when_it_intervenes(monkeypatch):
+    # the check and the MPC's solve share one StepData (its route search is the costly part)
+    mpc = ConformalMPC(config=MPCConfig(time_limit=30.0))
+    calls = []
+    build = mpc.step_data
+    monkeypatch.setattr(mpc, "step_data", lambda *args: calls.append(1) or build(*args))
+    fallback = SafetyFallback(Straight([1.0, 0.0]), mpc=mpc)
+    _, intervened = drive(fallback, np.array([3.0, 0.1]), steps=20)
+    assert intervened.any()
+    assert len(calls) == 20
+
+
 def test_fallback_check_steps_boundary():
     # holding 1 m/s, the robot centre is 0.25 m further each step; the personal-space disk (radius
     # 0.3 + 0.3 + 0.25 = 0.85) and the predicted disks (0.3 + 0.3 + delta + 0.05) around a person standing
