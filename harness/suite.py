@@ -53,6 +53,7 @@ SUITES = {
             "ours-gst-20m-anneal",
             "ours-cv-26m-anneal",
             "ours-cv-20m-anneal",
+            "ours-gst-26m-anneal",
         ),
         scenarios=("default", "rushing", "sf", "groups"),
         episodes=250,
