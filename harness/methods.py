@@ -97,6 +97,7 @@ LEARNED = {
     "ours-cv-26m-anneal": "ours-cv trained on to 26 M steps, its learning rates annealed to 0 over the last 3.2 M",
     "ours-cv-20m-anneal": "ours-cv-20m with its learning rates annealed to 0 over the last 2.4 M of its 20 M steps",
     "ours-gst-26m-anneal": "ours-gst trained on to 26 M steps, its learning rates annealed to 0 over the last 3.2 M",
+    "rl-noaci-20m-anneal": "rl-noaci trained on to 20 M steps, annealed as ours-cv-20m-anneal (the ablation's twin)",
     "ours-cv-stdadv": "ours-cv with the cost advantage standardised, as in the authors' code (ours-cv centres it)",
 }
 
@@ -106,6 +107,7 @@ ANNEALED = {
     "ours-cv-26m-anneal": ("ours-cv", ["total_steps=26000000", "anneal_lr=true", "anneal_from_step=22824960"]),
     "ours-cv-20m-anneal": ("ours-cv", ["total_steps=20000000", "anneal_lr=true", "anneal_from_step=17633280"]),
     "ours-gst-26m-anneal": ("ours-gst", ["total_steps=26000000", "anneal_lr=true", "anneal_from_step=22824960"]),
+    "rl-noaci-20m-anneal": ("rl-noaci", ["total_steps=20000000", "anneal_lr=true", "anneal_from_step=17633280"]),
 }
 """Preset and settings of the annealed runs: a constant learning rate to ``anneal_from_step`` (where each
 was forked from its constant-rate run), then a linear decay to 0 at ``total_steps``."""

@@ -54,6 +54,7 @@ SUITES = {
             "ours-cv-26m-anneal",
             "ours-cv-20m-anneal",
             "ours-gst-26m-anneal",
+            "rl-noaci-20m-anneal",
         ),
         scenarios=("default", "rushing", "sf", "groups"),
         episodes=250,
