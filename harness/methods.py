@@ -102,12 +102,17 @@ LEARNED = {
 }
 
 
+ANNEAL_20M = ["total_steps=20000000", "anneal_lr=true", "anneal_from_step=17633280"]
+"""The 20 M recipe: the constant rate to 17,633,280 steps (where ``ours-gst-20m-anneal`` forked), then the decay."""
+ANNEAL_26M = ["total_steps=26000000", "anneal_lr=true", "anneal_from_step=22824960"]
+"""The 26 M recipe: the constant rate to 22,824,960 steps (where ``ours-cv-26m-anneal`` forked), then the decay."""
+
 ANNEALED = {
-    "ours-gst-20m-anneal": ("ours-gst", ["total_steps=20000000", "anneal_lr=true", "anneal_from_step=17633280"]),
-    "ours-cv-26m-anneal": ("ours-cv", ["total_steps=26000000", "anneal_lr=true", "anneal_from_step=22824960"]),
-    "ours-cv-20m-anneal": ("ours-cv", ["total_steps=20000000", "anneal_lr=true", "anneal_from_step=17633280"]),
-    "ours-gst-26m-anneal": ("ours-gst", ["total_steps=26000000", "anneal_lr=true", "anneal_from_step=22824960"]),
-    "rl-noaci-20m-anneal": ("rl-noaci", ["total_steps=20000000", "anneal_lr=true", "anneal_from_step=17633280"]),
+    "ours-gst-20m-anneal": ("ours-gst", ANNEAL_20M),
+    "ours-cv-26m-anneal": ("ours-cv", ANNEAL_26M),
+    "ours-cv-20m-anneal": ("ours-cv", ANNEAL_20M),
+    "ours-gst-26m-anneal": ("ours-gst", ANNEAL_26M),
+    "rl-noaci-20m-anneal": ("rl-noaci", ANNEAL_20M),
 }
 """Preset and settings of the annealed runs: a constant learning rate to ``anneal_from_step`` (where each
 was forked from its constant-rate run), then a linear decay to 0 at ``total_steps``."""
