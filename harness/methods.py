@@ -98,6 +98,8 @@ LEARNED = {
     "ours-cv-20m-anneal": "ours-cv-20m with its learning rates annealed to 0 over the last 2.4 M of its 20 M steps",
     "ours-gst-26m-anneal": "ours-gst trained on to 26 M steps, its learning rates annealed to 0 over the last 3.2 M",
     "rl-noaci-20m-anneal": "rl-noaci trained on to 20 M steps, annealed as ours-cv-20m-anneal (the ablation's twin)",
+    "rl-aci-20m-anneal": "rl-aci trained on to 20 M steps, annealed as ours-cv-20m-anneal (the ablation's twin)",
+    "crowdnavpp-20m-anneal": "crowdnavpp trained on to 20 M steps, annealed as ours-cv-20m-anneal (the baseline's twin)",
     "ours-cv-stdadv": "ours-cv with the cost advantage standardised, as in the authors' code (ours-cv centres it)",
 }
 
@@ -113,6 +115,8 @@ ANNEALED = {
     "ours-cv-20m-anneal": ("ours-cv", ANNEAL_20M),
     "ours-gst-26m-anneal": ("ours-gst", ANNEAL_26M),
     "rl-noaci-20m-anneal": ("rl-noaci", ANNEAL_20M),
+    "rl-aci-20m-anneal": ("rl-aci", ANNEAL_20M),
+    "crowdnavpp-20m-anneal": ("crowdnavpp", ANNEAL_20M),
 }
 """Preset and settings of the annealed runs: a constant learning rate to ``anneal_from_step`` (where each
 was forked from its constant-rate run), then a linear decay to 0 at ``total_steps``."""

@@ -55,6 +55,8 @@ SUITES = {
             "ours-cv-20m-anneal",
             "ours-gst-26m-anneal",
             "rl-noaci-20m-anneal",
+            "rl-aci-20m-anneal",
+            "crowdnavpp-20m-anneal",
         ),
         scenarios=("default", "rushing", "sf", "groups"),
         episodes=250,

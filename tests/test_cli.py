@@ -326,6 +326,8 @@ def test_an_unshipped_learned_method_is_one_line_with_the_train_command(tmp_path
         ("ours-cv-20m-anneal", "ours-cv --set total_steps=20000000 anneal_lr=true anneal_from_step=17633280", "rl "),
         ("ours-gst-26m-anneal", "ours-gst --set total_steps=26000000 anneal_lr=true anneal_from_step=22824960", "rl "),
         ("rl-noaci-20m-anneal", "rl-noaci --set total_steps=20000000 anneal_lr=true anneal_from_step=1763", "rl "),
+        ("rl-aci-20m-anneal", "rl-aci --set total_steps=20000000 anneal_lr=true anneal_from_step=1763", "rl "),
+        ("crowdnavpp-20m-anneal+fallback", "crowdnavpp --set total_steps=20000000 anneal_lr=true", "rl+fallback"),
         ("ours-cv-stdadv", "train --method ours-cv --set cost_advantage=standardise total_steps", "--method rl "),
     ):
         out = tmp_path / "never"
