@@ -57,7 +57,7 @@ from .records import (
 )
 from .results import failure_rates, summarize, summary_csv, summary_json, summary_markdown, tables, timing
 from .runner import Job, Outputs, WorkerError, run_jobs
-from .suite import SUITES, cross_cells, shipped, suite_methods
+from .suite import SUITES, archive_dir, cross_cells, restore_run, shipped, suite_methods
 
 EXIT_USAGE = 2
 EXIT_SOLVER_FAILURES = 3
@@ -518,6 +518,8 @@ def _main(argv: list[str] | None) -> int:
     cross = [(m, get_scenario(name)) for m, name in args.cross]
     out = args.out or Path("runs") / datetime.now().strftime("%Y%m%d-%H%M%S")
     description = _run_description(methods, scenarios, args, options, cross)
+    if args.suite is not None and args.resume:
+        _restore_suite_run(args, out, console)
     existing = _prepare_out(out, description, args.resume)
     if not args.resume:
         meta = {
@@ -589,10 +591,22 @@ def _record_invocation(out: Path, wall_s: float, episodes_run: int) -> None:
     _update_run_file(out, lambda meta: meta.setdefault("invocations", []).append(invocation))
 
 
+def _restore_suite_run(args, out: Path, console) -> None:
+    """A suite resumed where no run is (a fresh clone) starts from the run kept beside its page."""
+    archive = archive_dir(args.report, SUITES[args.suite])
+    if (out / RUN_FILE).exists() or not (archive / RUN_FILE).is_file():
+        return
+    try:
+        count = restore_run(archive, out)
+    except FileExistsError as err:
+        raise UsageError(str(err)) from None
+    console.print(f"restored {count:,} episodes of the run behind {args.report} from {archive} into {out}")
+
+
 def _write_suite_report(args, out: Path, summary, records, scenarios, methods, missing) -> None:
     """The suite's extra measurements (coverage, loop timing, Ray scaling) and its results page."""
     from .report import plot_scaling, shipped_policies, write_report
-    from .suite import SUITES, coverage_table, loop_timing
+    from .suite import archive_run, coverage_table, loop_timing
 
     suite = SUITES[args.suite]
     img = args.report.parent / "img"
@@ -625,7 +639,9 @@ def _write_suite_report(args, out: Path, summary, records, scenarios, methods, m
         "episodes_total": len(records),
         "resumed": args.resume,
         "protocol": f"{len(args.seeds)} seed{'s' if len(args.seeds) > 1 else ''} x {args.episodes} episodes",
+        "archive": os.path.relpath(archive_dir(args.report, suite), args.report.parent),
     }
+    archive_run(out, records, archive_dir(args.report, suite))
     policies = shipped_policies(methods, img) if any(m not in SUITES[args.suite].methods for m in methods) else {}
     write_report(
         args.report,

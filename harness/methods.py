@@ -99,7 +99,7 @@ LEARNED = {
     "ours-gst-26m-anneal": "ours-gst trained on to 26 M steps, its learning rates annealed to 0 over the last 3.2 M",
     "rl-noaci-20m-anneal": "rl-noaci trained on to 20 M steps, annealed as ours-cv-20m-anneal (the ablation's twin)",
     "rl-aci-20m-anneal": "rl-aci trained on to 20 M steps, annealed as ours-cv-20m-anneal (the ablation's twin)",
-    "crowdnavpp-20m-anneal": "crowdnavpp trained on to 20 M steps, annealed as ours-cv-20m-anneal (the baseline's twin)",
+    "crowdnavpp-20m-anneal": "crowdnavpp trained on to 20 M steps, annealed as ours-cv-20m-anneal (the twin)",
     "ours-cv-stdadv": "ours-cv with the cost advantage standardised, as in the authors' code (ours-cv centres it)",
 }
 

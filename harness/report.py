@@ -373,6 +373,12 @@ def write_report(
             for added, commit, dirty in run.get("methods_added", [])
         )
         + f". {len(records):,} episodes."
+        + (
+            f" The run's description and every episode record are in `{run['archive']}/` beside this page: on a"
+            " fresh clone the same command with `--resume` restores them and runs only what is missing."
+            if run.get("archive")
+            else ""
+        )
     )
     sections = [
         "# Results: the paper's protocol on this toolkit",

@@ -8,11 +8,17 @@ tables, 5 seeds x 250 episodes each. Learned methods join only when their weight
 from __future__ import annotations
 
 import json
+import lzma
 from dataclasses import dataclass
 from pathlib import Path
 
+from common import atomic_output
+
 from .methods import COST_LIMIT_SWEEP, FALLBACK_SUFFIX
-from .records import write_atomic
+from .records import EPISODES_FILE, RUN_FILE, episode_key, json_safe, write_atomic
+
+ARCHIVED_EPISODES = "episodes.jsonl.xz"
+COVERAGE_FILE = "coverage.json"
 
 
 @dataclass(frozen=True)
@@ -89,6 +95,44 @@ def cross_cells(suite: Suite, methods: list[str]) -> list[tuple[str, str]]:
     return [(m, s) for m in suite.cross_methods if m in methods for s in suite.cross_scenarios]
 
 
+def archive_dir(report: Path, suite: Suite) -> Path:
+    """Where a suite's run is kept beside its results page: ``data/suite-NAME`` next to the page."""
+    return report.parent / "data" / f"suite-{suite.name}"
+
+
+def archive_run(out: Path, records: list[dict], archive: Path) -> None:
+    """Keep the run beside its page: ``run.json``, the coverage table and every episode record (sorted by
+    episode and xz-compressed: the same records give the same file, whatever the worker count), each file
+    written atomically. The page's numbers then travel with it: :func:`restore_run` lets a fresh clone
+    regenerate or extend it."""
+    archive.mkdir(parents=True, exist_ok=True)
+    write_atomic(archive / RUN_FILE, (out / RUN_FILE).read_text())
+    if (out / COVERAGE_FILE).is_file():
+        write_atomic(archive / COVERAGE_FILE, (out / COVERAGE_FILE).read_text())
+    with atomic_output(archive / ARCHIVED_EPISODES) as tmp:
+        with lzma.open(tmp, "wt", encoding="utf-8") as f:
+            for record in sorted(records, key=episode_key):
+                f.write(json.dumps(json_safe(record), sort_keys=True) + "\n")
+
+
+def restore_run(archive: Path, out: Path) -> int:
+    """Unpack an archived run (:func:`archive_run`) into ``out``, which must hold no run yet; the number of
+    episodes restored. ``evaluate --suite NAME --resume`` calls it when ``out`` is empty."""
+    if (out / RUN_FILE).exists() or (out / EPISODES_FILE).exists():
+        raise FileExistsError(f"{str(out)!r} already holds a run; restore into an empty directory")
+    out.mkdir(parents=True, exist_ok=True)
+    count = 0
+    with atomic_output(out / EPISODES_FILE) as tmp:
+        with lzma.open(archive / ARCHIVED_EPISODES, "rt", encoding="utf-8") as src, open(tmp, "w") as dst:
+            for line in src:
+                dst.write(line)
+                count += 1
+    if (archive / COVERAGE_FILE).is_file():
+        write_atomic(out / COVERAGE_FILE, (archive / COVERAGE_FILE).read_text())
+    write_atomic(out / RUN_FILE, (archive / RUN_FILE).read_text())  # last: a run.json means a whole restore
+    return count
+
+
 def coverage_table(scenarios: list, episodes: int, seed: int, out: Path, progress=None) -> dict:
     """DtACI coverage per scenario and predictor (CV; GST when torch is there), cached in ``out``.
 
@@ -106,7 +150,7 @@ def coverage_table(scenarios: list, episodes: int, seed: int, out: Path, progres
     except ImportError:
         pass
     key = {"scenarios": [s.name for s in scenarios], "episodes": episodes, "seed": seed, "predictors": predictors}
-    cache = out / "coverage.json"
+    cache = out / COVERAGE_FILE
     if cache.is_file():
         cached = json.loads(cache.read_text())
         if cached.get("key") == key:

@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
+import json
+import lzma
+import shutil
+
 import numpy as np
 import pytest
 
 from harness.cli import _grows, main
+from harness.records import EpisodeLog, episode_key
 from harness.report import _paper_cell, bootstrap_interval, cross_section, scaling_section, sweep_section
 
 
@@ -113,3 +118,29 @@ def test_paper_suite_writes_the_results_page(tmp_path, monkeypatch):
     monkeypatch.setattr("harness.coverage.run_coverage", measured_again)
     assert main([*argv, "--resume"]) == 0  # a resumed suite reuses the coverage measured before
     assert "(over 2 invocations: the run was resumed)" in report.read_text()  # the wall times add up
+
+    # The run is kept beside the page, sorted: a fresh clone (no run directory) resumes from it.
+    archive = report.parent / "data" / "suite-paper"
+    assert "`data/suite-paper/` beside this page" in report.read_text()
+    records = EpisodeLog.read(tmp_path / "run" / "episodes.jsonl")
+    with lzma.open(archive / "episodes.jsonl.xz", "rt") as f:
+        archived = [json.loads(line) for line in f]
+    assert archived == sorted(records, key=episode_key) and len(archived) == len(records) > 0
+    shutil.rmtree(tmp_path / "run")
+
+    def run_nothing(jobs, *args, **kwargs):
+        assert not jobs, "an archived episode was run again"
+
+    monkeypatch.setattr("harness.cli.run_jobs", run_nothing)
+    assert main([*argv, "--resume"]) == 0
+    assert EpisodeLog.read(tmp_path / "run" / "episodes.jsonl") == archived
+    assert "(over 3 invocations: the run was resumed)" in report.read_text()
+
+
+def test_restoring_an_archived_run_refuses_a_directory_that_holds_one(tmp_path):
+    from harness.suite import restore_run
+
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "episodes.jsonl").write_text("")
+    with pytest.raises(FileExistsError, match="already holds a run"):
+        restore_run(tmp_path / "archive", tmp_path / "run")
