@@ -554,8 +554,10 @@ def _main(argv: list[str] | None) -> int:
     )
     records = [r for r in existing if episode_key(r) in wanted]
     log = EpisodeLog(out / EPISODES_FILE)
+    kept = len(records)
     status = _execute(jobs, outputs, args, log, records, total=len(wanted), console=console)
-    if status != 0:
+    if status != 0:  # an interrupted or failed run's time counts too: the page's total is the run's
+        _record_invocation(out, time.perf_counter() - started, episodes_run=len(records) - kept, stopped=status)
         return status
     summary = summarize(records)
     write_atomic(out / SUMMARY_JSON, summary_json(summary))
@@ -581,12 +583,14 @@ def _main(argv: list[str] | None) -> int:
     return EXIT_SOLVER_FAILURES if failing else 0
 
 
-def _record_invocation(out: Path, wall_s: float, episodes_run: int) -> None:
-    """Each evaluate that completes a run adds its wall time to run.json, so a resumed run's total is known."""
+def _record_invocation(out: Path, wall_s: float, episodes_run: int, stopped: int | None = None) -> None:
+    """Each evaluate adds its wall time to run.json, so a resumed run's total is known; one that stopped
+    early (interrupted, a worker failed) also records its exit status."""
     invocation = {
         "finished": datetime.now(UTC).isoformat(timespec="seconds"),
         "wall_s": round(wall_s, 1),
         "episodes_run": episodes_run,
+        **({"exit_status": stopped} if stopped is not None else {}),
     }
     _update_run_file(out, lambda meta: meta.setdefault("invocations", []).append(invocation))
 

@@ -220,6 +220,9 @@ def test_killed_run_keeps_complete_lines_and_resumes(tmp_path):
     assert resumed.returncode == 0, resumed.stderr.decode()
     final = EpisodeLog.read(log)
     assert len(final) == 400 and len({(r["seed"], r["episode"]) for r in final}) == 400
+    invocations = json.loads((out / "run.json").read_text())["invocations"]  # the interrupted one's time counts
+    assert [i.get("exit_status") for i in invocations] == [130, None], invocations
+    assert invocations[0]["wall_s"] > 0 and sum(i["episodes_run"] for i in invocations) == 400
 
 
 def _children(pid: int) -> list[int]:
