@@ -613,6 +613,7 @@ def _write_suite_report(args, out: Path, summary, records, scenarios, methods, m
     from .suite import archive_run, coverage_table, loop_timing
 
     suite = SUITES[args.suite]
+    archive = archive_dir(args.report, suite)
     img = args.report.parent / "img"
     img.mkdir(parents=True, exist_ok=True)
     coverage = coverage_table(scenarios, min(suite.coverage_episodes, args.episodes), args.seeds[0], out)
@@ -643,9 +644,9 @@ def _write_suite_report(args, out: Path, summary, records, scenarios, methods, m
         "episodes_total": len(records),
         "resumed": args.resume,
         "protocol": f"{len(args.seeds)} seed{'s' if len(args.seeds) > 1 else ''} x {args.episodes} episodes",
-        "archive": os.path.relpath(archive_dir(args.report, suite), args.report.parent),
+        "archive": os.path.relpath(archive, args.report.parent),
     }
-    archive_run(out, records, archive_dir(args.report, suite))
+    archive_run(out, records, archive)
     policies = shipped_policies(methods, img) if any(m not in SUITES[args.suite].methods for m in methods) else {}
     write_report(
         args.report,

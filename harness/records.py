@@ -24,6 +24,11 @@ def episode_key(record: dict) -> tuple:
     return (record["method"], record["scenario"], int(record["seed"]), int(record["episode"]))
 
 
+def episode_line(record: dict) -> str:
+    """One record as a line of ``episodes.jsonl`` (strict JSON, keys sorted, newline-terminated)."""
+    return json.dumps(json_safe(record), sort_keys=True) + "\n"
+
+
 def json_safe(value: Any) -> Any:
     """NaN and infinities become null (strict JSON)."""
     if isinstance(value, float) and not math.isfinite(value):
@@ -97,7 +102,7 @@ class EpisodeLog:
     def append(self, records: Iterable[dict]) -> None:
         if self._fd is None:
             self._fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
-        data = "".join(json.dumps(json_safe(r), sort_keys=True) + "\n" for r in records).encode()
+        data = "".join(episode_line(r) for r in records).encode()
         while data:
             written = os.write(self._fd, data)
             data = data[written:]

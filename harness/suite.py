@@ -15,7 +15,7 @@ from pathlib import Path
 from common import atomic_output
 
 from .methods import COST_LIMIT_SWEEP, FALLBACK_SUFFIX
-from .records import EPISODES_FILE, RUN_FILE, episode_key, json_safe, write_atomic
+from .records import EPISODES_FILE, RUN_FILE, episode_key, episode_line, write_atomic
 
 ARCHIVED_EPISODES = "episodes.jsonl.xz"
 COVERAGE_FILE = "coverage.json"
@@ -112,7 +112,7 @@ def archive_run(out: Path, records: list[dict], archive: Path) -> None:
     with atomic_output(archive / ARCHIVED_EPISODES) as tmp:
         with lzma.open(tmp, "wt", encoding="utf-8") as f:
             for record in sorted(records, key=episode_key):
-                f.write(json.dumps(json_safe(record), sort_keys=True) + "\n")
+                f.write(episode_line(record))
 
 
 def restore_run(archive: Path, out: Path) -> int:
