@@ -88,6 +88,22 @@ def test_a_resume_may_add_cross_cells_but_not_drop_them():
     assert not _grows([cell], []) and not _grows([cell], [["ours-cv", {"name": "visible", "humans": 5}]])
 
 
+def test_every_learned_method_is_shipped_and_on_the_paper_page():
+    """A policy registered in LEARNED but left out of the suite, or shipped without its weights, config,
+    command and log, or shipped but never registered, fails here rather than going missing from the page."""
+    from harness.methods import LEARNED
+    from harness.suite import SUITES
+    from rl.policy import POLICY_DIR
+
+    on_page = {m.removesuffix("+fallback") for m in SUITES["paper"].learned}
+    assert set(LEARNED) - on_page == set()
+    assert on_page - set(LEARNED) == set()
+    for name in LEARNED:
+        for part in ("policy.pt", "config.json", "COMMAND.md", "history.jsonl"):
+            assert (POLICY_DIR / name / part).is_file(), f"{name}: {part} is not shipped"
+    assert {d.name for d in POLICY_DIR.iterdir() if d.is_dir() and not d.name.startswith("_")} == set(LEARNED)
+
+
 def test_suite_rejects_methods_and_scenarios_of_its_own(capsys):
     assert main(["--suite", "paper", "--method", "orca"]) == 2
     assert "--suite chooses the methods" in capsys.readouterr().err
