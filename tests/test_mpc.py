@@ -413,6 +413,8 @@ def test_bad_options_are_clear_errors():
         MPCConfig(evasion_gap=-0.1)
     with pytest.raises(ValueError, match="evasion_directions must be >= 4, got 2"):
         MPCConfig(evasion_directions=2)
+    with pytest.raises(ValueError, match="evasion_rule must be one of .*, got 'nearest'"):
+        MPCConfig(evasion_rule="nearest")
 
 
 def observations(seed=0, steps=12):
@@ -683,16 +685,45 @@ def test_held_velocity_gaps_by_hand():
     np.testing.assert_allclose(np.linalg.norm(candidates[1:], axis=1), np.repeat([0.5, 1.0, 1.5, 2.0], 8))
 
 
+def test_evasion_choices_by_hand():
+    from planners.mpc.problem import evasion_choices, first_breach
+
+    gap = 0.1
+    step_gaps = np.array(
+        [
+            [0.09, 0.3, 0.3, 0.3],  # the largest worst gap, but under the gap at once
+            [0.5, 0.4, 0.2, 0.08],  # under the gap only at the last step
+            [0.3, 0.02, 0.5, 0.5],
+        ]
+    )
+    np.testing.assert_array_equal(first_breach(step_gaps, gap), [0, 3, 1])
+    own = np.array([0.2, 0.0, -0.1, -0.2])  # the command: breaches at step 1, worst -0.2
+    np.testing.assert_array_equal(evasion_choices(step_gaps, own, gap, "worst-gap"), [0])
+    np.testing.assert_array_equal(evasion_choices(step_gaps, own, gap, "latest-breach"), [1])
+    # velocities that keep the gap throughout are all offered, whatever the rule
+    keeping = np.vstack([step_gaps, [0.2, 0.2, 0.2, 0.2], [1.0, 1.0, 1.0, 1.0]])
+    for rule in ("worst-gap", "latest-breach"):
+        np.testing.assert_array_equal(evasion_choices(keeping, own, gap, rule), [3, 4])
+    # none beats a command that breaches last and by as little
+    own = np.array([0.5, 0.5, 0.5, 0.09])
+    for rule in ("worst-gap", "latest-breach"):
+        assert evasion_choices(step_gaps, own, gap, rule).size == 0
+    # a later breach beats the command even with a smaller worst gap
+    own = np.array([0.5, 0.05, 0.5, 0.5])
+    np.testing.assert_array_equal(evasion_choices(step_gaps, own, gap, "latest-breach"), [1])
+    np.testing.assert_array_equal(evasion_choices(step_gaps, own, gap, "worst-gap"), [0])
+
+
 def approaching(t, start=1.75, speed=1.0):
     """The robot at the origin, goal 8 m ahead; one person walking straight at it along x."""
     return one_person([0.0, 0.0], [start - speed * 0.25 * t, 0.0], t)
 
 
-@pytest.mark.parametrize("evasion", [True, False])
-def test_a_brake_into_a_person_walking_at_the_robot_is_replaced_by_the_best_held_velocity(evasion):
+@pytest.mark.parametrize(("evasion", "rule"), [(True, "worst-gap"), (True, "latest-breach"), (False, "worst-gap")])
+def test_a_brake_into_a_person_walking_at_the_robot_is_replaced_by_the_best_held_velocity(evasion, rule):
     from planners.mpc.problem import failed_result
 
-    mpc = ConformalMPC(config=MPCConfig(time_limit=30.0, evasion=evasion))
+    mpc = ConformalMPC(config=MPCConfig(time_limit=30.0, evasion=evasion, evasion_rule=rule))
     mpc.reset(0, INFO)
     mpc._ensure(20)
     mpc._solver.solve = lambda data, guess=None: failed_result("injected", 0, 0.0, mpc.config.horizon, 20)

@@ -20,8 +20,9 @@ from .problem import (
     candidate_velocities,
     clip_speed,
     disk_steps,
+    evasion_choices,
     extend_predictions,
-    held_velocity_gaps,
+    held_velocity_step_gaps,
     reference_path,
 )
 from .route import route, walk
@@ -225,15 +226,14 @@ class ConformalMPC:
         c = self.config
         reach = self.info.robot_radius + observation.human_radius
         command = clip_speed(result.action, data.v_max)
-        own = held_velocity_gaps(data, reach, command[None], c.evasion_steps)[0]
-        if own >= c.evasion_gap:
+        own = held_velocity_step_gaps(data, reach, command[None], c.evasion_steps)[0]
+        if own.min() >= c.evasion_gap:
             return result
         candidates = candidate_velocities(c.evasion_directions, data.v_max)
-        gaps = held_velocity_gaps(data, reach, candidates, c.evasion_steps)
-        best = float(gaps.max())
-        if best <= own:
+        gaps = held_velocity_step_gaps(data, reach, candidates, c.evasion_steps)
+        keeps = evasion_choices(gaps, own, c.evasion_gap, c.evasion_rule)
+        if keeps.size == 0:
             return result
-        keeps = np.flatnonzero(gaps >= min(best, c.evasion_gap))
         to_goal = observation.robot_goal - observation.robot_pos
         progress = candidates[keeps] @ (to_goal / max(float(np.linalg.norm(to_goal)), 1e-9))
         chosen = candidates[keeps[np.argmax(progress)]]

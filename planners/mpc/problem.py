@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 BACKENDS = ("osqp", "casadi")
+EVASION_RULES = ("worst-gap", "latest-breach")
 NLP_SOLVERS = ("ipopt", "fatrop")
 
 INSIDE_TOLERANCE = 1e-3
@@ -81,7 +82,7 @@ class MPCConfig:
     """Last resort against contact (``evasion=False`` is the MPC without it): when the chosen command, held
     for ``evasion_steps`` steps, would bring the robot within ``evasion_gap`` of a person's predicted body
     (robot and human radii only: no DtACI radius, margin or personal space), the held velocity with the
-    largest worst gap is used instead (:func:`held_velocity_gaps`). With every disk of a crowded scene
+    best held velocity by ``evasion_rule`` is used instead (:func:`evasion_choices`). With every disk of a crowded scene
     violated at once, the slacks' summed price may buy a deep cut into one disk for shallow cuts elsewhere;
     this step looks at the worst gap only. It lowers the collision rate of ``mpc`` and of every
     ``+fallback`` method in the crowded scenarios (README, "The MPC")."""
@@ -89,6 +90,12 @@ class MPCConfig:
     """Steps (of dt) each candidate velocity is held for the evasion check (6 x 0.25 s)."""
     evasion_gap: float = 0.1
     """Gap (m) between bodies below which the evasion check replaces the command."""
+    evasion_rule: str = "worst-gap"
+    """How the evasion check ranks the held velocities when none keeps ``evasion_gap`` at every checked
+    step: ``"worst-gap"`` by the smallest gap over the steps; ``"latest-breach"`` first by the step at which
+    the gap first falls below ``evasion_gap`` (later is better), then by the smallest gap. The worst gap over
+    1.5 s is often a far step's, so "worst-gap" can trade a near-contact now for room later; "latest-breach"
+    keeps the near steps clear first (README, "The MPC", for what each does)."""
     evasion_directions: int = 48
     """Headings of the candidate velocities (each at 1/4, 1/2, 3/4 and all of v_max, plus standing still)."""
     route: bool = True
@@ -161,6 +168,8 @@ class MPCConfig:
             raise ValueError(f"mpc.evasion_steps must lie in [1, horizon = {self.horizon}], got {self.evasion_steps!r}")
         if self.evasion_gap < 0:
             raise ValueError(f"mpc.evasion_gap must be >= 0, got {self.evasion_gap!r}")
+        if self.evasion_rule not in EVASION_RULES:
+            raise ValueError(f"mpc.evasion_rule must be one of {EVASION_RULES}, got {self.evasion_rule!r}")
         if self.evasion_directions < 4:
             raise ValueError(f"mpc.evasion_directions must be >= 4, got {self.evasion_directions!r}")
         if self.max_iter < 1:
@@ -295,15 +304,50 @@ def held_positions(data: StepData, velocities: np.ndarray, steps: int) -> np.nda
     return data.position + k[None, :, None] * data.dt * velocities[:, None]
 
 
-def held_velocity_gaps(data: StepData, reach: np.ndarray, velocities: np.ndarray, steps: int) -> np.ndarray:
-    """(V,) for each velocity (V, 2) held from now, the smallest gap (m) over steps 1..``steps`` between the
-    robot and any active human's predicted position, less ``reach`` (H,), the sum of their radii; +inf
-    with nobody active. Negative: the bodies would overlap."""
+def held_velocity_step_gaps(data: StepData, reach: np.ndarray, velocities: np.ndarray, steps: int) -> np.ndarray:
+    """(V, steps) for each velocity (V, 2) held from now, the smallest gap (m) at each of steps
+    1..``steps`` between the robot and any active human's predicted position, less ``reach`` (H,), the sum
+    of their radii; +inf with nobody active. Negative: the bodies would overlap."""
     positions = held_positions(data, velocities, steps)  # (V, S, 2)
     centers = data.centers[:, 1 : steps + 1]  # (H, S, 2): the predictions (column 0 is the current position)
     gaps = np.linalg.norm(positions[:, None] - centers[None], axis=-1) - reach[None, :, None]  # (V, H, S)
-    gaps = np.where(data.active[None, :, None], gaps, np.inf)
-    return gaps.min(axis=(1, 2))
+    return np.where(data.active[None, :, None], gaps, np.inf).min(axis=1)
+
+
+def held_velocity_gaps(data: StepData, reach: np.ndarray, velocities: np.ndarray, steps: int) -> np.ndarray:
+    """(V,) the smallest of :func:`held_velocity_step_gaps` over the steps."""
+    return held_velocity_step_gaps(data, reach, velocities, steps).min(axis=1)
+
+
+def first_breach(step_gaps: np.ndarray, gap: float) -> np.ndarray:
+    """(V,) the index of the first step whose gap in ``step_gaps`` (V, S) is below ``gap``; S when none is."""
+    below = step_gaps < gap
+    return np.where(below.any(axis=1), below.argmax(axis=1), step_gaps.shape[1])
+
+
+def evasion_choices(step_gaps: np.ndarray, own: np.ndarray, gap: float, rule: str) -> np.ndarray:
+    """Indices of the held velocities (their ``step_gaps``, (V, S)) the evasion check may choose among,
+    given the command's own gaps ``own`` (S,), which breach ``gap``: those that keep ``gap`` at every step
+    if any do; else the best under ``rule`` ("worst-gap": the largest smallest gap; "latest-breach": the
+    latest first breach, then the largest smallest gap), and only if it does better than the command
+    (empty otherwise)."""
+    worst, own_worst = step_gaps.min(axis=1), float(own.min())
+    keeps = np.flatnonzero(worst >= gap)
+    if keeps.size:
+        return keeps
+    pool = np.ones(len(worst), dtype=bool)
+    if rule == "latest-breach":
+        breach, own_breach = first_breach(step_gaps, gap), int(first_breach(own[None], gap)[0])
+        latest = int(breach.max())
+        if latest < own_breach:
+            return np.empty(0, dtype=int)
+        pool = breach == latest
+        if latest > own_breach:
+            own_worst = -np.inf  # a later breach beats the command whatever the gaps
+    best = float(worst[pool].max())
+    if best <= own_worst:
+        return np.empty(0, dtype=int)
+    return np.flatnonzero(pool & (worst >= best))
 
 
 def start_plans(config: MPCConfig, data: StepData, guess: np.ndarray | None) -> list[np.ndarray]:
