@@ -81,10 +81,10 @@ class MPCConfig:
     evasion: bool = True
     """Last resort against contact (``evasion=False`` is the MPC without it): when the chosen command, held
     for ``evasion_steps`` steps, would bring the robot within ``evasion_gap`` of a person's predicted body
-    (robot and human radii only: no DtACI radius, margin or personal space), the held velocity with the
-    best held velocity by ``evasion_rule`` is used instead (:func:`evasion_choices`). With every disk of a crowded scene
-    violated at once, the slacks' summed price may buy a deep cut into one disk for shallow cuts elsewhere;
-    this step looks at the worst gap only. It lowers the collision rate of ``mpc`` and of every
+    (robot and human radii only: no DtACI radius, margin or personal space), the best held velocity by
+    ``evasion_rule`` is used instead (:func:`evasion_choices`). With every disk of a crowded scene violated
+    at once, the slacks' summed price may buy a deep cut into one disk for shallow cuts elsewhere; this step
+    looks at the gaps only. It lowers the collision rate of ``mpc`` and of every
     ``+fallback`` method in the crowded scenarios (README, "The MPC")."""
     evasion_steps: int = 6
     """Steps (of dt) each candidate velocity is held for the evasion check (6 x 0.25 s)."""
