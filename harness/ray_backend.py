@@ -15,6 +15,7 @@ Without ``--address`` a local Ray instance is started with ``--workers`` CPUs (a
 from __future__ import annotations
 
 import os
+import signal
 from collections.abc import Callable
 
 from .runner import Job, Outputs, run_job
@@ -64,6 +65,9 @@ def run_jobs_ray(
 
     started_here = not ray.is_initialized()
     if started_here:
+        # ray.init puts its own SIGTERM handler in the driver, which kills it on the spot; the caller's
+        # handlers (evaluate's: finish the step, record the invocation, exit 130) are put back after it
+        handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
         kwargs = {"address": address} if address else {"num_cpus": max(1, workers), "include_dashboard": False}
         ray.init(
             ignore_reinit_error=True,
@@ -76,6 +80,9 @@ def run_jobs_ray(
             },
             **kwargs,
         )
+        for sig, handler in handlers.items():
+            if handler is not None:
+                signal.signal(sig, handler)
     remote = ray.remote(num_cpus=1, max_retries=max_retries, retry_exceptions=False)(_run_chunk)
     pending = [remote.remote(piece, outputs, min(batch_size, chunk)) for piece in chunks(jobs, chunk)]
     try:

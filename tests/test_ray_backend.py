@@ -85,3 +85,22 @@ def test_a_killed_driver_resumes_without_losing_episodes(tmp_path):
     assert resumed.returncode == 0, resumed.stderr.decode()[-2000:]
     final = EpisodeLog.read(log)
     assert len(final) == 200 and len({r["episode"] for r in final}) == 200
+
+
+def test_sigterm_stops_a_ray_driver_cleanly_and_records_the_invocation(tmp_path):
+    """ray.init installs a SIGTERM handler that kills the driver; evaluate's own must win (exit 130, the
+    invocation's wall time in run.json), as on the local back end."""
+    out = tmp_path / "stopped"
+    args = [sys.executable, "-m", "harness.cli", "--method", "orca", "--episodes", "400", "--seeds", "0"]
+    args += ["--backend", "ray", "--workers", "1", "--quiet", "--out", str(out)]
+    proc = subprocess.Popen(args, cwd=Path(__file__).parents[1], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    log = out / "episodes.jsonl"
+    deadline = time.time() + 240
+    while time.time() < deadline and (not log.exists() or log.read_text().count("\n") < 16):
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err.decode()[-2000:]
+    invocations = json.loads((out / "run.json").read_text())["invocations"]
+    assert [i.get("exit_status") for i in invocations] == [130] and invocations[0]["wall_s"] > 0
+    assert invocations[0]["episodes_run"] == len(EpisodeLog.read(log)) < 400
