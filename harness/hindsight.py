@@ -34,6 +34,7 @@ from common.files import write_atomic
 from planners.mpc.problem import candidate_velocities
 from sim.trajectory import Trajectory
 
+from .records import EPISODES_FILE, RUN_FILE, EpisodeLog
 from .runner import file_stem
 
 HEADINGS = 48
@@ -69,33 +70,22 @@ def contact(trajectory: Trajectory) -> dict:
     }
 
 
-def scenario_robots(run: Path) -> dict[str, dict]:
+def scenario_configs(run: Path) -> dict[str, dict]:
     """Scenario name -> its world config, from the run's run.json."""
-    described = json.loads((run / "run.json").read_text())
+    described = json.loads((run / RUN_FILE).read_text())
     cells = [*described["scenarios"], *(s for _, s in described.get("cross_cells", []))]
     return {s["name"]: s["config"] for s in cells}
-
-
-def collisions(run: Path) -> list[dict]:
-    """The run's collision episode records, in the order of its log."""
-    records = []
-    with open(run / "episodes.jsonl") as log:
-        for line in log:
-            record = json.loads(line)
-            if record["outcome"] == "collision":
-                records.append(record)
-    return records
 
 
 def analyse(run: Path, steps_back: int) -> list[dict]:
     """One row per collision episode of ``run``: its key, :func:`escape_margins` (and as a string, ``y``
     where one is >= 0, else ``.``) and :func:`contact`. Raises ValueError naming what is missing or refused."""
-    for name in ("run.json", "episodes.jsonl"):
+    for name in (RUN_FILE, EPISODES_FILE):
         if not (run / name).is_file():
             raise ValueError(f"{run} holds no {name}: give the --out directory of an evaluate run")
-    configs = scenario_robots(run)
+    configs = scenario_configs(run)
     rows = []
-    for record in collisions(run):
+    for record in (r for r in EpisodeLog.read(run / EPISODES_FILE) if r["outcome"] == "collision"):
         config = configs[record["scenario"]]
         if config["robot"]["visible"]:
             raise ValueError(f"scenario {record['scenario']!r}: people see the robot, so their paths depend on it")

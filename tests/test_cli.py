@@ -184,7 +184,7 @@ def test_resume_after_a_torn_write_gives_the_uninterrupted_result(tmp_path):
     assert len(EpisodeLog.read(cut / "episodes.jsonl")) == 20
 
 
-def test_killed_run_keeps_complete_lines_and_resumes(tmp_path):
+def test_killed_run_keeps_complete_lines_and_resumes(tmp_path, wait_for_lines):
     out = tmp_path / "killed"
     args = [
         sys.executable,
@@ -207,9 +207,7 @@ def test_killed_run_keeps_complete_lines_and_resumes(tmp_path):
         args, cwd=Path(__file__).parents[1], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
     )
     log = out / "episodes.jsonl"
-    deadline = time.time() + 120
-    while time.time() < deadline and (not log.exists() or log.read_text().count("\n") < 20):
-        time.sleep(0.05)
+    wait_for_lines(log, 20, timeout=120, poll=0.05)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err.decode()
@@ -236,7 +234,7 @@ def _children(pid: int) -> list[int]:
 
 
 @pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="reads child processes from Linux's /proc")
-def test_workers_exit_when_the_parent_is_killed(tmp_path):
+def test_workers_exit_when_the_parent_is_killed(tmp_path, wait_for_lines):
     out = tmp_path / "orphans"
     args = [
         sys.executable,
@@ -254,9 +252,7 @@ def test_workers_exit_when_the_parent_is_killed(tmp_path):
     ]
     proc = subprocess.Popen(args, cwd=Path(__file__).parents[1], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     log = out / "episodes.jsonl"
-    deadline = time.time() + 120
-    while time.time() < deadline and (not log.exists() or log.read_text().count("\n") < 4):
-        time.sleep(0.05)
+    wait_for_lines(log, 4, timeout=120, poll=0.05)
     workers = [c for c in _children(proc.pid) if "spawn_main" in Path(f"/proc/{c}/cmdline").read_text()]
     assert len(workers) == 2
     proc.kill()  # SIGKILL: no chance to stop them

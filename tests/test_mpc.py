@@ -657,7 +657,7 @@ def test_fallback_takes_over_a_policy_that_froze_and_hands_back():
 
 
 def test_held_velocity_gaps_by_hand():
-    from planners.mpc.problem import candidate_velocities, held_velocity_gaps
+    from planners.mpc.problem import candidate_velocities, held_velocity_step_gaps
 
     N = CONFIG.horizon
     centers = np.zeros((2, N + 1, 2))
@@ -677,9 +677,13 @@ def test_held_velocity_gaps_by_hand():
     reach = np.array([0.6, 0.6])
     velocities = np.array([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]])
     # held at 1 m/s towards the person for 2 steps: 0.5 m left between centres, less 0.6 of radii
-    np.testing.assert_allclose(held_velocity_gaps(data, reach, velocities, 2), [-0.1, np.hypot(1.0, 0.25) - 0.6, 0.4])
+    step_gaps = held_velocity_step_gaps(data, reach, velocities, 2)
+    np.testing.assert_allclose(step_gaps.min(axis=1), [-0.1, np.hypot(1.0, 0.25) - 0.6, 0.4])
+    np.testing.assert_allclose(
+        step_gaps, [[0.15, -0.1], [np.hypot(1.0, 0.25) - 0.6, np.hypot(1.0, 0.5) - 0.6], [0.4, 0.4]]
+    )
     data = dataclasses.replace(data, active=np.zeros(2, bool))
-    assert np.all(np.isinf(held_velocity_gaps(data, reach, velocities, 2)))
+    assert np.all(np.isinf(held_velocity_step_gaps(data, reach, velocities, 2)))
     candidates = candidate_velocities(8, 2.0)
     assert candidates.shape == (33, 2) and np.all(candidates[0] == 0)
     np.testing.assert_allclose(np.linalg.norm(candidates[1:], axis=1), np.repeat([0.5, 1.0, 1.5, 2.0], 8))

@@ -8,7 +8,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -46,7 +45,7 @@ def test_a_lost_worker_is_retried_without_duplicate_or_missing_episodes(tmp_path
     assert (out / "summary.json").read_text() == local_summary
 
 
-def test_a_killed_driver_resumes_without_losing_episodes(tmp_path):
+def test_a_killed_driver_resumes_without_losing_episodes(tmp_path, wait_for_lines):
     out = tmp_path / "killed"
     args = [
         sys.executable,
@@ -74,9 +73,7 @@ def test_a_killed_driver_resumes_without_losing_episodes(tmp_path):
         start_new_session=True,
     )
     log = out / "episodes.jsonl"
-    deadline = time.time() + 240
-    while time.time() < deadline and (not log.exists() or log.read_text().count("\n") < 16):
-        time.sleep(0.2)
+    wait_for_lines(log, 16, timeout=240, poll=0.2)
     os.killpg(proc.pid, signal.SIGKILL)  # the driver and the Ray processes it started
     proc.wait(timeout=60)
     kept = len(EpisodeLog.read(log))
@@ -87,7 +84,7 @@ def test_a_killed_driver_resumes_without_losing_episodes(tmp_path):
     assert len(final) == 200 and len({r["episode"] for r in final}) == 200
 
 
-def test_sigterm_stops_a_ray_driver_cleanly_and_records_the_invocation(tmp_path):
+def test_sigterm_stops_a_ray_driver_cleanly_and_records_the_invocation(tmp_path, wait_for_lines):
     """ray.init installs a SIGTERM handler that kills the driver; evaluate's own must win (exit 130, the
     invocation's wall time in run.json), as on the local back end."""
     out = tmp_path / "stopped"
@@ -95,9 +92,7 @@ def test_sigterm_stops_a_ray_driver_cleanly_and_records_the_invocation(tmp_path)
     args += ["--backend", "ray", "--workers", "1", "--quiet", "--out", str(out)]
     proc = subprocess.Popen(args, cwd=Path(__file__).parents[1], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     log = out / "episodes.jsonl"
-    deadline = time.time() + 240
-    while time.time() < deadline and (not log.exists() or log.read_text().count("\n") < 16):
-        time.sleep(0.2)
+    wait_for_lines(log, 16, timeout=240, poll=0.2)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err.decode()[-2000:]

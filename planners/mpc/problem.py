@@ -314,11 +314,6 @@ def held_velocity_step_gaps(data: StepData, reach: np.ndarray, velocities: np.nd
     return np.where(data.active[None, :, None], gaps, np.inf).min(axis=1)
 
 
-def held_velocity_gaps(data: StepData, reach: np.ndarray, velocities: np.ndarray, steps: int) -> np.ndarray:
-    """(V,) the smallest of :func:`held_velocity_step_gaps` over the steps."""
-    return held_velocity_step_gaps(data, reach, velocities, steps).min(axis=1)
-
-
 def first_breach(step_gaps: np.ndarray, gap: float) -> np.ndarray:
     """(V,) the index of the first step whose gap in ``step_gaps`` (V, S) is below ``gap``; S when none is."""
     below = step_gaps < gap
