@@ -47,6 +47,20 @@ def chunks(jobs: list[Job], size: int) -> list[Job]:
     ]
 
 
+def init_ray_keeping_signals(**kwargs) -> None:
+    """``ray.init(**kwargs)`` (quiet), then the SIGINT and SIGTERM handlers that were there before it.
+
+    ray.init puts its own SIGTERM handler in the driver, which kills it on the spot; the caller's handlers
+    (evaluate's: finish the step, record the invocation, exit 130) must survive it."""
+    import ray
+
+    handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    ray.init(log_to_driver=False, configure_logging=False, **kwargs)
+    for sig, handler in handlers.items():
+        if handler is not None:
+            signal.signal(sig, handler)
+
+
 def run_jobs_ray(
     jobs: list[Job],
     outputs: Outputs,
@@ -65,14 +79,9 @@ def run_jobs_ray(
 
     started_here = not ray.is_initialized()
     if started_here:
-        # ray.init puts its own SIGTERM handler in the driver, which kills it on the spot; the caller's
-        # handlers (evaluate's: finish the step, record the invocation, exit 130) are put back after it
-        handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
         kwargs = {"address": address} if address else {"num_cpus": max(1, workers), "include_dashboard": False}
-        ray.init(
+        init_ray_keeping_signals(
             ignore_reinit_error=True,
-            log_to_driver=False,
-            configure_logging=False,
             runtime_env={
                 "env_vars": {
                     k: v for k, v in os.environ.items() if k in (KILL_ONCE_ENV, "PYTHONPATH", "NUMBA_CACHE_DIR")
@@ -80,9 +89,6 @@ def run_jobs_ray(
             },
             **kwargs,
         )
-        for sig, handler in handlers.items():
-            if handler is not None:
-                signal.signal(sig, handler)
     remote = ray.remote(num_cpus=1, max_retries=max_retries, retry_exceptions=False)(_run_chunk)
     pending = [remote.remote(piece, outputs, min(batch_size, chunk)) for piece in chunks(jobs, chunk)]
     try:
@@ -121,7 +127,7 @@ def measure_scaling(
     world = get_scenario(scenario)
     rates: dict[str, float] = {}
     for workers in worker_counts:
-        ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, configure_logging=False)
+        init_ray_keeping_signals(num_cpus=workers, include_dashboard=False)
         try:
             warm = Job(method, world, tuple((seed + 1, e) for e in range(workers)))
             run_jobs_ray([warm], Outputs(), workers=workers, chunk=1)

@@ -99,3 +99,32 @@ def test_sigterm_stops_a_ray_driver_cleanly_and_records_the_invocation(tmp_path,
     invocations = json.loads((out / "run.json").read_text())["invocations"]
     assert [i.get("exit_status") for i in invocations] == [130] and invocations[0]["wall_s"] > 0
     assert invocations[0]["episodes_run"] == len(EpisodeLog.read(log)) < 400
+
+
+def test_every_ray_start_keeps_the_callers_signal_handlers(monkeypatch):
+    """Both Ray starts (evaluate's and the suite's scaling measurement) go through one helper that puts
+    the caller's SIGINT/SIGTERM handlers back after ray.init replaced them."""
+    import ray
+
+    from harness import ray_backend
+
+    def ray_init_taking_the_signals(**kwargs):
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+    def caller(signum, frame):
+        pass
+
+    monkeypatch.setattr(ray, "init", ray_init_taking_the_signals)
+    monkeypatch.setattr(ray, "shutdown", lambda: None)
+    monkeypatch.setattr(ray_backend, "run_jobs_ray", lambda *a, **k: None)
+    previous = {sig: signal.signal(sig, caller) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        ray_backend.init_ray_keeping_signals(num_cpus=1)
+        assert signal.getsignal(signal.SIGTERM) is caller and signal.getsignal(signal.SIGINT) is caller
+        signal.signal(signal.SIGTERM, caller)
+        ray_backend.measure_scaling([1], episodes=1)
+        assert signal.getsignal(signal.SIGTERM) is caller and signal.getsignal(signal.SIGINT) is caller
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
