@@ -104,13 +104,36 @@ def test_every_learned_method_is_shipped_and_on_the_paper_page():
     assert {d.name for d in POLICY_DIR.iterdir() if d.is_dir() and not d.name.startswith("_")} == set(LEARNED)
 
 
+def test_every_learned_method_of_the_paper_suite_runs_an_episode(tmp_path):
+    """Each of the suite's learned methods (its shipped weights, its predictor, its fallback) runs under
+    evaluate: the page test runs only a few of them."""
+    from harness.suite import SUITES
+
+    learned = list(SUITES["paper"].learned)
+    out = tmp_path / "run"
+    assert main(["--method", *learned, "--episodes", "1", "--seeds", "0", "--quiet", "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert sorted(summary) == sorted(learned)
+    assert all(summary[m]["default"]["episodes"] == 1 for m in learned)
+
+
 def test_suite_rejects_methods_and_scenarios_of_its_own(capsys):
     assert main(["--suite", "paper", "--method", "orca"]) == 2
     assert "--suite chooses the methods" in capsys.readouterr().err
 
 
+PAGE_TEST_LEARNED = ("ours-cv", "ours-gst+fallback", "ours-cv-limit0.8", "ours-cv-visible")
+"""The learned methods the page test runs: one of each kind the page treats apart (a sweep point, the cross
+pair, GST, a fallback), on 2 seeds. All 22 on 5 seeds took minutes; each shipped policy runs in the test below."""
+
+
 @pytest.mark.filterwarnings("ignore::DeprecationWarning")
 def test_paper_suite_writes_the_results_page(tmp_path, monkeypatch):
+    from dataclasses import replace
+
+    from harness.suite import SUITES
+
+    monkeypatch.setitem(SUITES, "paper", replace(SUITES["paper"], learned=PAGE_TEST_LEARNED, seeds=(0, 1)))
     report = tmp_path / "docs" / "results.md"
     argv = ["--suite", "paper", "--episodes", "1", "--out", str(tmp_path / "run"), "--report", str(report), "--quiet"]
     assert main(argv) == 0
@@ -121,7 +144,7 @@ def test_paper_suite_writes_the_results_page(tmp_path, monkeypatch):
         assert f"| `{method}` |" in page
     assert "| `orca-paper` | ORCA | 67.84 / 27.52 |" in page
     assert "| groups | cv |" in page and "| `mpc` |" in page.split("## Real-time loop")[1]
-    assert "5 seeds x 1 episodes" in page and "(1 worker)" in page and "episodes ran in" in page
+    assert "2 seeds x 1 episodes" in page and "(1 worker)" in page and "episodes ran in" in page
     cross = page.split("cross-evaluation")[1].split("## ")[0]  # ours-cv (shipped) is run on `visible` too
     assert "| `ours-cv` | " in cross and "on `default+visible`" in cross
     assert "ours-cv on default+visible" not in page  # a first run adds nothing on resume
