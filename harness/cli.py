@@ -355,6 +355,12 @@ def _validate(args) -> tuple[list[str], list[Scenario]]:
             raise UsageError("--checkpoint is only for --method rl (the named learned methods use shipped weights)")
         if not args.checkpoint.is_file():
             raise UsageError(f"--checkpoint {str(args.checkpoint)!r} does not exist")
+        from rl.ppo_lag import TrainFileError, load_train_file
+
+        try:
+            load_train_file(args.checkpoint)
+        except TrainFileError as err:
+            raise UsageError(f"--checkpoint: {err}") from None
         options["checkpoint"] = str(args.checkpoint.resolve())
     return args.method, scenarios, options
 

@@ -295,7 +295,7 @@ def _train(
 ) -> int:
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-    from .ppo_lag import Trainer, config_to_dict
+    from .ppo_lag import Trainer, TrainFileError, config_to_dict
 
     out.mkdir(parents=True, exist_ok=True)
     log_file = (out / "train.log").open("a")
@@ -307,7 +307,11 @@ def _train(
     if config is not None and threads is not None:
         config = dataclasses.replace(config, torch_threads=threads)
     if config is None:
-        trainer = Trainer.resume(out, log=log, threads=threads, changes=changes)
+        try:
+            trainer = Trainer.resume(out, log=log, threads=threads, changes=changes)
+        except TrainFileError as err:
+            print(f"train: error: --resume: {err}", file=sys.stderr)
+            return EXIT_BAD_INPUT
     else:
         trainer = Trainer(config, out, log=log)
     config = trainer.config

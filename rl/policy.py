@@ -48,12 +48,12 @@ class LoadedPolicy:
 
     @classmethod
     def load(cls, path: str | Path) -> LoadedPolicy:
-        from .ppo_lag import config_from_dict
+        from .ppo_lag import config_from_dict, load_train_file
 
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"policy file {str(path)!r} not found")
-        payload = torch.load(path, map_location="cpu", weights_only=False)
+        payload = load_train_file(path)
         if "state_dict" not in payload:  # a training checkpoint: take its policy
             config = config_from_dict(payload["config"])
             payload = {

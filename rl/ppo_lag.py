@@ -24,6 +24,7 @@ import collections
 import dataclasses
 import json
 import math
+import pickle
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -458,7 +459,7 @@ class Trainer:
         path = Path(out_dir) / "checkpoint.pt"
         if not path.is_file():
             raise FileNotFoundError(f"no checkpoint to resume at {str(path)!r}")
-        state = torch.load(path, map_location="cpu", weights_only=False)
+        state = load_train_file(path, keys=("policy",))
         config = config_from_dict(state["config"])
         if threads is not None:
             config = dataclasses.replace(config, torch_threads=threads)
@@ -474,6 +475,27 @@ def _finite(row: dict) -> dict:
 
 
 # ---------------------------------------------------------------------------------------------- policies
+class TrainFileError(ValueError):
+    """A policy.pt or checkpoint.pt that cannot be read, or that train did not write."""
+
+
+_UNREADABLE = (OSError, RuntimeError, EOFError, pickle.UnpicklingError, AttributeError, ImportError, ValueError)
+"""What torch.load raises for a damaged file (a truncated copy, a Git LFS pointer, a file of another kind)."""
+
+
+def load_train_file(path: Path, keys: tuple[str, ...] = ("state_dict", "policy")) -> dict:
+    """A file written by train (``export_policy``'s policy.pt or a training checkpoint.pt): its payload.
+
+    Raises :class:`TrainFileError` naming the file when torch cannot read it or it holds none of ``keys``."""
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=False)
+    except _UNREADABLE as err:
+        raise TrainFileError(f"{str(path)!r} is not a file written by train ({type(err).__name__}: {err})") from None
+    if not isinstance(payload, dict) or not any(key in payload for key in keys):
+        raise TrainFileError(f"{str(path)!r} is not a file written by train (no {' or '.join(keys)} in it)")
+    return payload
+
+
 def config_to_dict(config: TrainConfig) -> dict:
     return dataclasses.asdict(config)
 

@@ -122,6 +122,29 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, args, message):
     assert not out.exists()
 
 
+@pytest.mark.parametrize(
+    "content, reason",
+    [
+        (b"version https://git-lfs.github.com/spec/v1\n", "UnpicklingError"),  # a Git LFS pointer
+        (b"PK\x03\x04" + bytes(64), "is not a file written by train"),  # a truncated zip, as torch saves
+        (None, "no state_dict or policy in it"),  # a torch file of another kind
+    ],
+)
+def test_an_unreadable_checkpoint_is_one_line_and_exit_2(tmp_path, capsys, content, reason):
+    torch = pytest.importorskip("torch")
+    bad = tmp_path / "policy.pt"
+    if content is None:
+        torch.save({"weights": torch.zeros(2)}, bad)
+    else:
+        bad.write_bytes(content)
+    out = tmp_path / "never"
+    code, captured = run_cli(["--method", "rl", "--checkpoint", bad, "--episodes", "1", "--out", out], capsys)
+    lines = captured.err.strip().splitlines()
+    assert code == 2 and len(lines) == 1, captured.err
+    assert f"--checkpoint: {str(bad)!r} is not a file written by train" in lines[0] and reason in lines[0]
+    assert not out.exists()
+
+
 def test_malformed_scenario_file(tmp_path, capsys):
     bad = tmp_path / "bad.yaml"
     bad.write_text("humans: {num: lots}\n")

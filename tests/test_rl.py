@@ -413,6 +413,17 @@ def test_train_sweep_makes_one_resumable_run_per_combination(tmp_path, backend):
     assert main(base) == 0  # everything finished: the rerun resumes each run and stops at once
 
 
+def test_resuming_from_a_damaged_checkpoint_is_one_line_and_exit_2(tmp_path, capsys):
+    from rl.cli import main
+
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "checkpoint.pt").write_bytes(b"PK\x03\x04" + bytes(64))  # a copy cut short
+    assert main(["--resume", str(run)]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and "--resume:" in lines[0] and "is not a file written by train" in lines[0], lines
+
+
 def test_resume_may_extend_the_budget_and_nothing_else(tmp_path, capsys):
     from rl.cli import main
 
