@@ -248,6 +248,42 @@ def _resolved_configs(methods: list[str], options: dict) -> dict:
     return out
 
 
+def _uses_mpc(method: str) -> bool:
+    """Whether a method's episodes depend on the MPC's settings (the MPCs, and every method under the fallback)."""
+    return method.startswith("mpc") or method.endswith(FALLBACK_SUFFIX)
+
+
+def config_changes(previous: dict | None, current: dict, records: list[dict]) -> list[str]:
+    """``section.key: old -> new`` for each MPC or DtACI setting a resumed run's records were made with that
+    today's code resolves differently. Only records that depend on a section count (the MPC's: the methods
+    of :func:`_uses_mpc`); a key the run did not record (an option added since) cannot be compared."""
+    current = json.loads(json.dumps(current))  # tuples as lists, as run.json holds them
+    depends = {"mpc": any(_uses_mpc(r["method"]) for r in records), "dtaci": bool(records)}
+    changes = []
+    for section, values in current.items():
+        before = (previous or {}).get(section) or {}
+        if not depends.get(section, True):
+            continue
+        for key in sorted(set(before) & set(values)):
+            if _canonical(before[key]) != _canonical(values[key]):
+                changes.append(f"{section}.{key}: {before[key]!r} -> {values[key]!r}")
+    return changes
+
+
+def _check_resolved_configs(out: Path, current: dict, records: list[dict]) -> None:
+    """Refuse a resume whose records were made with other MPC or DtACI settings than the code resolves now
+    (a changed default would mix two configurations in one table); else record today's settings."""
+    meta = json.loads((out / RUN_FILE).read_text())
+    changes = config_changes(meta.get("resolved_configs"), current, records)
+    if changes:
+        raise UsageError(
+            f"--resume: the records in {str(out)!r} were made with other settings than this code resolves "
+            f"({'; '.join(changes)}); resuming would mix the two: check out the commit the run began with "
+            "or start a new --out"
+        )
+    _update_run_file(out, lambda m: m.__setitem__("resolved_configs", json.loads(json.dumps(current))))
+
+
 def _check_writable(out: Path) -> None:
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -537,6 +573,7 @@ def _main(argv: list[str] | None) -> int:
         }
         write_atomic(out / RUN_FILE, json.dumps(meta, indent=2) + "\n")
     else:
+        _check_resolved_configs(out, _resolved_configs(methods, options), existing)
         _record_added_methods(out, description)
 
     grid = [(m, s) for m in methods for s in scenarios]

@@ -194,6 +194,33 @@ def test_a_resume_may_add_methods_and_runs_only_theirs(tmp_path, capsys):
     assert code == 2 and "methods may only be added" in captured.err
 
 
+def test_a_resume_refuses_records_made_with_other_mpc_settings(tmp_path, capsys):
+    """A default changed in the code since the run began (here: the run.json says the evasion gap was 0.2)
+    would mix two MPCs in one table: refused, naming the setting, and nothing is written. A run whose
+    records do not depend on the MPC resumes, and a setting the run never recorded is recorded now."""
+
+    def edit_run(out, change):
+        meta = json.loads((out / "run.json").read_text())
+        change(meta["resolved_configs"])
+        (out / "run.json").write_text(json.dumps(meta))
+
+    mpc_run, orca_run = tmp_path / "mpc", tmp_path / "orca"
+    base = ["--episodes", "1", "--seeds", "0", "--quiet"]
+    assert run_cli(["--method", "orca", "mpc", *base, "--out", mpc_run], capsys)[0] == 0
+    edit_run(mpc_run, lambda c: c["mpc"].update(evasion_gap=0.2))
+    before = (mpc_run / "run.json").read_text()
+    code, captured = run_cli(["--method", "orca", "mpc", *base, "--out", mpc_run, "--resume"], capsys)
+    lines = captured.err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and "mpc.evasion_gap: 0.2 -> 0.1" in lines[0], captured.err
+    assert (mpc_run / "run.json").read_text() == before
+
+    assert run_cli(["--method", "orca", *base, "--out", orca_run], capsys)[0] == 0
+    edit_run(orca_run, lambda c: (c["mpc"].update(evasion_gap=0.2), c["mpc"].pop("evasion_rule")))
+    assert run_cli(["--method", "orca", *base, "--out", orca_run, "--resume"], capsys)[0] == 0
+    resolved = json.loads((orca_run / "run.json").read_text())["resolved_configs"]["mpc"]
+    assert resolved["evasion_gap"] == 0.1 and resolved["evasion_rule"] == "worst-gap"
+
+
 def test_resume_after_a_torn_write_gives_the_uninterrupted_result(tmp_path):
     full, cut = tmp_path / "full", tmp_path / "cut"
     args = ["--method", "orca", "sf", "--episodes", "5", "--seeds", "0", "1", "--quiet"]
