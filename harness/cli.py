@@ -53,6 +53,7 @@ from .records import (
     EpisodeLog,
     RunLock,
     episode_key,
+    episode_line,
     write_atomic,
 )
 from .results import failure_rates, summarize, summary_csv, summary_json, summary_markdown, tables, timing
@@ -199,6 +200,14 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="continue the run in --out: the same command, or one with methods added (only their episodes run)",
     )
+    p.add_argument(
+        "--rerun",
+        nargs="+",
+        metavar="METHOD",
+        default=None,
+        help="with --resume: drop these methods' episodes first, so they run again (after a change to their "
+        "code or defaults; the other methods' episodes are kept)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--list", action="store_true", help="list methods and scenarios, then exit")
     return p
@@ -284,6 +293,21 @@ def _check_resolved_configs(out: Path, current: dict, records: list[dict]) -> No
     _update_run_file(out, lambda m: m.__setitem__("resolved_configs", json.loads(json.dumps(current))))
 
 
+def _drop_method_records(out: Path, records: list[dict], methods: list[str]) -> list[dict]:
+    """``--rerun``: the run's records without those of ``methods``, written back atomically, and the drop
+    entered in run.json (which methods, how many episodes, when, at which commit)."""
+    kept = [r for r in records if r["method"] not in methods]
+    write_atomic(out / EPISODES_FILE, "".join(episode_line(r) for r in kept))
+    entry = {
+        "methods": list(methods),
+        "episodes_dropped": len(records) - len(kept),
+        "at": datetime.now(UTC).isoformat(timespec="seconds"),
+        **_provenance(),
+    }
+    _update_run_file(out, lambda meta: meta.setdefault("reruns", []).append(entry))
+    return kept
+
+
 def _check_writable(out: Path) -> None:
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -329,6 +353,12 @@ def _validate(args) -> tuple[list[str], list[Scenario]]:
         raise UsageError(f"--episodes must be positive, got {args.episodes}")
     if args.workers <= 0:
         raise UsageError(f"--workers must be positive, got {args.workers}")
+    if args.rerun is not None:
+        if not args.resume:
+            raise UsageError("--rerun is for --resume: it drops methods' episodes from an existing run")
+        for name in args.rerun:
+            if name not in args.method:
+                raise UsageError(f"--rerun {name!r} is not among the run's methods ({' '.join(args.method)})")
     if args.address is not None and args.backend != "ray":
         raise UsageError("--address is for --backend ray")
     if args.backend == "ray":
@@ -573,7 +603,11 @@ def _main(argv: list[str] | None) -> int:
         }
         write_atomic(out / RUN_FILE, json.dumps(meta, indent=2) + "\n")
     else:
-        _check_resolved_configs(out, _resolved_configs(methods, options), existing)
+        rerun = args.rerun or []
+        kept = [r for r in existing if r["method"] not in rerun]
+        _check_resolved_configs(out, _resolved_configs(methods, options), kept)  # before anything is dropped
+        if rerun:
+            existing = _drop_method_records(out, existing, rerun)
         _record_added_methods(out, description)
 
     grid = [(m, s) for m in methods for s in scenarios]
@@ -678,6 +712,7 @@ def _write_suite_report(args, out: Path, summary, records, scenarios, methods, m
         "methods_added": [
             (a["methods"], a.get("git_commit"), a.get("git_dirty")) for a in meta.get("methods_added", [])
         ],
+        "reruns": [(r["methods"], r.get("git_commit"), r.get("git_dirty")) for r in meta.get("reruns", [])],
         "backend": args.backend,
         "workers": args.workers,
         "machine": f"{meta.get('machine')} ({os.cpu_count()} CPUs)",

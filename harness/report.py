@@ -374,6 +374,11 @@ def write_report(
             f"{' (uncommitted changes)' if dirty else ''}"
             for added, commit, dirty in run.get("methods_added", [])
         )
+        + "".join(
+            f"; {', '.join(f'`{m}`' for m in methods)} rerun (`--rerun`) at commit `{commit}`"
+            f"{' (uncommitted changes)' if dirty else ''}"
+            for methods, commit, dirty in run.get("reruns", [])
+        )
         + f". {len(records):,} episodes."
         + (
             f" The run's description and every episode record are in `{run['archive']}/` beside this page: on a"

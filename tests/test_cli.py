@@ -111,6 +111,8 @@ def test_summary_is_identical_for_any_worker_count(tmp_path):
         (["--method", "rl"], "--method rl needs --checkpoint"),
         (["--method", "orca", "--checkpoint", "x.pt"], "--checkpoint is only for --method rl"),
         (["--method", "orca", "--max-failure-rate", "2"], "--max-failure-rate must lie in [0, 1]"),
+        (["--method", "orca", "--rerun", "orca"], "--rerun is for --resume"),
+        (["--method", "orca", "--resume", "--rerun", "sf"], "--rerun 'sf' is not among the run's methods (orca)"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, args, message):
@@ -219,6 +221,33 @@ def test_a_resume_refuses_records_made_with_other_mpc_settings(tmp_path, capsys)
     assert run_cli(["--method", "orca", *base, "--out", orca_run, "--resume"], capsys)[0] == 0
     resolved = json.loads((orca_run / "run.json").read_text())["resolved_configs"]["mpc"]
     assert resolved["evasion_gap"] == 0.1 and resolved["evasion_rule"] == "worst-gap"
+
+
+def test_rerun_drops_one_methods_episodes_and_runs_them_with_todays_settings(tmp_path, capsys):
+    """After a change to the MPC's defaults (here: the run says its evasion gap was 0.2), ``--rerun mpc``
+    keeps orca's episodes as they were, reruns mpc's, and the run then equals a fresh one."""
+    out, fresh = tmp_path / "run", tmp_path / "fresh"
+    base = ["--method", "orca", "mpc", "--episodes", "2", "--seeds", "0", "--quiet"]
+    assert run_cli([*base, "--out", out], capsys)[0] == 0
+    meta = json.loads((out / "run.json").read_text())
+    meta["resolved_configs"]["mpc"]["evasion_gap"] = 0.2
+    (out / "run.json").write_text(json.dumps(meta))
+    records = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
+    for record in records:  # mpc's episodes as the old MPC might have ended them
+        if record["method"] == "mpc":
+            record["outcome"], record["path_length"] = "timeout", 99.0
+    (out / "episodes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
+    orca_lines = [line for line in (out / "episodes.jsonl").read_text().splitlines() if '"method": "orca"' in line]
+    assert len(orca_lines) == 2
+    assert run_cli([*base, "--out", out, "--resume"], capsys)[0] == 2  # refused: it would mix two MPCs
+    assert run_cli([*base, "--out", out, "--resume", "--rerun", "mpc"], capsys)[0] == 0
+    lines = (out / "episodes.jsonl").read_text().splitlines()
+    assert lines[:2] == orca_lines and len(lines) == 4  # orca's kept, not rerun; mpc's written again
+    assert run_cli([*base, "--out", fresh], capsys)[0] == 0
+    assert (out / "summary.json").read_text() == (fresh / "summary.json").read_text()
+    meta = json.loads((out / "run.json").read_text())
+    assert [(r["methods"], r["episodes_dropped"]) for r in meta["reruns"]] == [(["mpc"], 2)]
+    assert meta["resolved_configs"]["mpc"]["evasion_gap"] == 0.1
 
 
 def test_resume_after_a_torn_write_gives_the_uninterrupted_result(tmp_path):

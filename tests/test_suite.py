@@ -156,8 +156,9 @@ def test_paper_suite_writes_the_results_page(tmp_path, monkeypatch):
         raise AssertionError("coverage measured again on resume")
 
     monkeypatch.setattr("harness.coverage.run_coverage", measured_again)
-    assert main([*argv, "--resume"]) == 0  # a resumed suite reuses the coverage measured before
+    assert main([*argv, "--resume", "--rerun", "orca"]) == 0  # a resumed suite reuses the coverage measured before
     assert "(over 2 invocations: the run was resumed)" in report.read_text()  # the wall times add up
+    assert "`orca` rerun (`--rerun`) at commit" in report.read_text()
     assert "Started by `evaluate --suite paper" in report.read_text()  # the first invocation's command
     assert "(1 worker in the last invocation)" in report.read_text()
 
