@@ -258,8 +258,9 @@ def _resolved_configs(methods: list[str], options: dict) -> dict:
 
 
 def _uses_mpc(method: str) -> bool:
-    """Whether a method's episodes depend on the MPC's settings (the MPCs, and every method under the fallback)."""
-    return method.startswith("mpc") or method.endswith(FALLBACK_SUFFIX)
+    """Whether a method's episodes depend on the MPC's settings: it needs the MPC's extra (the MPCs, and
+    every method under the fallback)."""
+    return "mpc" in required_extras(method)
 
 
 def config_changes(previous: dict | None, current: dict, records: list[dict]) -> list[str]:
@@ -290,22 +291,20 @@ def _check_resolved_configs(out: Path, current: dict, records: list[dict]) -> No
             f"({'; '.join(changes)}); resuming would mix the two: check out the commit the run began with "
             "or start a new --out"
         )
-    _update_run_file(out, lambda m: m.__setitem__("resolved_configs", json.loads(json.dumps(current))))
+    _update_run_file(out, lambda m: m.__setitem__("resolved_configs", current))
 
 
-def _drop_method_records(out: Path, records: list[dict], methods: list[str]) -> list[dict]:
-    """``--rerun``: the run's records without those of ``methods``, written back atomically, and the drop
-    entered in run.json (which methods, how many episodes, when, at which commit)."""
-    kept = [r for r in records if r["method"] not in methods]
+def _drop_method_records(out: Path, kept: list[dict], methods: list[str], dropped: int) -> None:
+    """``--rerun``: the run's records without the ``dropped`` ones of ``methods`` (``kept``), written back
+    atomically, and the drop entered in run.json (which methods, how many episodes, when, at which commit)."""
     write_atomic(out / EPISODES_FILE, "".join(episode_line(r) for r in kept))
     entry = {
         "methods": list(methods),
-        "episodes_dropped": len(records) - len(kept),
+        "episodes_dropped": dropped,
         "at": datetime.now(UTC).isoformat(timespec="seconds"),
         **_provenance(),
     }
     _update_run_file(out, lambda meta: meta.setdefault("reruns", []).append(entry))
-    return kept
 
 
 def _check_writable(out: Path) -> None:
@@ -607,7 +606,8 @@ def _main(argv: list[str] | None) -> int:
         kept = [r for r in existing if r["method"] not in rerun]
         _check_resolved_configs(out, _resolved_configs(methods, options), kept)  # before anything is dropped
         if rerun:
-            existing = _drop_method_records(out, existing, rerun)
+            _drop_method_records(out, kept, rerun, dropped=len(existing) - len(kept))
+            existing = kept
         _record_added_methods(out, description)
 
     grid = [(m, s) for m in methods for s in scenarios]

@@ -362,11 +362,12 @@ def write_report(
     img.mkdir(parents=True, exist_ok=True)
     intervals = outcome_intervals(records)
     plot_rates(summary, intervals, scenarios, methods, img / "results_sr_cr.png")
+    resumed = run.get("invocations", 1) > 1
     provenance = (
-        f"{'Started' if run.get('invocations', 1) > 1 else 'Generated'} by `{run['command']}`; its episodes ran"
+        f"{'Started' if resumed else 'Generated'} by `{run['command']}`; its episodes ran"
         f" in {run['wall_s'] / 60:.1f} min{_invocations(run)} on the {run['backend']} back end "
         f"({run['workers']} worker{'s' if run['workers'] > 1 else ''}"
-        f"{' in the last invocation' if run.get('invocations', 1) > 1 else ''}) on {run['machine']}, "
+        f"{' in the last invocation' if resumed else ''}) on {run['machine']}, "
         f"commit `{run['git_commit']}`"
         f"{' (uncommitted changes)' if run['git_dirty'] else ''}, {run['created']}"
         + "".join(
