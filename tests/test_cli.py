@@ -220,7 +220,7 @@ def test_a_resume_refuses_records_made_with_other_mpc_settings(tmp_path, capsys)
     edit_run(orca_run, lambda c: (c["mpc"].update(evasion_gap=0.2), c["mpc"].pop("evasion_rule")))
     assert run_cli(["--method", "orca", *base, "--out", orca_run, "--resume"], capsys)[0] == 0
     resolved = json.loads((orca_run / "run.json").read_text())["resolved_configs"]["mpc"]
-    assert resolved["evasion_gap"] == 0.1 and resolved["evasion_rule"] == "worst-gap"
+    assert resolved["evasion_gap"] == 0.1 and resolved["evasion_rule"] == "latest-breach"
 
 
 def test_rerun_drops_one_methods_episodes_and_runs_them_with_todays_settings(tmp_path, capsys):

@@ -90,12 +90,13 @@ class MPCConfig:
     """Steps (of dt) each candidate velocity is held for the evasion check (6 x 0.25 s)."""
     evasion_gap: float = 0.1
     """Gap (m) between bodies below which the evasion check replaces the command."""
-    evasion_rule: str = "worst-gap"
+    evasion_rule: str = "latest-breach"
     """How the evasion check ranks the held velocities when none keeps ``evasion_gap`` at every checked
-    step: ``"worst-gap"`` by the smallest gap over the steps; ``"latest-breach"`` first by the step at which
-    the gap first falls below ``evasion_gap`` (later is better), then by the smallest gap. The worst gap over
-    1.5 s is often a far step's, so "worst-gap" can trade a near-contact now for room later; "latest-breach"
-    keeps the near steps clear first (README, "The MPC", for what each does)."""
+    step: ``"latest-breach"`` first by the step at which the gap first falls below ``evasion_gap`` (later is
+    better), then by the smallest gap; ``"worst-gap"`` (the default until December 2026) by the smallest gap
+    over the steps alone. The worst gap over 1.5 s is often a far step's, so "worst-gap" can trade a
+    near-contact now for room later; "latest-breach" keeps the near steps clear first, and has fewer
+    collisions under ``mpc`` in every scenario (README, "The MPC", for what each does)."""
     evasion_directions: int = 48
     """Headings of the candidate velocities (each at 1/4, 1/2, 3/4 and all of v_max, plus standing still)."""
     route: bool = True
