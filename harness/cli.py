@@ -38,6 +38,7 @@ from .methods import (
     FALLBACK_SUFFIX,
     LEARNED,
     METHODS,
+    MPC_DEFAULTS,
     UnknownMethodError,
     check_method,
     required_extras,
@@ -263,28 +264,49 @@ def _uses_mpc(method: str) -> bool:
     return "mpc" in required_extras(method)
 
 
-def config_changes(previous: dict | None, current: dict, records: list[dict]) -> list[str]:
+def method_mpc_settings(resolved: dict, method: str, mpc_options: dict) -> dict:
+    """The settings ``method``'s MPC runs with, given the resolved defaults (a run.json's or today's): the
+    method's own defaults on top (unless ``--mpc-option`` set them), less those its MPC never reads. A
+    ``+fallback`` method's MPC is the plain one (an MPC it wraps reads no setting the plain one does not)."""
+    from planners.mpc.problem import settings_in_use
+
+    own = {k: v for k, v in MPC_DEFAULTS.get(method, {}).items() if k not in mpc_options}
+    return settings_in_use({**resolved, **own})
+
+
+def config_changes(
+    previous: dict | None, current: dict, records: list[dict], mpc_options: dict | None = None
+) -> list[str]:
     """``section.key: old -> new`` for each MPC or DtACI setting a resumed run's records were made with that
-    today's code resolves differently. Only records that depend on a section count (the MPC's: the methods
-    of :func:`_uses_mpc`); a key the run did not record (an option added since) cannot be compared."""
+    today's code resolves differently. Only records that depend on a section count: DtACI's, every one;
+    the MPC's, those of :func:`_uses_mpc`, each compared on the settings its method's MPC runs with
+    (:func:`method_mpc_settings`; the methods are named). A key the run did not record (an option added
+    since) cannot be compared."""
     current = json.loads(json.dumps(current))  # tuples as lists, as run.json holds them
-    depends = {"mpc": any(_uses_mpc(r["method"]) for r in records), "dtaci": bool(records)}
+    previous = previous or {}
     changes = []
-    for section, values in current.items():
-        before = (previous or {}).get(section) or {}
-        if not depends.get(section, True):
-            continue
+    if records:
+        before, values = previous.get("dtaci") or {}, current.get("dtaci") or {}
         for key in sorted(set(before) & set(values)):
             if _canonical(before[key]) != _canonical(values[key]):
-                changes.append(f"{section}.{key}: {before[key]!r} -> {values[key]!r}")
+                changes.append(f"dtaci.{key}: {before[key]!r} -> {values[key]!r}")
+    changed: dict[tuple, list[str]] = {}
+    for method in sorted({r["method"] for r in records if _uses_mpc(r["method"])}):
+        before = method_mpc_settings(previous.get("mpc") or {}, method, mpc_options or {})
+        values = method_mpc_settings(current.get("mpc") or {}, method, mpc_options or {})
+        for key in sorted(set(before) & set(values)):
+            if _canonical(before[key]) != _canonical(values[key]):
+                changed.setdefault((key, repr(before[key]), repr(values[key])), []).append(method)
+    for (key, old, new), methods in changed.items():
+        changes.append(f"mpc.{key}: {old} -> {new} ({', '.join(methods)})")
     return changes
 
 
-def _check_resolved_configs(out: Path, current: dict, records: list[dict]) -> None:
+def _check_resolved_configs(out: Path, current: dict, records: list[dict], mpc_options: dict) -> None:
     """Refuse a resume whose records were made with other MPC or DtACI settings than the code resolves now
     (a changed default would mix two configurations in one table); else record today's settings."""
     meta = json.loads((out / RUN_FILE).read_text())
-    changes = config_changes(meta.get("resolved_configs"), current, records)
+    changes = config_changes(meta.get("resolved_configs"), current, records, mpc_options)
     if changes:
         raise UsageError(
             f"--resume: the records in {str(out)!r} were made with other settings than this code resolves "
@@ -604,7 +626,7 @@ def _main(argv: list[str] | None) -> int:
     else:
         rerun = args.rerun or []
         kept = [r for r in existing if r["method"] not in rerun]
-        _check_resolved_configs(out, _resolved_configs(methods, options), kept)  # before anything is dropped
+        _check_resolved_configs(out, _resolved_configs(methods, options), kept, options["mpc"])  # before any drop
         if rerun:
             _drop_method_records(out, kept, rerun, dropped=len(existing) - len(kept))
             existing = kept

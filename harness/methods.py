@@ -153,6 +153,9 @@ MPC_COST = {
 term the tracking can outweigh, instead of the near-hard constraint of ``mpc``; none of ``mpc``'s additions
 (personal space, route, evasion check)."""
 
+MPC_DEFAULTS: dict[str, dict] = {"mpc-fatrop": {"nlp_solver": "fatrop"}, "mpc-cost": MPC_COST}
+"""The MPCConfig fields a method sets for itself (``--mpc-option`` still overrides them)."""
+
 METHODS: dict[str, MethodSpec] = {
     spec.name: spec
     for spec in (
@@ -202,7 +205,7 @@ METHODS: dict[str, MethodSpec] = {
         MethodSpec(
             "mpc-fatrop",
             "conformal MPC, CasADi back end solved by fatrop (staged form, exact disks), constant-velocity predictor",
-            _mpc("casadi", "cv", "mpc-fatrop", nlp_solver="fatrop"),
+            _mpc("casadi", "cv", "mpc-fatrop", **MPC_DEFAULTS["mpc-fatrop"]),
             ("mpc",),
         ),
         MethodSpec(
@@ -215,7 +218,7 @@ METHODS: dict[str, MethodSpec] = {
             "mpc-cost",
             "an MPC of the paper's kind: the DtACI disks only as a penalty in the cost (no disk "
             "constraints, no personal space, no route), OSQP, constant-velocity predictor",
-            _mpc("osqp", "cv", "mpc-cost", **MPC_COST),
+            _mpc("osqp", "cv", "mpc-cost", **MPC_DEFAULTS["mpc-cost"]),
             ("mpc",),
         ),
         *(MethodSpec(name, text + " (shipped weights)", _learned(name), ("rl",)) for name, text in LEARNED.items()),

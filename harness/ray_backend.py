@@ -15,8 +15,9 @@ Without ``--address`` a local Ray instance is started with ``--workers`` CPUs (a
 from __future__ import annotations
 
 import os
-import signal
 from collections.abc import Callable
+
+from common.ray_driver import init_ray_keeping_signals
 
 from .runner import Job, Outputs, run_job
 
@@ -45,20 +46,6 @@ def chunks(jobs: list[Job], size: int) -> list[Job]:
         for job in jobs
         for i in range(0, len(job.tasks), size)
     ]
-
-
-def init_ray_keeping_signals(**kwargs) -> None:
-    """``ray.init(**kwargs)`` (quiet), then the SIGINT and SIGTERM handlers that were there before it.
-
-    ray.init puts its own SIGTERM handler in the driver, which kills it on the spot; the caller's handlers
-    (evaluate's: finish the step, record the invocation, exit 130) must survive it."""
-    import ray
-
-    handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
-    ray.init(log_to_driver=False, configure_logging=False, **kwargs)
-    for sig, handler in handlers.items():
-        if handler is not None:
-            signal.signal(sig, handler)
 
 
 def run_jobs_ray(

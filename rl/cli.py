@@ -31,6 +31,8 @@ from .env import RLConfigError
 from .methods import METHOD_PRESETS
 
 EXIT_BAD_INPUT = 2
+EXIT_STOPPED = 130
+"""A run stopped by SIGINT or SIGTERM after checkpointing (``train --resume`` goes on)."""
 
 
 def parse_value(text: str):
@@ -254,29 +256,52 @@ def _sweep_main(args, command: str) -> int:
         for name, config in runs:
             resuming = (root / name / "checkpoint.pt").is_file()
             codes.append(_train(None if resuming else config, root / name, args.threads, command=command))
+            if codes[-1] == EXIT_STOPPED:  # a stop request stops the sweep, not only the run it came in
+                print("train: stopped; the same command resumes the sweep", file=sys.stderr)
+                break
         return max(codes)
     import ray
 
-    ray.init(
+    from common.ray_driver import init_ray_keeping_signals
+
+    stop = {"now": False}
+
+    def request_stop(signum, frame):
+        stop["now"] = True
+
+    signal.signal(signal.SIGINT, request_stop)
+    signal.signal(signal.SIGTERM, request_stop)
+    init_ray_keeping_signals(
         address=args.address,
         ignore_reinit_error=True,
-        log_to_driver=False,
-        configure_logging=False,
         **({} if args.address else {"include_dashboard": False}),
     )
     threads = args.threads or 1
     task = ray.remote(num_cpus=threads, max_retries=2)(_sweep_task)
     refs = {task.remote(config, str(root / name), threads, command): name for name, config in runs}
-    codes = []
+    codes, cancelled = [], False
     try:
         while refs:
-            done, _ = ray.wait(list(refs), num_returns=1)
+            if stop["now"] and not cancelled:
+                # Ray's cancel calls a running task's SIGINT handler, _train's: each run stops after its
+                # current iteration and checkpoints; a run not started yet is dropped
+                print("train: stopping: each run checkpoints after its current iteration", file=sys.stderr)
+                for ref in refs:
+                    ray.cancel(ref)
+                cancelled = True
+            done, _ = ray.wait(list(refs), num_returns=1, timeout=1.0)
             for ref in done:
                 name = refs.pop(ref)
-                codes.append(ray.get(ref))
-                print(f"{name}: finished (exit {codes[-1]})")
+                try:
+                    codes.append(ray.get(ref))
+                except ray.exceptions.TaskCancelledError:
+                    codes.append(EXIT_STOPPED)
+                print(f"{name}: {'finished' if codes[-1] == 0 else 'stopped'} (exit {codes[-1]})")
     finally:
         ray.shutdown()
+    if cancelled:
+        print("train: stopped; the same command resumes every run from its checkpoint", file=sys.stderr)
+        return EXIT_STOPPED
     return max(codes) if codes else 0
 
 
@@ -355,7 +380,7 @@ def _train(
         except KeyboardInterrupt:
             log(f"stopped at step {trainer.global_step}; resume with: train --resume {out}")
             print(f"train: stopped at step {trainer.global_step}; resume with: train --resume {out}", file=sys.stderr)
-            return 130
+            return EXIT_STOPPED
         finally:
             if writer is not None:
                 writer.close()

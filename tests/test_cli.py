@@ -223,6 +223,33 @@ def test_a_resume_refuses_records_made_with_other_mpc_settings(tmp_path, capsys)
     assert resolved["evasion_gap"] == 0.1 and resolved["evasion_rule"] == "latest-breach"
 
 
+def test_only_settings_a_methods_mpc_reads_refuse_its_records():
+    """``mpc-cost`` runs without the evasion check and with its own slack prices: a changed evasion rule or
+    slack decay makes none of its plans differ, so its records resume; ``mpc``'s and every fallback's do
+    not (the fallback's MPC is the plain one, whatever it wraps). A setting both read refuses both."""
+    import copy
+
+    from harness.cli import _resolved_configs, config_changes
+
+    now = json.loads(json.dumps(_resolved_configs(["mpc"], {"predictor": None, "mpc": {}})))
+    then = copy.deepcopy(now)
+    then["mpc"].update(evasion_rule="worst-gap", slack_decay=0.6)
+    records = [{"method": m} for m in ("mpc-cost", "mpc", "mpc-cost+fallback", "orca")]
+    assert config_changes(then, now, records[:1]) == []
+    assert config_changes(then, now, records) == [
+        "mpc.evasion_rule: 'worst-gap' -> 'latest-breach' (mpc, mpc-cost+fallback)",
+        "mpc.slack_decay: 0.6 -> 0.4 (mpc, mpc-cost+fallback)",
+    ]
+    then["mpc"]["margin"] = 0.1
+    assert config_changes(then, now, records[:1]) == ["mpc.margin: 0.1 -> 0.05 (mpc-cost)"]
+    # with --mpc-option evasion=true, mpc-cost reads the evasion settings too
+    now = json.loads(json.dumps(_resolved_configs(["mpc"], {"predictor": None, "mpc": {"evasion": True}})))
+    then = copy.deepcopy(now)
+    then["mpc"]["evasion_rule"] = "worst-gap"
+    changes = config_changes(then, now, records[:1], {"evasion": True})
+    assert changes == ["mpc.evasion_rule: 'worst-gap' -> 'latest-breach' (mpc-cost)"]
+
+
 def test_rerun_drops_one_methods_episodes_and_runs_them_with_todays_settings(tmp_path, capsys):
     """After a change to the MPC's defaults (here: the run says its evasion gap was 0.2), ``--rerun mpc``
     keeps orca's episodes as they were, reruns mpc's, and the run then equals a fresh one."""

@@ -413,6 +413,47 @@ def test_train_sweep_makes_one_resumable_run_per_combination(tmp_path, backend):
     assert main(base) == 0  # everything finished: the rerun resumes each run and stops at once
 
 
+def test_a_stop_request_stops_a_local_sweep_not_only_its_current_run(tmp_path, monkeypatch):
+    from rl import cli
+
+    calls = []
+    monkeypatch.setattr(cli, "_train", lambda config, out, *a, **k: calls.append(out.name) or cli.EXIT_STOPPED)
+    args = ["--method", "rl-noaci", "--sweep", "seed=0,1,2", "--out", str(tmp_path / "sweep")]
+    assert cli.main(args) == cli.EXIT_STOPPED
+    assert calls == ["rl-noaci__seed=0"]
+
+
+@pytest.mark.slow
+def test_sigterm_to_a_ray_sweep_checkpoints_every_run_after_its_iteration(tmp_path):
+    """The driver cancels its tasks; each run's SIGINT handler (Ray's cancel calls it) stops it after the
+    current iteration with a checkpoint, and the driver exits 130."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "sweep"
+    small = ["num_envs=4", "num_steps=8", "minibatches=2", "epochs=1", "total_steps=100000000", "eval_every=0"]
+    command = [sys.executable, "-m", "rl.cli", "--method", "rl-noaci", "--threads", "1", "--set"]
+    command += [f"env.scenario={TINY}", *small, "--sweep", "seed=0,1", "--out", str(out), "--backend", "ray"]
+    runs = [out / "rl-noaci__seed=0", out / "rl-noaci__seed=1"]
+    driver = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 240
+        while not all((r / "train.log").is_file() and '"iteration"' in (r / "train.log").read_text() for r in runs):
+            assert driver.poll() is None and time.monotonic() < deadline, driver.communicate()[0]
+            time.sleep(0.5)
+        driver.send_signal(signal.SIGTERM)
+        output = driver.communicate(timeout=120)[0]
+    finally:
+        driver.kill()
+    assert driver.returncode == 130, output
+    for run in runs:
+        stopped = [line for line in (run / "train.log").read_text().splitlines() if line.startswith("stopped at")]
+        step = torch.load(run / "checkpoint.pt", weights_only=False)["global_step"]
+        assert stopped == [f"stopped at step {step}; resume with: train --resume {run}"] and step > 0, output
+
+
 def test_resuming_from_a_damaged_checkpoint_is_one_line_and_exit_2(tmp_path, capsys):
     from rl.cli import main
 

@@ -27,6 +27,9 @@ BACKENDS = ("osqp", "casadi")
 EVASION_RULES = ("worst-gap", "latest-breach")
 NLP_SOLVERS = ("ipopt", "fatrop")
 
+EVASION_SETTINGS = ("evasion_steps", "evasion_gap", "evasion_rule", "evasion_directions")
+"""The evasion check's own settings: read only when ``evasion`` is on."""
+
 INSIDE_TOLERANCE = 1e-3
 """A plan is inside a disk when it lies more than this (m) within it: the solvers' own accuracy."""
 
@@ -261,6 +264,14 @@ def extend_predictions(predictions: np.ndarray, radii: np.ndarray, horizon: int)
     growth = np.maximum(radii[:, -1] - (radii[:, -2] if K > 1 else 0.0), 0.0)
     grown = np.concatenate([radii, radii[:, -1:] + extra[..., 0] * growth[:, None]], axis=1)
     return centers, grown
+
+
+def settings_in_use(settings: dict) -> dict:
+    """``settings`` (MPCConfig fields by name) without those the MPC they configure never reads (the
+    evasion check's, when it is off): a change to these changes no plan."""
+    if settings.get("evasion", True):
+        return dict(settings)
+    return {key: value for key, value in settings.items() if key not in EVASION_SETTINGS}
 
 
 def reference_path(position: np.ndarray, goal: np.ndarray, v_max: float, dt: float, horizon: int) -> np.ndarray:
