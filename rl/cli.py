@@ -296,7 +296,8 @@ def _sweep_main(args, command: str) -> int:
                     codes.append(ray.get(ref))
                 except ray.exceptions.TaskCancelledError:
                     codes.append(EXIT_STOPPED)
-                print(f"{name}: {'finished' if codes[-1] == 0 else 'stopped'} (exit {codes[-1]})")
+                ended = {0: "finished", EXIT_STOPPED: "stopped"}.get(codes[-1], "failed")
+                print(f"{name}: {ended} (exit {codes[-1]})")
     finally:
         ray.shutdown()
     if cancelled:
