@@ -20,6 +20,7 @@ import json
 import shlex
 import signal
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import yaml
@@ -217,6 +218,14 @@ def resume_changes(run: Path, assignments: list[str]) -> dict:
     return changes
 
 
+def stop_on_signals() -> Callable[[], bool]:
+    """Install SIGINT and SIGTERM handlers that only note the request; returns whether one came."""
+    requested = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda signum, frame: requested.append(signum))
+    return lambda: bool(requested)
+
+
 def sweep_runs(
     method: str | None, preset: str, config_file: str | None, assignments: list[str], sweep: list[str]
 ) -> list[tuple[str, TrainConfig]]:
@@ -264,13 +273,7 @@ def _sweep_main(args, command: str) -> int:
 
     from common.ray_driver import init_ray_keeping_signals
 
-    stop = {"now": False}
-
-    def request_stop(signum, frame):
-        stop["now"] = True
-
-    signal.signal(signal.SIGINT, request_stop)
-    signal.signal(signal.SIGTERM, request_stop)
+    stop_requested = stop_on_signals()
     init_ray_keeping_signals(
         address=args.address,
         ignore_reinit_error=True,
@@ -282,7 +285,7 @@ def _sweep_main(args, command: str) -> int:
     codes, cancelled = [], False
     try:
         while refs:
-            if stop["now"] and not cancelled:
+            if stop_requested() and not cancelled:
                 # Ray's cancel calls a running task's SIGINT handler, _train's: each run stops after its
                 # current iteration and checkpoints; a run not started yet is dropped
                 print("train: stopping: each run checkpoints after its current iteration", file=sys.stderr)
@@ -344,13 +347,7 @@ def _train(
     if not (out / "config.json").exists() or changes:
         (out / "config.json").write_text(json.dumps(config_to_dict(config), indent=2) + "\n")
     writer = _tensorboard(out, trainer.global_step)
-    stop = {"now": False}
-
-    def request_stop(signum, frame):
-        stop["now"] = True
-
-    signal.signal(signal.SIGINT, request_stop)
-    signal.signal(signal.SIGTERM, request_stop)
+    stop_requested = stop_on_signals()
     log(
         f"{'resumed' if trainer.iteration else 'started'} {config.method} at step {trainer.global_step}"
         f"{f' (command: {command})' if command else ''}: "
@@ -377,7 +374,7 @@ def _train(
                 log(json.dumps({k: (round(v, 5) if isinstance(v, float) else v) for k, v in row.items()}))
 
         try:
-            trainer.run(progress=progress, stop=lambda: stop["now"], writer=writer)
+            trainer.run(progress=progress, stop=stop_requested, writer=writer)
         except KeyboardInterrupt:
             log(f"stopped at step {trainer.global_step}; resume with: train --resume {out}")
             print(f"train: stopped at step {trainer.global_step}; resume with: train --resume {out}", file=sys.stderr)
