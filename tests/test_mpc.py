@@ -413,6 +413,8 @@ def test_bad_options_are_clear_errors():
         MPCConfig(evasion_gap=-0.1)
     with pytest.raises(ValueError, match="evasion_directions must be >= 4, got 2"):
         MPCConfig(evasion_directions=2)
+    with pytest.raises(ValueError, match=r"evasion_switch_step must lie in \[0, evasion_steps = 6\), got 6"):
+        MPCConfig(evasion_switch_step=6)
     with pytest.raises(ValueError, match="evasion_rule must be one of .*, got 'nearest'"):
         MPCConfig(evasion_rule="nearest")
 
@@ -718,6 +720,82 @@ def test_evasion_choices_by_hand():
     np.testing.assert_array_equal(evasion_choices(step_gaps, own, gap, "worst-gap"), [0])
 
 
+def standing_people(positions, reach=0.6, horizon=8):
+    """A step's data with people standing at ``positions`` (their predictions stay put), robot at the origin."""
+    positions = np.asarray(positions, float)
+    centers = np.repeat(positions[:, None], horizon + 1, axis=1)
+    return StepData(
+        position=np.zeros(2),
+        velocity=np.zeros(2),
+        reference=np.zeros((horizon, 2)),
+        centers=centers,
+        clearance=np.full((len(positions), horizon + 1), reach),
+        steps=np.arange(horizon + 1),
+        active=np.ones(len(positions), bool),
+        dt=0.25,
+        v_max=1.0,
+    )
+
+
+def test_switched_motions_gaps_by_hand_and_held_ones_among_them():
+    """Velocity i held for ``switch`` steps, then j: row i * V + j. One person standing at (1, 0), bodies
+    0.6 m apart at contact; up at 1 m/s for a step, then along x: positions (0, .25), (.25, .25), (.5, .25),
+    (.75, .25)."""
+    from planners.mpc.problem import candidate_velocities, held_velocity_step_gaps, switched_velocity_step_gaps
+
+    data = standing_people([[1.0, 0.0]])
+    velocities = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    gaps = switched_velocity_step_gaps(data, np.array([0.6]), velocities, 4, 1)
+    expected = np.hypot(1.0 - np.array([0.0, 0.25, 0.5, 0.75]), 0.25) - 0.6  # 0.431, 0.191, -0.041, -0.246
+    np.testing.assert_allclose(gaps[2 * 3 + 1], expected)
+    np.testing.assert_allclose(gaps[0 * 3 + 0], 0.4)  # standing still
+    # a velocity followed by itself is that velocity held; someone out of view counts for nothing
+    rng = np.random.default_rng(0)
+    data = scene(rng, active=rng.random(20) < 0.6)
+    reach = np.full(20, 0.6)
+    candidates = candidate_velocities(12, 1.0)
+    held = held_velocity_step_gaps(data, reach, candidates, 6)
+    switched = switched_velocity_step_gaps(data, reach, candidates, 6, 2)
+    same = np.arange(len(candidates)) * (len(candidates) + 1)
+    np.testing.assert_allclose(switched[same], held)
+    data.active[:] = False
+    assert np.isinf(switched_velocity_step_gaps(data, reach, candidates, 6, 2)).all()
+
+
+def test_in_a_squeeze_the_evasion_check_finds_a_sidestep_then_a_turn():
+    """Twenty people walking within 2 m of the robot, which brakes (its command): no velocity held for 1.5 s
+    keeps 0.1 m from everyone (the best keeps 3 cm), but one held for 2 steps and then changed does (20 cm).
+    With switched motions the check commands the first velocity of such a motion; held alone, it cannot."""
+    import dataclasses
+
+    from planners.mpc.problem import (
+        candidate_velocities,
+        failed_result,
+        held_velocity_step_gaps,
+        switched_velocity_step_gaps,
+    )
+
+    data = scene(np.random.default_rng(149), spread=2.0)
+    reach = np.full(20, 0.6)
+    candidates = candidate_velocities(48, 1.0)
+    V = len(candidates)
+    held = held_velocity_step_gaps(data, reach, candidates, 6).min(axis=1)
+    switched = switched_velocity_step_gaps(data, reach, candidates, 6, 2).min(axis=1).reshape(V, V)
+    assert held.max() < 0.1 <= switched.max(), (held.max(), switched.max())  # measured: 0.030, 0.197
+    observation = dataclasses.replace(one_person(data.position, [0.0, 0.0], 0), human_radius=np.full(20, 0.3))
+    brake = failed_result("injected", 0, 0.0, 8, 20)
+    for switch in (2, 0):
+        mpc = ConformalMPC(config=MPCConfig(evasion_switch_step=switch))
+        mpc.reset(0, INFO)
+        result = mpc._evade(brake, data, observation)
+        assert result.safe_action == "evade"
+        (first,) = np.flatnonzero(np.all(np.isclose(candidates, result.action), axis=1))
+        if switch:
+            assert switched[first].max() >= 0.1  # it goes on to keep the gap
+        else:
+            assert held[first] < 0.1  # the best of the held velocities, which all breach
+
+
 def approaching(t, start=1.75, speed=1.0):
     """The robot at the origin, goal 8 m ahead; one person walking straight at it along x."""
     return one_person([0.0, 0.0], [start - speed * 0.25 * t, 0.0], t)
@@ -727,7 +805,7 @@ def approaching(t, start=1.75, speed=1.0):
 def test_a_brake_into_a_person_walking_at_the_robot_is_replaced_by_the_best_held_velocity(evasion, rule):
     from planners.mpc.problem import failed_result
 
-    mpc = ConformalMPC(config=MPCConfig(time_limit=30.0, evasion=evasion, evasion_rule=rule))
+    mpc = ConformalMPC(config=MPCConfig(time_limit=30.0, evasion=evasion, evasion_rule=rule, evasion_switch_step=0))
     mpc.reset(0, INFO)
     mpc._ensure(20)
     mpc._solver.solve = lambda data, guess=None: failed_result("injected", 0, 0.0, mpc.config.horizon, 20)

@@ -24,6 +24,7 @@ from .problem import (
     extend_predictions,
     held_velocity_step_gaps,
     reference_path,
+    switched_velocity_step_gaps,
 )
 from .route import route, walk
 
@@ -219,8 +220,10 @@ class ConformalMPC:
 
     def _evade(self, result: MPCResult, data: StepData, observation: Observation) -> MPCResult:
         """``result``, or, when its command held for ``evasion_steps`` would bring the bodies within
-        ``evasion_gap`` and some held velocity does better, that velocity: of those that keep the gap (or
-        come closest to it), the one that gains most towards the goal. The plan is kept for warm starts."""
+        ``evasion_gap`` and some candidate motion does better (a velocity held, or with
+        ``evasion_switch_step`` a velocity held that long and then another), that motion's first velocity:
+        of the motions that keep the gap (or come closest to it), the one that gains most towards the goal
+        over the checked steps. The plan is kept for warm starts."""
         if not data.active.any():
             return result
         c = self.config
@@ -230,13 +233,20 @@ class ConformalMPC:
         if own.min() >= c.evasion_gap:
             return result
         candidates = candidate_velocities(c.evasion_directions, data.v_max)
-        gaps = held_velocity_step_gaps(data, reach, candidates, c.evasion_steps)
+        to_goal = observation.robot_goal - observation.robot_pos
+        heading = to_goal / max(float(np.linalg.norm(to_goal)), 1e-9)
+        switch = c.evasion_switch_step or c.evasion_steps  # held throughout: all the travel is the first velocity's
+        if c.evasion_switch_step:
+            gaps = switched_velocity_step_gaps(data, reach, candidates, c.evasion_steps, switch)
+            first, then = np.divmod(np.arange(len(candidates) ** 2), len(candidates))
+        else:
+            gaps = held_velocity_step_gaps(data, reach, candidates, c.evasion_steps)
+            first = then = np.arange(len(candidates))
         keeps = evasion_choices(gaps, own, c.evasion_gap, c.evasion_rule)
         if keeps.size == 0:
             return result
-        to_goal = observation.robot_goal - observation.robot_pos
-        progress = candidates[keeps] @ (to_goal / max(float(np.linalg.norm(to_goal)), 1e-9))
-        chosen = candidates[keeps[np.argmax(progress)]]
+        travel = switch * candidates[first[keeps]] + (c.evasion_steps - switch) * candidates[then[keeps]]
+        chosen = candidates[first[keeps[np.argmax(travel @ heading)]]]
         return dataclasses.replace(result, action=chosen, safe_action="evade")
 
     def _record(self, result: MPCResult) -> None:

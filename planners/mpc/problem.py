@@ -21,13 +21,14 @@ import dataclasses
 import math
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 
 BACKENDS = ("osqp", "casadi")
 EVASION_RULES = ("worst-gap", "latest-breach")
 NLP_SOLVERS = ("ipopt", "fatrop")
 
-EVASION_SETTINGS = ("evasion_steps", "evasion_gap", "evasion_rule", "evasion_directions")
+EVASION_SETTINGS = ("evasion_steps", "evasion_gap", "evasion_rule", "evasion_directions", "evasion_switch_step")
 """The evasion check's own settings: read only when ``evasion`` is on."""
 
 INSIDE_TOLERANCE = 1e-3
@@ -101,6 +102,11 @@ class MPCConfig:
     near-contact now for room later; "latest-breach" keeps the near steps clear first, and has fewer
     collisions under ``mpc`` in every scenario (README, "The MPC", for what each does)."""
     evasion_directions: int = 48
+    evasion_switch_step: int = 2
+    """The evasion check's candidate motions: with k >= 1, every candidate velocity held for k steps, then
+    any candidate velocity for the rest (193 x 193 motions; the command is the first velocity, and the
+    robot checks again at the next step); with 0, each velocity held throughout. In a squeeze, a sidestep
+    followed by a turn keeps the gap where no single velocity does (README, "The MPC")."""
     """Headings of the candidate velocities (each at 1/4, 1/2, 3/4 and all of v_max, plus standing still)."""
     route: bool = True
     """Reference along the shortest way round the people who stand still (:mod:`planners.mpc.route`),
@@ -143,6 +149,7 @@ class MPCConfig:
             "max_iter",
             "evasion_steps",
             "evasion_directions",
+            "evasion_switch_step",
         ):
             value = getattr(self, name)
             if not isinstance(value, (int, np.integer)) or isinstance(value, bool):
@@ -174,6 +181,11 @@ class MPCConfig:
             raise ValueError(f"mpc.evasion_gap must be >= 0, got {self.evasion_gap!r}")
         if self.evasion_rule not in EVASION_RULES:
             raise ValueError(f"mpc.evasion_rule must be one of {EVASION_RULES}, got {self.evasion_rule!r}")
+        if not 0 <= self.evasion_switch_step < self.evasion_steps:
+            raise ValueError(
+                f"mpc.evasion_switch_step must lie in [0, evasion_steps = {self.evasion_steps}), "
+                f"got {self.evasion_switch_step!r}"
+            )
         if self.evasion_directions < 4:
             raise ValueError(f"mpc.evasion_directions must be >= 4, got {self.evasion_directions!r}")
         if self.max_iter < 1:
@@ -324,6 +336,36 @@ def held_velocity_step_gaps(data: StepData, reach: np.ndarray, velocities: np.nd
     centers = data.centers[:, 1 : steps + 1]  # (H, S, 2): the predictions (column 0 is the current position)
     gaps = np.linalg.norm(positions[:, None] - centers[None], axis=-1) - reach[None, :, None]  # (V, H, S)
     return np.where(data.active[None, :, None], gaps, np.inf).min(axis=1)
+
+
+def switched_velocity_step_gaps(
+    data: StepData, reach: np.ndarray, velocities: np.ndarray, steps: int, switch: int
+) -> np.ndarray:
+    """(V * V, steps) like :func:`held_velocity_step_gaps`, for each pair (first, then) of ``velocities``:
+    ``first`` held for ``switch`` steps, then ``then`` for the rest (row ``i * V + j``: first i, then j)."""
+    V = len(velocities)
+    first = held_velocity_step_gaps(data, reach, velocities, switch)  # (V, switch)
+    start = held_positions(data, velocities, switch)[:, -1]  # (V, 2)
+    centers = np.ascontiguousarray(data.centers[data.active][:, switch + 1 : steps + 1])  # (H, R, 2)
+    then = _switched_gaps(start, np.ascontiguousarray(velocities), centers, reach[data.active], data.dt)
+    return np.concatenate([np.repeat(first, V, axis=0), then.reshape(V * V, -1)], axis=1)
+
+
+@numba.njit(cache=True)
+def _switched_gaps(start, velocities, centers, reach, dt):  # pragma: no cover - compiled
+    V, H, R = start.shape[0], centers.shape[0], centers.shape[1]
+    out = np.full((V, V, R), np.inf)
+    for i in range(V):
+        for j in range(V):
+            for k in range(R):
+                x = start[i, 0] + (k + 1) * dt * velocities[j, 0]
+                y = start[i, 1] + (k + 1) * dt * velocities[j, 1]
+                best = np.inf
+                for h in range(H):
+                    gap = np.sqrt((x - centers[h, k, 0]) ** 2 + (y - centers[h, k, 1]) ** 2) - reach[h]
+                    best = min(best, gap)
+                out[i, j, k] = best
+    return out
 
 
 def first_breach(step_gaps: np.ndarray, gap: float) -> np.ndarray:
