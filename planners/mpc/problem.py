@@ -104,8 +104,9 @@ class MPCConfig:
     evasion_directions: int = 48
     evasion_switch_step: int = 2
     """The evasion check's candidate motions: with k >= 1, every candidate velocity held for k steps, then
-    any candidate velocity for the rest (193 x 193 motions; the command is the first velocity, and the
-    robot checks again at the next step); with 0, each velocity held throughout. In a squeeze, a sidestep
+    any candidate velocity for the rest ((1 + 4 x ``evasion_directions``) squared motions, 193 x 193 by
+    default; the command is the first velocity, and the robot checks again at the next step); with 0, each
+    velocity held throughout. In a squeeze, a sidestep
     followed by a turn keeps the gap where no single velocity does (README, "The MPC")."""
     """Headings of the candidate velocities (each at 1/4, 1/2, 3/4 and all of v_max, plus standing still)."""
     route: bool = True
@@ -353,6 +354,8 @@ def switched_velocity_step_gaps(
 
 @numba.njit(cache=True)
 def _switched_gaps(start, velocities, centers, reach, dt):  # pragma: no cover - compiled
+    """(V, V, R): from each start (V, 2), with each velocity (V, 2) held, the smallest gap to any person
+    (centres (H, R, 2), ``reach`` (H,)) at each of the R steps."""
     V, H, R = start.shape[0], centers.shape[0], centers.shape[1]
     out = np.full((V, V, R), np.inf)
     for i in range(V):
