@@ -102,13 +102,13 @@ class MPCConfig:
     near-contact now for room later; "latest-breach" keeps the near steps clear first, and has fewer
     collisions under ``mpc`` in every scenario (README, "The MPC", for what each does)."""
     evasion_directions: int = 48
+    """Headings of the candidate velocities (each at 1/4, 1/2, 3/4 and all of v_max, plus standing still)."""
     evasion_switch_step: int = 2
     """The evasion check's candidate motions: with k >= 1, every candidate velocity held for k steps, then
     any candidate velocity for the rest ((1 + 4 x ``evasion_directions``) squared motions, 193 x 193 by
     default; the command is the first velocity, and the robot checks again at the next step); with 0, each
-    velocity held throughout. In a squeeze, a sidestep
-    followed by a turn keeps the gap where no single velocity does (README, "The MPC")."""
-    """Headings of the candidate velocities (each at 1/4, 1/2, 3/4 and all of v_max, plus standing still)."""
+    velocity held throughout. In a squeeze, a sidestep followed by a turn keeps the gap where no single
+    velocity does (README, "The MPC")."""
     route: bool = True
     """Reference along the shortest way round the people who stand still (:mod:`planners.mpc.route`),
     instead of the straight line to the goal, whenever one of them blocks that line: without it the
