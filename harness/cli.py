@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import signal
 import subprocess
 import sys
 import tempfile
@@ -31,6 +30,7 @@ from pathlib import Path
 
 from common import version
 from common.cli import plain
+from common.stopping import stop_requests
 from sim.config import ConfigError
 from sim.scenario import Scenario, builtin_scenarios, get_scenario
 
@@ -813,42 +813,37 @@ def _execute(jobs, outputs, args, log: EpisodeLog, records: list[dict], total: i
             records.append(record)
             progress.advance(bar)
 
-        stop_requested = []
+        with stop_requests() as stop_requested:  # finish the current step, then stop cleanly
+            try:
+                dispatch, extra = run_jobs, {}
+                if args.backend == "ray":
+                    from .ray_backend import run_jobs_ray
 
-        def request_stop(signum, frame):  # finish the current step, then stop cleanly
-            stop_requested.append(signum)
-
-        previous = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
-        try:
-            dispatch, extra = run_jobs, {}
-            if args.backend == "ray":
-                from .ray_backend import run_jobs_ray
-
-                dispatch, extra = run_jobs_ray, {"address": args.address}
-            dispatch(
-                jobs,
-                outputs,
-                workers=args.workers,
-                batch_size=args.batch_size,
-                on_record=on_record,
-                stop=lambda: bool(stop_requested),
-                **extra,
-            )
-        except KeyboardInterrupt:
-            log.close()
-            console.print(
-                f"interrupted: {len(records)} of {total} episodes kept in {log.path}; "
-                "rerun the same command with --resume to continue"
-            )
-            return 130
-        except WorkerError as err:
-            log.close()
-            print(f"evaluate: a worker failed ({len(records)} episodes kept in {log.path}):\n{err}", file=sys.stderr)
-            return 1
-        finally:
-            log.close()
-            for sig, handler in previous.items():
-                signal.signal(sig, handler)
+                    dispatch, extra = run_jobs_ray, {"address": args.address}
+                dispatch(
+                    jobs,
+                    outputs,
+                    workers=args.workers,
+                    batch_size=args.batch_size,
+                    on_record=on_record,
+                    stop=stop_requested,
+                    **extra,
+                )
+            except KeyboardInterrupt:
+                log.close()
+                console.print(
+                    f"interrupted: {len(records)} of {total} episodes kept in {log.path}; "
+                    "rerun the same command with --resume to continue"
+                )
+                return 130
+            except WorkerError as err:
+                log.close()
+                print(
+                    f"evaluate: a worker failed ({len(records)} episodes kept in {log.path}):\n{err}", file=sys.stderr
+                )
+                return 1
+            finally:
+                log.close()
     return 0
 
 

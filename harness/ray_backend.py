@@ -17,7 +17,7 @@ from __future__ import annotations
 import os
 from collections.abc import Callable
 
-from common.ray_driver import init_ray_keeping_signals
+from common.stopping import init_ray_keeping_signals
 
 from .runner import Job, Outputs, run_job
 

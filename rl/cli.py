@@ -18,14 +18,13 @@ import argparse
 import dataclasses
 import json
 import shlex
-import signal
 import sys
-from collections.abc import Callable
 from pathlib import Path
 
 import yaml
 
 from common import MissingExtraError, require, version
+from common.stopping import stop_requests
 
 from .config import PRESETS_TRAIN, RESUME_SETTINGS, TrainConfig
 from .env import RLConfigError
@@ -218,14 +217,6 @@ def resume_changes(run: Path, assignments: list[str]) -> dict:
     return changes
 
 
-def stop_on_signals() -> Callable[[], bool]:
-    """Install SIGINT and SIGTERM handlers that only note the request; returns whether one came."""
-    requested = []
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda signum, frame: requested.append(signum))
-    return lambda: bool(requested)
-
-
 def sweep_runs(
     method: str | None, preset: str, config_file: str | None, assignments: list[str], sweep: list[str]
 ) -> list[tuple[str, TrainConfig]]:
@@ -271,38 +262,38 @@ def _sweep_main(args, command: str) -> int:
         return max(codes)
     import ray
 
-    from common.ray_driver import init_ray_keeping_signals
+    from common.stopping import init_ray_keeping_signals
 
-    stop_requested = stop_on_signals()
-    init_ray_keeping_signals(
-        address=args.address,
-        ignore_reinit_error=True,
-        **({} if args.address else {"include_dashboard": False}),
-    )
-    threads = args.threads or 1
-    task = ray.remote(num_cpus=threads, max_retries=2)(_sweep_task)
-    refs = {task.remote(config, str(root / name), threads, command): name for name, config in runs}
-    codes, cancelled = [], False
-    try:
-        while refs:
-            if stop_requested() and not cancelled:
-                # Ray's cancel calls a running task's SIGINT handler, _train's: each run stops after its
-                # current iteration and checkpoints; a run not started yet is dropped
-                print("train: stopping: each run checkpoints after its current iteration", file=sys.stderr)
-                for ref in refs:
-                    ray.cancel(ref)
-                cancelled = True
-            done, _ = ray.wait(list(refs), num_returns=1, timeout=1.0)
-            for ref in done:
-                name = refs.pop(ref)
-                try:
-                    codes.append(ray.get(ref))
-                except ray.exceptions.TaskCancelledError:
-                    codes.append(EXIT_STOPPED)
-                ended = {0: "finished", EXIT_STOPPED: "stopped"}.get(codes[-1], "failed")
-                print(f"{name}: {ended} (exit {codes[-1]})")
-    finally:
-        ray.shutdown()
+    with stop_requests() as stop_requested:
+        init_ray_keeping_signals(
+            address=args.address,
+            ignore_reinit_error=True,
+            **({} if args.address else {"include_dashboard": False}),
+        )
+        threads = args.threads or 1
+        task = ray.remote(num_cpus=threads, max_retries=2)(_sweep_task)
+        refs = {task.remote(config, str(root / name), threads, command): name for name, config in runs}
+        codes, cancelled = [], False
+        try:
+            while refs:
+                if stop_requested() and not cancelled:
+                    # Ray's cancel calls a running task's SIGINT handler, _train's: each run stops after its
+                    # current iteration and checkpoints; a run not started yet is dropped
+                    print("train: stopping: each run checkpoints after its current iteration", file=sys.stderr)
+                    for ref in refs:
+                        ray.cancel(ref)
+                    cancelled = True
+                done, _ = ray.wait(list(refs), num_returns=1, timeout=1.0)
+                for ref in done:
+                    name = refs.pop(ref)
+                    try:
+                        codes.append(ray.get(ref))
+                    except ray.exceptions.TaskCancelledError:
+                        codes.append(EXIT_STOPPED)
+                    ended = {0: "finished", EXIT_STOPPED: "stopped"}.get(codes[-1], "failed")
+                    print(f"{name}: {ended} (exit {codes[-1]})")
+        finally:
+            ray.shutdown()
     if cancelled:
         print("train: stopped; the same command resumes every run from its checkpoint", file=sys.stderr)
         return EXIT_STOPPED
@@ -347,7 +338,6 @@ def _train(
     if not (out / "config.json").exists() or changes:
         (out / "config.json").write_text(json.dumps(config_to_dict(config), indent=2) + "\n")
     writer = _tensorboard(out, trainer.global_step)
-    stop_requested = stop_on_signals()
     log(
         f"{'resumed' if trainer.iteration else 'started'} {config.method} at step {trainer.global_step}"
         f"{f' (command: {command})' if command else ''}: "
@@ -361,7 +351,7 @@ def _train(
         TimeRemainingColumn(),
     )
     total = config.iterations * config.batch_size
-    with Progress(*columns, disable=not sys.stderr.isatty()) as bar:
+    with stop_requests() as stop_requested, Progress(*columns, disable=not sys.stderr.isatty()) as bar:
         task = bar.add_task(config.method, total=total, completed=trainer.global_step, status="")
 
         def progress(step: int, total_steps: int, row: dict) -> None:

@@ -1,4 +1,4 @@
-"""Crash-safe files and extras checks."""
+"""Crash-safe files, extras checks and stop requests."""
 
 from __future__ import annotations
 
@@ -44,3 +44,22 @@ def test_require_names_the_extra():
             require("fake", "feature")
     finally:
         del common.extras.EXTRAS["fake"]
+
+
+def test_stop_requests_notes_a_signal_and_puts_the_old_handlers_back():
+    import os
+    import signal
+
+    from common.stopping import stop_requests
+
+    seen = []
+    before = signal.signal(signal.SIGTERM, lambda signum, frame: seen.append(signum))
+    try:
+        with stop_requests() as stop_requested:
+            assert not stop_requested()
+            os.kill(os.getpid(), signal.SIGTERM)  # handled at once, in this (the main) thread
+            assert stop_requested() and seen == []
+        os.kill(os.getpid(), signal.SIGTERM)
+        assert seen == [signal.SIGTERM]
+    finally:
+        signal.signal(signal.SIGTERM, before)
