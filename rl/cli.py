@@ -24,7 +24,7 @@ from pathlib import Path
 import yaml
 
 from common import MissingExtraError, require, version
-from common.stopping import stop_requests
+from common.stopping import init_ray_keeping_signals, stop_requests
 
 from .config import PRESETS_TRAIN, RESUME_SETTINGS, TrainConfig
 from .env import RLConfigError
@@ -261,8 +261,6 @@ def _sweep_main(args, command: str) -> int:
                 break
         return max(codes)
     import ray
-
-    from common.stopping import init_ray_keeping_signals
 
     with stop_requests() as stop_requested:
         init_ray_keeping_signals(
