@@ -830,19 +830,17 @@ def _execute(jobs, outputs, args, log: EpisodeLog, records: list[dict], total: i
                     **extra,
                 )
             except KeyboardInterrupt:
-                log.close()
                 console.print(
                     f"interrupted: {len(records)} of {total} episodes kept in {log.path}; "
                     "rerun the same command with --resume to continue"
                 )
                 return 130
             except WorkerError as err:
-                log.close()
                 print(
                     f"evaluate: a worker failed ({len(records)} episodes kept in {log.path}):\n{err}", file=sys.stderr
                 )
                 return 1
-            finally:
+            finally:  # the log is synced and closed on every way out
                 log.close()
     return 0
 
