@@ -120,7 +120,9 @@ class TrainConfig:
     bc: CloneConfig = field(default_factory=CloneConfig)
     """Behaviour-cloning warm start from the conformal MPC (``bc.rounds`` 0: train from scratch)."""
     critic_warmup: int = 0
-    """First PPO iterations that train only the critics (the actor keeps its warm start meanwhile)."""
+    """First PPO iterations that train only the critics: the cost critic and the value's own head (its MLP
+    and output layer), not the trunk the value shares with the actor, so the actor keeps its warm start
+    meanwhile, to the bit."""
     seed: int = 0
     total_steps: int = 10_000_000
     """Environment steps (all environments together) to train for."""

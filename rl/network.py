@@ -102,6 +102,11 @@ class CrowdNavNet(nn.Module):
     def initial_state(self, batch: int) -> torch.Tensor:
         return torch.zeros(batch, self.config.gru_hidden)
 
+    def critic_head_parameters(self) -> list[nn.Parameter]:
+        """The parameters only the value reads (its MLP and output layer): the trunk and the actor are not
+        among them, so training these alone leaves every action as it was."""
+        return [*self.critic.parameters(), *self.value.parameters()]
+
     def encode(self, humans: torch.Tensor, mask: torch.Tensor, robot: torch.Tensor) -> torch.Tensor:
         """GRU inputs (N, gru_input) of N steps: humans (N, H, F), mask (N, H) bool, robot (N, 9)."""
         x = self.human_mlp(humans)

@@ -276,12 +276,13 @@ class Trainer:
                 clipped = old_value + (value - old_value).clamp(-c.clip, c.clip)
                 value_loss = 0.5 * torch.max((value - ret_r[:, envs]) ** 2, (clipped - ret_r[:, envs]) ** 2).mean()
                 entropy = dist.entropy().sum(-1).mean()
-                if self.iteration < c.critic_warmup:  # the critic learns the warm-started actor's values first
-                    loss = c.value_coef * value_loss
-                else:
-                    loss = policy_loss + c.value_coef * value_loss - c.entropy_coef * entropy
                 self.optimizer.zero_grad()
-                loss.backward()
+                if self.iteration < c.critic_warmup:
+                    # the critic learns the warm-started actor's values first; the trunk it shares with the
+                    # actor is left out, so the actor keeps its warm start to the bit
+                    (c.value_coef * value_loss).backward(inputs=self.policy.critic_head_parameters())
+                else:
+                    (policy_loss + c.value_coef * value_loss - c.entropy_coef * entropy).backward()
                 torch.nn.utils.clip_grad_norm_(self.policy.parameters(), c.max_grad_norm)
                 self.optimizer.step()
 

@@ -296,6 +296,73 @@ def test_the_policy_std_is_learned_or_kept_fixed_as_configured(tmp_path, learn_s
         TrainConfig(learn_std="no")
 
 
+def test_critic_warmup_trains_the_value_head_alone_and_leaves_every_action_as_it_was(tmp_path):
+    """In the ``critic_warmup`` iterations only the value's own head and the cost critic learn: every other
+    parameter of the policy, the trunk the value shares with the actor included, keeps its value to the bit
+    (a warm start survives them); after them the whole policy trains."""
+    trainer = Trainer(_tiny_config(critic_warmup=2, total_steps=8 * 16 * 2), tmp_path)
+    head = {id(p) for p in trainer.policy.critic_head_parameters()}
+    head_names = {n for n, p in trainer.policy.named_parameters() if id(p) in head}
+    assert head_names and all(n.startswith(("critic.", "value.")) for n in head_names)
+    before = {k: v.clone() for k, v in trainer.policy.state_dict().items()}
+    cost_before = {k: v.clone() for k, v in trainer.cost_critic.state_dict().items()}
+    trainer.run()
+    after = trainer.policy.state_dict()
+    for name, value in before.items():
+        assert torch.equal(after[name], value) == (name not in head_names), name
+    assert not all(torch.equal(v, trainer.cost_critic.state_dict()[k]) for k, v in cost_before.items())
+    resumed = Trainer.resume(tmp_path, changes={"total_steps": 8 * 16 * 3})  # one iteration past the warmup
+    resumed.run()
+    assert not torch.equal(resumed.policy.state_dict()["mean.weight"], before["mean.weight"])
+    assert not torch.equal(resumed.policy.state_dict()["gru.weight_ih"], before["gru.weight_ih"])
+
+
+def _mpc_imitation_error(policies: list, config: TrainConfig, seed: int, steps: int) -> list[float]:
+    """Mean squared distance (m/s)^2 between each policy's mean action and the MPC's, over the states of
+    ``steps`` steps of fresh episodes driven by the MPC."""
+    from rl.bc import MPCTeacher
+
+    env = SafeCrowdVectorEnv(config.env, config.num_envs)
+    teacher = MPCTeacher(env, seed)
+    obs, _ = env.reset(seed=seed)
+    states = [p.initial_state(config.num_envs) for p in policies]
+    starts = np.ones(config.num_envs, dtype=bool)
+    errors = np.zeros(len(policies))
+    for _ in range(steps):
+        target = teacher.actions(env)
+        tensors = [torch.from_numpy(obs[k])[None] for k in ("humans", "human_mask", "robot")]
+        for i, policy in enumerate(policies):
+            with torch.no_grad():
+                mean, _, states[i] = policy(*tensors, states[i], torch.from_numpy(starts)[None])
+            errors[i] += float(((mean[0].numpy() - target) ** 2).sum(-1).mean())
+        obs, _, terminated, truncated, _ = env.step(target)
+        starts = terminated | truncated
+        teacher.restart(np.flatnonzero(starts))
+    return list(errors / steps)
+
+
+def test_the_dagger_warm_start_imitates_the_mpc_and_is_not_repeated_on_resume(tmp_path, monkeypatch):
+    from rl.config import CloneConfig
+
+    config = _tiny_config(env=EnvConfig(scenario=TINY), bc=CloneConfig(rounds=3, epochs=8), total_steps=8 * 16)
+    # the same seed: the same initial weights, left untrained
+    untrained = Trainer(dataclasses.replace(config, bc=CloneConfig()), tmp_path / "untrained")
+    cloned = Trainer(config, tmp_path / "cloned")
+    cloned.warm_start()
+    assert [r["round"] for r in cloned.bc_history] == [1, 2, 3]
+    np.testing.assert_allclose([r["beta"] for r in cloned.bc_history], [1.0, 0.9, 0.81])
+    before, after = _mpc_imitation_error([untrained.policy, cloned.policy], config, seed=99, steps=16)
+    assert after < 0.7 * before, (before, after)  # on states of episodes it never trained on; measured: 0.83 -> 0.38
+    # the warm start was checkpointed: a resumed run goes on to PPO without cloning again
+    monkeypatch.setattr("rl.ppo_lag.clone", lambda *a, **k: pytest.fail("cloned again on resume"))
+    resumed = Trainer.resume(tmp_path / "cloned")
+    for (name, p), q in zip(cloned.policy.state_dict().items(), resumed.policy.state_dict().values()):
+        assert torch.equal(p, q), name
+    assert [r["bc_loss"] for r in resumed.bc_history] == [r["bc_loss"] for r in cloned.bc_history]
+    resumed.run()
+    assert resumed.iteration == 1
+
+
 def test_checkpoint_and_resume_continue_the_same_run(tmp_path):
     config = _tiny_config(total_steps=8 * 16 * 4)
     straight = Trainer(config, tmp_path / "a")
