@@ -21,15 +21,7 @@ from planners.mpc import ConformalMPC, MPCConfig
 
 from .config import CloneConfig
 from .env import SafeCrowdVectorEnv
-from .network import CrowdNavNet
-
-
-def _tensors(obs: dict[str, np.ndarray]):
-    return (
-        torch.from_numpy(obs["humans"]),
-        torch.from_numpy(np.asarray(obs["human_mask"], dtype=bool)),
-        torch.from_numpy(obs["robot"]),
-    )
+from .network import CrowdNavNet, observation_tensors
 
 
 class MPCTeacher:
@@ -89,7 +81,7 @@ def clone(
         seq = {"humans": [], "mask": [], "robot": [], "starts": [], "target": [], "state": state.clone()}
         outcomes, costs = [], []
         for _ in range(num_steps):
-            humans, mask, robot = _tensors(obs)
+            humans, mask, robot = observation_tensors(obs)
             target = teacher.actions(env)
             with torch.no_grad():
                 mean, _, state = policy(humans[None], mask[None], robot[None], state, torch.from_numpy(starts)[None])

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -145,3 +146,13 @@ class CrowdNavNet(nn.Module):
 
     def distribution(self, mean: torch.Tensor) -> torch.distributions.Normal:
         return torch.distributions.Normal(mean, self.log_std.exp().expand_as(mean))
+
+
+def observation_tensors(obs: dict[str, np.ndarray]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The network's inputs (humans, mask as bool, robot) from a batched observation of
+    :class:`rl.env.SafeCrowdVectorEnv`."""
+    return (
+        torch.from_numpy(obs["humans"]),
+        torch.from_numpy(np.asarray(obs["human_mask"], dtype=bool)),
+        torch.from_numpy(obs["robot"]),
+    )

@@ -39,7 +39,7 @@ from common import atomic_output, write_atomic
 from .bc import clone
 from .config import TrainConfig, network_config
 from .env import EnvConfig, SafeCrowdVectorEnv
-from .network import CrowdNavNet
+from .network import CrowdNavNet, observation_tensors
 
 
 # ---------------------------------------------------------------------------------------------- math
@@ -93,12 +93,6 @@ def lagrange_step(multiplier: float, mean_episode_cost: float | None, limit: flo
 
 
 # ---------------------------------------------------------------------------------------------- helpers
-def _tensors(obs: dict[str, np.ndarray]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    return (
-        torch.from_numpy(obs["humans"]),
-        torch.from_numpy(np.asarray(obs["human_mask"], dtype=bool)),
-        torch.from_numpy(obs["robot"]),
-    )
 
 
 def make_networks(config: TrainConfig, env: SafeCrowdVectorEnv) -> tuple[CrowdNavNet, CrowdNavNet]:
@@ -188,7 +182,7 @@ class Trainer:
             "cost_state": self.cost_state.clone(),
         }
         for t in range(T):
-            humans, mask, robot = _tensors(self.obs)
+            humans, mask, robot = observation_tensors(self.obs)
             starts = torch.from_numpy(self.starts)
             buf["humans"][t], buf["mask"][t], buf["robot"][t], buf["starts"][t] = humans, mask, robot, starts
             with torch.no_grad():
@@ -204,7 +198,7 @@ class Trainer:
             if truncated.any():  # bootstrap the time limit with both critics' values of the last observation
                 rows = np.flatnonzero(truncated)
                 last = {k: v[rows] for k, v in info["final_obs"].items()}
-                h, m, r = _tensors(last)
+                h, m, r = observation_tensors(last)
                 no_start = torch.zeros(1, len(rows), dtype=torch.bool)
                 with torch.no_grad():
                     _, v_last, _ = self.policy(h[None], m[None], r[None], state[rows], no_start)
@@ -217,7 +211,7 @@ class Trainer:
                 self.stats.add(info["episode"], done)
             self.obs, self.starts, self.state, self.cost_state = obs, done, state, cost_state
         with torch.no_grad():
-            humans, mask, robot = _tensors(self.obs)
+            humans, mask, robot = observation_tensors(self.obs)
             starts = torch.from_numpy(self.starts)[None]
             _, last_value, _ = self.policy(humans[None], mask[None], robot[None], self.state, starts)
             last_cost_value, _ = self._cost_values(humans, mask, robot, self.cost_state, starts)
@@ -534,7 +528,7 @@ def evaluate_policy(
     started = np.zeros(B, dtype=np.int64) + 1
     counted = np.ones(B, dtype=bool)
     while len(results) < episodes:
-        humans, mask, robot = _tensors(obs)
+        humans, mask, robot = observation_tensors(obs)
         with torch.no_grad():
             mean, _, state = policy(humans[None], mask[None], robot[None], state, starts[None])
         obs, _, terminated, truncated, info = env.step(mean[0].numpy())

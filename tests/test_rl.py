@@ -15,7 +15,7 @@ from conformal import ConstantVelocityPredictor, UncertaintyPipeline
 from rl.config import PRESETS, PRESETS_TRAIN, TrainConfig
 from rl.env import EnvConfig, RLConfigError, SafeCrowdVectorEnv
 from rl.features import FAR, human_tokens, robot_token
-from rl.network import CrowdNavNet
+from rl.network import CrowdNavNet, observation_tensors
 from rl.ppo_lag import Trainer, combined_advantage, gae, lagrange_step, scale_cost_advantage
 from rl.signals import crowdnavpp_reward, intrusion_cost
 from sim.world import RUNNING, SUCCESS, StepResult
@@ -330,7 +330,7 @@ def _mpc_imitation_error(policies: list, config: TrainConfig, seed: int, steps: 
     errors = np.zeros(len(policies))
     for _ in range(steps):
         target = teacher.actions(env)
-        tensors = [torch.from_numpy(obs[k])[None] for k in ("humans", "human_mask", "robot")]
+        tensors = [x[None] for x in observation_tensors(obs)]
         for i, policy in enumerate(policies):
             with torch.no_grad():
                 mean, _, states[i] = policy(*tensors, states[i], torch.from_numpy(starts)[None])
