@@ -165,6 +165,14 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="KEY=VALUE",
         help="MPC settings (planners.mpc.MPCConfig fields), e.g. horizon=10 margin=0.1 solver=clarabel",
     )
+    p.add_argument(
+        "--fallback-option",
+        nargs="+",
+        default=[],
+        metavar="KEY=VALUE",
+        help="safety-fallback settings of every NAME+fallback method (planners.fallback.SafetyFallback "
+        "fields: check_steps, stuck_steps, stuck_progress, takeover_steps), e.g. check_steps=6",
+    )
     p.add_argument("--save-trajectories", action="store_true", help="write one .npz per episode")
     p.add_argument(
         "--render",
@@ -453,21 +461,37 @@ def _validate(args) -> tuple[list[str], list[Scenario]]:
 
 
 def _method_options(args) -> dict:
-    """``--predictor`` and ``--mpc-option`` as the options every method factory receives (validated)."""
+    """``--predictor``, ``--mpc-option`` and ``--fallback-option`` as the options every method factory
+    receives (validated)."""
     import yaml
 
     from .predictors import make_mpc_config
 
-    mpc: dict = {}
-    for item in args.mpc_option:
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            raise UsageError(f"--mpc-option expects KEY=VALUE, got {item!r}")
+    def key_values(flag: str, items: list[str]) -> dict:
+        out = {}
+        for item in items:
+            key, sep, value = item.partition("=")
+            if not sep or not key:
+                raise UsageError(f"{flag} expects KEY=VALUE, got {item!r}")
+            try:
+                out[key] = yaml.safe_load(value)
+            except yaml.YAMLError:
+                raise UsageError(f"{flag} {key}: cannot read value {value!r}") from None
+        return out
+
+    options = {"predictor": args.predictor, "mpc": key_values("--mpc-option", args.mpc_option)}
+    fallback = key_values("--fallback-option", args.fallback_option)
+    if fallback:
+        # only when given, so that runs made before the option existed resume with the same description
+        if not any(m.endswith(FALLBACK_SUFFIX) for m in args.method):
+            raise UsageError(f"--fallback-option is for NAME{FALLBACK_SUFFIX} methods; none among --method")
+        from planners.fallback import check_fallback_settings
+
         try:
-            mpc[key] = yaml.safe_load(value)
-        except yaml.YAMLError:
-            raise UsageError(f"--mpc-option {key}: cannot read value {value!r}") from None
-    options = {"predictor": args.predictor, "mpc": mpc}
+            check_fallback_settings(fallback)
+        except ValueError as err:
+            raise UsageError(f"--fallback-option: {err}") from None
+        options["fallback"] = fallback
     if args.dtaci_preset != "default":
         options["dtaci"] = args.dtaci_preset
     try:

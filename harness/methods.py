@@ -1,7 +1,8 @@
 """The methods ``evaluate --method`` knows, each a factory of :class:`planners.Planner`.
 
 Any method can be wrapped in the safety fallback by appending ``+fallback`` (``orca+fallback``).
-Options (``--predictor``, ``--mpc-option KEY=VALUE``) reach every MPC, the fallback's included.
+Options (``--predictor``, ``--mpc-option KEY=VALUE``) reach every MPC, the fallback's included;
+``--fallback-option KEY=VALUE`` sets the fallback's own (``options["fallback"]``).
 """
 
 from __future__ import annotations
@@ -267,7 +268,7 @@ def make_planner(name: str, options: dict | None = None) -> Planner:
             config=make_mpc_config(options),
             dtaci=make_dtaci_config(options),
         )
-        return SafetyFallback(policy=policy, mpc=mpc, name=name)
+        return SafetyFallback(policy=policy, mpc=mpc, name=name, **options.get("fallback", {}))
     return METHODS[name].factory(options)
 
 

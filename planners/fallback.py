@@ -13,6 +13,24 @@ from .base import EpisodeInfo, Planner
 from .mpc import ConformalMPC
 from .mpc.problem import INSIDE_TOLERANCE, clip_speed, disk_violation, held_positions
 
+FALLBACK_SETTINGS = ("check_steps", "stuck_steps", "stuck_progress", "takeover_steps")
+"""The fallback's own settings (``evaluate --fallback-option KEY=VALUE``), fields of :class:`SafetyFallback`."""
+
+
+def check_fallback_settings(settings: dict) -> None:
+    """Raise ``ValueError`` naming the first unknown key or bad value of ``settings`` (a subset of
+    :data:`FALLBACK_SETTINGS`: step counts are ints, ``stuck_progress`` a finite number)."""
+    for key, value in settings.items():
+        if key not in FALLBACK_SETTINGS:
+            raise ValueError(f"unknown fallback setting {key!r} (known: {', '.join(FALLBACK_SETTINGS)})")
+        if key == "stuck_progress":
+            if isinstance(value, bool) or not isinstance(value, int | float) or not 0 <= value < float("inf"):
+                raise ValueError(f"stuck_progress must be a finite number >= 0, got {value!r}")
+            continue
+        lowest = 0 if key == "stuck_steps" else 1
+        if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < lowest:
+            raise ValueError(f"{key} must be an integer >= {lowest}, got {value!r}")
+
 
 @dataclass
 class SafetyFallback:
@@ -45,13 +63,7 @@ class SafetyFallback:
     name: str = ""
 
     def __post_init__(self) -> None:
-        if self.check_steps < 1:
-            raise ValueError(f"check_steps must be >= 1, got {self.check_steps!r}")
-        if self.stuck_steps < 0 or self.takeover_steps < 1 or not 0 <= self.stuck_progress < float("inf"):
-            raise ValueError(
-                f"stuck_steps must be >= 0, takeover_steps >= 1 and stuck_progress a finite number "
-                f">= 0; got {self.stuck_steps!r}, {self.takeover_steps!r}, {self.stuck_progress!r}"
-            )
+        check_fallback_settings({key: getattr(self, key) for key in FALLBACK_SETTINGS})
         if not self.name:
             self.name = f"{getattr(self.policy, 'name', 'policy')}+fallback"
         self._clear()

@@ -104,6 +104,12 @@ def test_summary_is_identical_for_any_worker_count(tmp_path):
         (["--method", "mpc", "--mpc-option", "foo=1"], "unknown key 'mpc.foo'"),
         (["--method", "mpc", "--mpc-option", "solver=clarabl"], "not an installed QP solver"),
         (["--method", "mpc", "--mpc-option", "time_limit=.inf"], "time_limit must be finite"),
+        (["--method", "orca+fallback", "--fallback-option", "check_steps=0"], "check_steps must be an integer >= 1"),
+        (["--method", "orca+fallback", "--fallback-option", "check_steps=1.5"], "got 1.5"),
+        (["--method", "orca+fallback", "--fallback-option", "stuck_progress=-1"], "stuck_progress must be"),
+        (["--method", "orca+fallback", "--fallback-option", "horizon=3"], "unknown fallback setting 'horizon'"),
+        (["--method", "orca+fallback", "--fallback-option", "check_steps"], "expects KEY=VALUE"),
+        (["--method", "orca", "--fallback-option", "check_steps=6"], "is for NAME+fallback methods"),
         (["--method", "orca", "--batch-size", "0"], "--batch-size must be positive"),
         (["--method", "orca", "--render", "-1"], "--render must be >= 0"),
         (["--method", "orca", "orca"], "lists a method twice"),
@@ -194,6 +200,22 @@ def test_a_resume_may_add_methods_and_runs_only_theirs(tmp_path, capsys):
     assert meta["methods"] == ["orca", "sf"] and meta["methods_added"][0]["methods"] == ["sf"]
     code, captured = run_cli(["--method", "sf", *base, "--out", out, "--resume"], capsys)  # dropping one is refused
     assert code == 2 and "methods may only be added" in captured.err
+
+
+def test_fallback_options_reach_the_fallback_and_a_resume_must_repeat_them(tmp_path, capsys):
+    """A fallback checking 8 steps ahead (2 s) hands over to the MPC more often than one checking 1; the
+    setting is part of the run's description, so a resume without it is refused."""
+    rates = {}
+    for steps in (1, 8):
+        out = tmp_path / f"check{steps}"
+        args = ["--method", "orca+fallback", "--episodes", "2", "--quiet", "--out", out]
+        assert run_cli([*args, "--fallback-option", f"check_steps={steps}"], capsys)[0] == 0
+        records = EpisodeLog.read(out / "episodes.jsonl")
+        rates[steps] = np.mean([r["fallback_rate"] for r in records])
+        assert json.loads((out / "run.json").read_text())["method_options"]["fallback"] == {"check_steps": steps}
+    assert rates[8] > rates[1] + 0.05, rates
+    code, captured = run_cli([*args, "--resume"], capsys)
+    assert code == 2 and "method_options" in captured.err
 
 
 def test_a_resume_refuses_records_made_with_other_mpc_settings(tmp_path, capsys):
