@@ -13,9 +13,8 @@ from .base import EpisodeInfo, Planner
 from .mpc import ConformalMPC
 from .mpc.problem import INSIDE_TOLERANCE, clip_speed, disk_violation, held_positions
 
-FALLBACK_SETTINGS = ("check_steps", "takeover_rule", "stuck_steps", "stuck_progress", "takeover_steps")
+FALLBACK_SETTINGS = ("check_steps", "stuck_steps", "stuck_progress", "takeover_steps")
 """The fallback's own settings (``evaluate --fallback-option KEY=VALUE``), fields of :class:`SafetyFallback`."""
-TAKEOVER_RULES = ("unsafe", "safer")
 
 
 def check_fallback_settings(settings: dict) -> None:
@@ -24,10 +23,6 @@ def check_fallback_settings(settings: dict) -> None:
     for key, value in settings.items():
         if key not in FALLBACK_SETTINGS:
             raise ValueError(f"unknown fallback setting {key!r} (known: {', '.join(FALLBACK_SETTINGS)})")
-        if key == "takeover_rule":
-            if value not in TAKEOVER_RULES:
-                raise ValueError(f"takeover_rule must be one of {TAKEOVER_RULES}, got {value!r}")
-            continue
         if key == "stuck_progress":
             if isinstance(value, bool) or not isinstance(value, int | float) or not 0 <= value < float("inf"):
                 raise ValueError(f"stuck_progress must be a finite number >= 0, got {value!r}")
@@ -59,10 +54,6 @@ class SafetyFallback:
     mpc: ConformalMPC = field(default_factory=ConformalMPC)
     check_steps: int = 3
     """Steps ahead (of dt) the policy's action is held to check it (3 x 0.25 s)."""
-    takeover_rule: str = "unsafe"
-    """``"unsafe"``: the MPC's action replaces any policy action that fails the check. ``"safer"``: only
-    when the MPC's action, held and checked the same way, enters a disk later, or as late but less deep
-    (where every action enters some disk, the policy keeps driving unless the MPC does better)."""
     stuck_steps: int = 16
     """Window (steps, 4 s) over which the policy must make progress; 0 turns the liveness check off."""
     stuck_progress: float = 0.5
@@ -97,25 +88,17 @@ class SafetyFallback:
         if self._takeover_left == 0 and self.stuck():
             self._takeover_left = self.takeover_steps
             self.stuck_takeovers += 1
-        action = None
-        if self._takeover_left == 0:
-            policy_breach = self.breach(proposed, data)
-            if policy_breach[0] <= self.check_steps and self.takeover_rule == "safer":
-                action = self.mpc.plan(observation, estimate, data).action
-                mpc_breach = self.breach(action, data)
-                if (mpc_breach[0], -mpc_breach[1]) <= (policy_breach[0], -policy_breach[1]):
-                    policy_breach = (self.check_steps + 1, 0.0)  # the MPC does no better: the policy drives
-            if policy_breach[0] > self.check_steps:
-                self.last_intervened = False
-                self.mpc.forget_plan()  # the policy drives: an MPC plan from before is no longer where the robot is
-                return proposed
+        if self._takeover_left == 0 and not self.unsafe(proposed, data):
+            self.last_intervened = False
+            self.mpc.forget_plan()  # the policy drives: an MPC plan from before is no longer where the robot is
+            return proposed
         if self._takeover_left:
             self._takeover_left -= 1
             if self._takeover_left == 0:
                 self._distances.clear()  # the policy gets a fresh window
         self.interventions += 1
         self.last_intervened = True
-        return action if action is not None else self.mpc.plan(observation, estimate, data).action
+        return self.mpc.plan(observation, estimate, data).action
 
     def stuck(self) -> bool:
         """The robot got less than ``stuck_progress`` m closer to its goal over the last ``stuck_steps``."""
@@ -125,19 +108,11 @@ class SafetyFallback:
     def unsafe(self, action: np.ndarray, data) -> bool:
         """Would holding ``action`` for ``check_steps`` steps enter a disk (steps beyond the horizon are
         not checked)?"""
-        return self.breach(action, data)[0] <= self.check_steps
-
-    def breach(self, action: np.ndarray, data) -> tuple[int, float]:
-        """Holding ``action`` for ``check_steps`` steps: the first step at which the robot is inside a disk
-        (``check_steps + 1`` if none), and how deep it goes into the disks in all (m, summed over them)."""
         action = clip_speed(action, data.v_max)
         n = min(self.check_steps, data.reference.shape[0])
         held = held_positions(data, action[None], data.reference.shape[0])[0]
         checked = data.steps <= n
-        depth = disk_violation(held, data)[:, checked]
-        inside = (depth > INSIDE_TOLERANCE).any(axis=0)
-        first = int(data.steps[checked][inside].min()) if inside.any() else self.check_steps + 1
-        return first, float(depth.sum())
+        return bool((disk_violation(held, data)[:, checked] > INSIDE_TOLERANCE).any())
 
     @property
     def intervention_rate(self) -> float:

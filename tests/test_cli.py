@@ -108,7 +108,6 @@ def test_summary_is_identical_for_any_worker_count(tmp_path):
         (["--method", "orca+fallback", "--fallback-option", "check_steps=1.5"], "got 1.5"),
         (["--method", "orca+fallback", "--fallback-option", "stuck_progress=-1"], "stuck_progress must be"),
         (["--method", "orca+fallback", "--fallback-option", "horizon=3"], "unknown fallback setting 'horizon'"),
-        (["--method", "orca+fallback", "--fallback-option", "takeover_rule=best"], "takeover_rule must be one of"),
         (["--method", "orca+fallback", "--fallback-option", "check_steps"], "expects KEY=VALUE"),
         (["--method", "orca", "--fallback-option", "check_steps=6"], "is for NAME+fallback methods"),
         (["--method", "orca", "--batch-size", "0"], "--batch-size must be positive"),

@@ -562,43 +562,6 @@ def test_fallback_check_steps_boundary():
         assert fallback.last_intervened == expected, check_steps
 
 
-@pytest.mark.parametrize(
-    "rule, mpc_command, intervenes",
-    [
-        ("unsafe", [1.0, 0.0], True),  # the default: any failed check hands over, whatever the MPC offers
-        ("safer", [1.0, 0.0], False),  # faster into the person: earlier and deeper than the policy
-        ("safer", [0.9, 0.0], False),  # the policy's own command: no better
-        ("safer", [0.8, 0.0], True),  # inside at the same step (the 5th) as the policy, but less deep
-        ("safer", [0.0, 0.0], True),  # standing still keeps out of every disk
-    ],
-)
-def test_the_safer_rule_hands_over_only_to_an_mpc_command_that_does_better(monkeypatch, rule, mpc_command, intervenes):
-    import dataclasses
-
-    person = np.array([1.95, 0.0])  # the policy at 0.9 m/s, held 6 steps, ends 0.6 m from them: inside
-    mpc = ConformalMPC(config=MPCConfig(time_limit=30.0))
-    solve = mpc.plan
-    monkeypatch.setattr(mpc, "plan", lambda *a: dataclasses.replace(solve(*a), action=np.array(mpc_command)))
-    fallback = SafetyFallback(Straight([0.9, 0.0]), mpc=mpc, check_steps=6, takeover_rule=rule)
-    fallback.reset(0, INFO)
-    action = fallback.act(one_person([0.0, 0.0], person, 0))
-    assert fallback.last_intervened == intervenes
-    assert np.allclose(action, mpc_command if intervenes else [0.9, 0.0])
-    if not intervenes:
-        assert mpc._plan is None  # the policy drives: no plan of this step kept for a later failed solve
-
-
-def test_the_safer_rule_still_keeps_a_policy_out_of_a_person():
-    person = np.array([3.0, 0.1])
-    fallback = SafetyFallback(
-        Straight([1.0, 0.0]), mpc=ConformalMPC(config=MPCConfig(time_limit=30.0)), takeover_rule="safer"
-    )
-    positions, intervened = drive(fallback, person, steps=40)
-    assert intervened.any() and not intervened[-5:].any()
-    assert np.linalg.norm(positions - person, axis=1).min() >= 0.3 + 0.3 + 0.1 - 0.02
-    assert positions[-1, 0] > person[0] + 2.0
-
-
 def test_fallback_mpc_failure_replays_only_a_fresh_plan():
     from planners.mpc.problem import failed_result
 
