@@ -102,6 +102,7 @@ LEARNED = {
     "rl-aci-20m-anneal": "rl-aci trained on to 20 M steps, annealed as ours-cv-20m-anneal (the ablation's twin)",
     "crowdnavpp-20m-anneal": "crowdnavpp trained on to 20 M steps, annealed as ours-cv-20m-anneal (the twin)",
     "ours-cv-stdadv": "ours-cv with the cost advantage standardised, as in the authors' code (ours-cv centres it)",
+    "ours-cv-bc": "ours-cv warm-started from the MPC (24 DAgger rounds), annealed over its last 3.1 M of 10 M steps",
 }
 
 
@@ -109,6 +110,10 @@ ANNEAL_20M = ["total_steps=20000000", "anneal_lr=true", "anneal_from_step=176332
 """The 20 M recipe: the constant rate to 17,633,280 steps (where ``ours-gst-20m-anneal`` forked), then the decay."""
 ANNEAL_26M = ["total_steps=26000000", "anneal_lr=true", "anneal_from_step=22824960"]
 """The 26 M recipe: the constant rate to 22,824,960 steps (where ``ours-cv-26m-anneal`` forked), then the decay."""
+
+BC_WARM_START = ["bc.rounds=24", "critic_warmup=10", "log_std_init=-1.0"]
+"""The DAgger warm start of ``ours-cv-bc``: 24 rounds of cloning the MPC, then 10 critic-only iterations, the
+actor's standard deviation starting at e^-1 (the clone's actions, not a unit-noise walk)."""
 
 ANNEALED = {
     "ours-gst-20m-anneal": ("ours-gst", ANNEAL_20M),
@@ -138,6 +143,8 @@ def train_command(method: str) -> str:
         preset, sets = ANNEALED[base]
     elif base == "ours-cv-stdadv":
         preset, sets = "ours-cv", ["cost_advantage=standardise", *sets]
+    elif base == "ours-cv-bc":
+        preset, sets = "ours-cv", [*BC_WARM_START, *sets, "anneal_lr=true", "anneal_from_step=6900480"]
     return f"train --method {preset} --set {' '.join(sets)} --out runs/train/{base}"
 
 

@@ -63,6 +63,7 @@ SUITES = {
             "rl-noaci-20m-anneal",
             "rl-aci-20m-anneal",
             "crowdnavpp-20m-anneal",
+            "ours-cv-bc",
         ),
         scenarios=("default", "rushing", "sf", "groups"),
         episodes=250,

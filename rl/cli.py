@@ -332,12 +332,13 @@ def _train(
             return EXIT_BAD_INPUT
     else:
         trainer = Trainer(config, out, log=log)
+    resumed = config is None  # a resume at step 0 too (a run stopped after its warm start)
     config = trainer.config
     if not (out / "config.json").exists() or changes:
         (out / "config.json").write_text(json.dumps(config_to_dict(config), indent=2) + "\n")
     writer = _tensorboard(out, trainer.global_step)
     log(
-        f"{'resumed' if trainer.iteration else 'started'} {config.method} at step {trainer.global_step}"
+        f"{'resumed' if resumed else 'started'} {config.method} at step {trainer.global_step}"
         f"{f' (command: {command})' if command else ''}: "
         f"{json.dumps(dataclasses.asdict(config))}"
     )

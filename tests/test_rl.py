@@ -612,6 +612,8 @@ def test_ship_writes_the_policy_and_its_provenance_from_the_run(tmp_path, capsys
     assert text.startswith("# tiny-noaci: a tiny test\n") and f"`{started}`" in text, text
     assert "Budget: 64 environment steps (2 iterations of 4 envs x 8 steps)" in text, text
     assert "resumed once (at step 32)" in text and "no Lagrangian" in text, text
+    resumed = f"train --resume {run} --threads 1 --set total_steps=64"
+    assert f"- Resumed at step 32 with new settings: `{resumed}`." in text, text
     assert "Last periodic evaluation" in text, text
     assert LoadedPolicy.load(folder / "policy.pt").steps == 64
 
@@ -622,6 +624,26 @@ def test_ship_writes_the_policy_and_its_provenance_from_the_run(tmp_path, capsys
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "has not finished" in err[0], err
     assert (folder / "COMMAND.md").read_text() == text  # the shipped policy is untouched
+
+
+def test_a_resume_before_the_first_iteration_is_read_as_a_resume_not_as_the_start(tmp_path):
+    """A run stopped right after its warm start resumes at step 0; train logs that "resumed", and logs
+    written before it did ("started ... (command: train --resume ...)") are read the same way."""
+    from rl.ship import read_run_log
+
+    start = "train --method ours-cv --out runs/x --set bc.rounds=24"
+    log = tmp_path / "train.log"
+    log.write_text(
+        f"started ours-cv at step 0 (command: {start}): {{}}\n"
+        "started ours-cv at step 0 (command: train --resume runs/x --threads 1): {}\n"
+        "stopped at step 3840; resume with: train --resume runs/x\n"
+        "resumed ours-cv at step 3840 (command: train --resume runs/x --set anneal_lr=true): {}\n"
+        "finished at step 7680 in 0.01 h of training\n"
+    )
+    read = read_run_log(log)
+    assert read.command == start
+    assert read.resumed_at == [0, 3840] and read.finished_step == 7680
+    assert read.resume_commands == ["train --resume runs/x --threads 1", "train --resume runs/x --set anneal_lr=true"]
 
 
 def test_episodes_run_torch_on_one_thread_and_leave_it_as_found():
