@@ -43,14 +43,17 @@ class RunLog:
     """What ``train.log`` says about a run's invocations."""
 
     command: str | None  # the command that started the run, when train recorded it
-    resumed_at: list[int]  # the step of every resume
-    resume_commands: list[str | None]  # the command of each resume, when recorded
+    resumes: list[tuple[int, str | None]]  # (step, command when recorded) of every resume
     finished_step: int | None  # the step of the last "finished" line after the last start or resume
+
+    @property
+    def resumed_at(self) -> list[int]:
+        return [step for step, _ in self.resumes]
 
 
 def read_run_log(path: Path) -> RunLog:
     """Parse the start, resume and finish lines of a run's ``train.log``."""
-    command, resumed_at, resume_commands, finished = None, [], [], None
+    command, resumes, finished = None, [], None
     for line in path.read_text().splitlines():
         start = _START.match(line)
         if start:
@@ -59,14 +62,13 @@ def read_run_log(path: Path) -> RunLog:
             if kind == "started" and not (recorded and "--resume" in recorded.split()):
                 command = recorded
             else:
-                resumed_at.append(int(step))
-                resume_commands.append(recorded)
+                resumes.append((int(step), recorded))
             finished = None  # a later invocation reopens the run
             continue
         finish = _FINISH.match(line)
         if finish:
             finished = int(finish.group(1))
-    return RunLog(command=command, resumed_at=resumed_at, resume_commands=resume_commands, finished_step=finished)
+    return RunLog(command=command, resumes=resumes, finished_step=finished)
 
 
 def ship(
@@ -128,7 +130,7 @@ def command_markdown(
             f"- Stopped and resumed {times} (at step{'s' if len(log.resumed_at) > 1 else ''} {at}) with "
             "`train --resume`; a resumed run continues the same curve (tested)."
         )
-        for step, resumed in zip(log.resumed_at, log.resume_commands, strict=True):
+        for step, resumed in log.resumes:
             if resumed and "--set" in resumed.split():
                 lines.append(f"- Resumed at step {step:,} with new settings: `{resumed}`.")
     lines.append(

@@ -643,7 +643,10 @@ def test_a_resume_before_the_first_iteration_is_read_as_a_resume_not_as_the_star
     read = read_run_log(log)
     assert read.command == start
     assert read.resumed_at == [0, 3840] and read.finished_step == 7680
-    assert read.resume_commands == ["train --resume runs/x --threads 1", "train --resume runs/x --set anneal_lr=true"]
+    assert read.resumes == [
+        (0, "train --resume runs/x --threads 1"),
+        (3840, "train --resume runs/x --set anneal_lr=true"),
+    ]
 
 
 def test_episodes_run_torch_on_one_thread_and_leave_it_as_found():
