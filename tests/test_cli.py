@@ -202,6 +202,15 @@ def test_a_resume_may_add_methods_and_runs_only_theirs(tmp_path, capsys):
     assert code == 2 and "methods may only be added" in captured.err
 
 
+def test_fallback_option_help_names_every_setting(capsys):
+    from planners.fallback import FALLBACK_SETTINGS
+
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert all(key in text for key in FALLBACK_SETTINGS), text
+
+
 def test_fallback_options_reach_the_fallback_and_a_resume_must_repeat_them(tmp_path, capsys):
     """A fallback checking 8 steps ahead (2 s) hands over to the MPC more often than one checking 1; the
     setting is part of the run's description, so a resume without it is refused."""
