@@ -834,3 +834,74 @@ def test_a_command_that_keeps_the_gap_is_left_alone():
         mpc.act(approaching(t, start=6.0))  # far enough that the plan's own command keeps clear
         assert mpc.last.ok and mpc.last.safe_action == ""
     assert mpc.episode_diagnostics()["mpc_evasion_rate"] == 0
+
+
+def moving_person(robot, person, velocity, t, person_id=7):
+    """``one_person`` with the person's observed velocity set."""
+    observation = one_person(robot, person, t, person_id=person_id)
+    human_vel = np.zeros((20, 2))
+    human_vel[0] = velocity
+    return dataclasses.replace(observation, human_vel=human_vel)
+
+
+def test_top_speed_hypothesis_by_hand():
+    """A person seen at 2 m/s and walking at 0.5 m/s now is also checked going on at 2 m/s along their
+    heading; one never faster than the threshold, one at their top speed now, or one standing, is not."""
+    mpc = ConformalMPC(config=MPCConfig(evasion_top_speed=1.5))
+    mpc.reset(0, INFO)
+    for t, velocity in enumerate(([2.0, 0.0], [1.0, 0.0], [0.5, 0.0])):
+        observation = moving_person([0.0, 0.0], [-2.0, 0.0], velocity, t)
+        estimate = mpc.observe(observation)
+    data = mpc.step_data(observation, estimate)
+    centers, applies = mpc.top_speed_hypothesis(data, observation)
+    assert applies[0] and not applies[1:].any()
+    np.testing.assert_allclose(centers[0, :, 0], -2.0 + 2.0 * 0.25 * np.arange(9))  # disk 0 is now
+    np.testing.assert_allclose(centers[0, :, 1], 0.0)
+    for velocity, expected in (([0.0, 2.0], False), ([0.0, 0.05], False), ([0.0, 1.9], True)):
+        observation = moving_person([0.0, 0.0], [-2.0, 0.0], velocity, 3)
+        mpc.observe(observation)  # a top speed is kept whatever the heading: 2.0 now, still 2.0 after
+        assert mpc.top_speed_hypothesis(data, observation)[1][0] == expected, velocity
+    slow = ConformalMPC(config=MPCConfig(evasion_top_speed=1.5))
+    slow.reset(0, INFO)
+    for t, velocity in enumerate(([1.4, 0.0], [0.5, 0.0])):
+        observation = moving_person([0.0, 0.0], [-2.0, 0.0], velocity, t)
+        slow.observe(observation)
+    assert not slow.top_speed_hypothesis(data, observation)[1].any()  # never faster than 1.5 m/s
+    # another person in that slot: their own (lower) top speed counts, not the slot's
+    mpc.observe(moving_person([0.0, 0.0], [-2.0, 0.0], [0.5, 0.0], 4, person_id=8))
+    assert not mpc.top_speed_hypothesis(data, moving_person([0.0, 0.0], [-2.0, 0.0], [0.5, 0.0], 4, 8))[1].any()
+    with pytest.raises(ValueError, match="evasion_top_speed must be >= 0, got -1"):
+        MPCConfig(evasion_top_speed=-1.0)
+
+
+def test_evasion_keeps_the_gap_to_a_slowed_rusher_coming_from_behind():
+    """The robot drives on at 1 m/s; 1.375 m behind, a person walks the same way at 0.5 m/s after running
+    at 2 m/s. At their speed now they never catch up and the command stands; at their top speed they close
+    1 m/s and are within 0.1 m after 0.75 s, so with ``evasion_top_speed`` the check replaces the command by
+    a motion that keeps the gap to both hypotheses."""
+    from planners.mpc.problem import MPCResult
+
+    results = {}
+    for top in (0.0, 1.5):
+        mpc = ConformalMPC(config=MPCConfig(evasion_top_speed=top))
+        mpc.reset(0, INFO)
+        for t, (x, velocity) in enumerate(((-2.0, [2.0, 0.0]), (-1.5, [2.0, 0.0]), (-1.375, [0.5, 0.0]))):
+            observation = moving_person([0.0, 0.0], [x, 0.0], velocity, t)
+            estimate = mpc.observe(observation)
+        data = mpc.step_data(observation, estimate)
+        ahead = np.tile([1.0, 0.0], (8, 1))
+        command = MPCResult(
+            action=np.array([1.0, 0.0]),
+            controls=ahead,
+            positions=np.cumsum(0.25 * ahead, axis=0),
+            slacks=np.zeros((20, 9)),
+            violation=np.zeros((20, 9)),
+            status="solved",
+            ok=True,
+            iterations=1,
+            solve_time=0.0,
+        )
+        results[top] = mpc._evade(command, data, observation)
+    assert results[0.0].safe_action == "" and np.allclose(results[0.0].action, [1.0, 0.0])
+    assert results[1.5].safe_action == "evade"
+    assert abs(results[1.5].action[1]) > 0.2  # out of the person's line, not running on ahead of them

@@ -96,6 +96,7 @@ class ConformalMPC:
         self.last = None
         self.estimate = None
         self._stats = _fresh_stats()
+        self._top_speed = np.zeros(0)  # by person id: the highest speed seen this episode
         self._seed = seed
         if self.pipeline is not None:
             self.pipeline.reset(seed=seed)
@@ -125,10 +126,38 @@ class ConformalMPC:
         what advances the planner's step count."""
         self._ensure(observation.human_mask.shape[0])
         self._step += 1
+        if self.config.evasion_top_speed > 0:
+            self._remember_top_speeds(observation)
         self.estimate = self.pipeline.update(
             observation.human_pos[None], observation.human_id[None], observation.human_mask[None]
         )
         return self.estimate
+
+    def _remember_top_speeds(self, observation: Observation) -> None:
+        ids = observation.human_id[observation.human_mask]
+        if ids.size == 0:
+            return
+        if ids.max() >= self._top_speed.size:
+            self._top_speed = np.concatenate([self._top_speed, np.zeros(int(ids.max()) + 1 - self._top_speed.size)])
+        speed = np.linalg.norm(observation.human_vel[observation.human_mask], axis=1)
+        np.maximum.at(self._top_speed, ids, speed)
+
+    def top_speed_hypothesis(self, data: StepData, observation: Observation) -> tuple[np.ndarray, np.ndarray]:
+        """(H, D, 2) disk centres of each observed person going on along their heading at the highest speed
+        seen this episode, and (H,) whether that hypothesis applies: they were once faster than
+        ``evasion_top_speed`` and are slower than that top speed now (and moving, so a heading exists)."""
+        mask = observation.human_mask
+        top = np.zeros(mask.shape[0])
+        top[mask] = self._top_speed[observation.human_id[mask]]
+        velocity = observation.human_vel
+        speed = np.linalg.norm(velocity, axis=1)
+        applies = (
+            mask & (top > self.config.evasion_top_speed) & (speed < top - 1e-6) & (speed > self.config.standing_speed)
+        )
+        heading = velocity / np.maximum(speed, 1e-9)[:, None]
+        k = np.arange(data.centers.shape[1]) * data.dt  # disk 0 is now
+        centers = observation.human_pos[:, None] + k[None, :, None] * (top[:, None] * heading)[:, None]
+        return centers, applies
 
     def standing(self, observation: Observation) -> np.ndarray:
         """(H,) observed people standing still (slower than ``standing_speed``)."""
@@ -228,6 +257,16 @@ class ConformalMPC:
             return result
         c = self.config
         reach = self.info.robot_radius + observation.human_radius
+        if c.evasion_top_speed > 0:
+            centers, applies = self.top_speed_hypothesis(data, observation)
+            if applies.any():  # the faster hypothesis as more people to keep the gap to
+                data = dataclasses.replace(
+                    data,
+                    centers=np.concatenate([data.centers, centers[applies]]),
+                    clearance=np.concatenate([data.clearance, data.clearance[applies]]),
+                    active=np.concatenate([data.active, applies[applies]]),
+                )
+                reach = np.concatenate([reach, reach[applies]])
         command = clip_speed(result.action, data.v_max)
         own = held_velocity_step_gaps(data, reach, command[None], c.evasion_steps)[0]
         if own.min() >= c.evasion_gap:

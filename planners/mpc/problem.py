@@ -28,7 +28,14 @@ BACKENDS = ("osqp", "casadi")
 EVASION_RULES = ("worst-gap", "latest-breach")
 NLP_SOLVERS = ("ipopt", "fatrop")
 
-EVASION_SETTINGS = ("evasion_steps", "evasion_gap", "evasion_rule", "evasion_directions", "evasion_switch_step")
+EVASION_SETTINGS = (
+    "evasion_steps",
+    "evasion_gap",
+    "evasion_rule",
+    "evasion_directions",
+    "evasion_switch_step",
+    "evasion_top_speed",
+)
 """The evasion check's own settings: read only when ``evasion`` is on."""
 
 INSIDE_TOLERANCE = 1e-3
@@ -109,6 +116,10 @@ class MPCConfig:
     default; the command is the first velocity, and the robot checks again at the next step); with 0, each
     velocity held throughout. In a squeeze, a sidestep followed by a turn keeps the gap where no single
     velocity does (README, "The MPC")."""
+    evasion_top_speed: float = 0.0
+    """With a speed > 0 (m/s): a person seen faster than this earlier in the episode and slower now is also
+    checked, by the evasion check, going on along their heading at the highest speed they were seen at (the
+    check keeps the gap to both): a rusher slowed by the crowd speeds up again. 0 turns it off."""
     route: bool = True
     """Reference along the shortest way round the people who stand still (:mod:`planners.mpc.route`),
     instead of the straight line to the goal, whenever one of them blocks that line: without it the
@@ -187,6 +198,8 @@ class MPCConfig:
                 f"mpc.evasion_switch_step must lie in [0, evasion_steps = {self.evasion_steps}), "
                 f"got {self.evasion_switch_step!r}"
             )
+        if self.evasion_top_speed < 0:
+            raise ValueError(f"mpc.evasion_top_speed must be >= 0, got {self.evasion_top_speed!r}")
         if self.evasion_directions < 4:
             raise ValueError(f"mpc.evasion_directions must be >= 4, got {self.evasion_directions!r}")
         if self.max_iter < 1:
