@@ -874,34 +874,72 @@ def test_top_speed_hypothesis_by_hand():
         MPCConfig(evasion_top_speed=-1.0)
 
 
+def ahead_command():
+    """An MPC result commanding 1 m/s along x, its plan held throughout."""
+    from planners.mpc.problem import MPCResult
+
+    ahead = np.tile([1.0, 0.0], (8, 1))
+    return MPCResult(
+        action=np.array([1.0, 0.0]),
+        controls=ahead,
+        positions=np.cumsum(0.25 * ahead, axis=0),
+        slacks=np.zeros((20, 9)),
+        violation=np.zeros((20, 9)),
+        status="solved",
+        ok=True,
+        iterations=1,
+        solve_time=0.0,
+    )
+
+
+def evade_after(config, *tracks):
+    """The evasion check's answer to :func:`ahead_command` once the MPC has seen people along ``tracks`` (one
+    list of (x, y, velocity) a person, one entry per step), the robot standing at the origin."""
+    mpc = ConformalMPC(config=config)
+    mpc.reset(0, INFO)
+    for t in range(len(tracks[0])):
+        observation = moving_person([0.0, 0.0], [0.0, 0.0], [0.0, 0.0], t)
+        pos, vel, mask = observation.human_pos.copy(), observation.human_vel.copy(), observation.human_mask.copy()
+        for slot, track in enumerate(tracks):
+            x, y, velocity = track[t]
+            pos[slot], vel[slot], mask[slot] = (x, y), velocity, True
+        observation = dataclasses.replace(
+            observation,
+            human_pos=pos,
+            human_vel=vel,
+            human_mask=mask,
+            human_radius=np.where(mask, 0.3, 0.0),
+            human_id=np.where(mask, 7 + np.arange(20), -1),
+        )
+        estimate = mpc.observe(observation)
+    return mpc._evade(ahead_command(), mpc.step_data(observation, estimate), observation)
+
+
+def test_fast_people_are_checked_further_ahead_and_only_they():
+    """Head-on at 2 m/s from 5.5 m, the bodies come within 0.1 m at step 7 (gaps 0.4 m at step 6, -0.35 at
+    7); at 1.4 m/s from 4.6 m the same (0.4, then -0.2). With ``evasion_fast_steps=8`` the check acts on the
+    runner only; with the default 6 steps on neither."""
+    runner = [(6.0, 0.0, [-2.0, 0.0]), (5.5, 0.0, [-2.0, 0.0])]
+    walker = [(4.95, 0.0, [-1.4, 0.0]), (4.6, 0.0, [-1.4, 0.0])]
+    runner_away = [(-3.0, -3.0, [-2.0, 0.0]), (-3.5, -3.0, [-2.0, 0.0])]  # fast, harmless
+    six = MPCConfig(evasion_top_speed=1.5)
+    eight = MPCConfig(evasion_top_speed=1.5, evasion_fast_steps=8)
+    assert evade_after(six, runner).safe_action == ""
+    assert evade_after(eight, runner).safe_action == "evade"
+    assert evade_after(eight, walker).safe_action == ""
+    assert evade_after(eight, walker, runner_away).safe_action == ""  # 8 steps for the runner, 6 for the walker
+    assert evade_after(MPCConfig(evasion_steps=8), walker).safe_action == "evade"  # (8 steps for all: it acts)
+    with pytest.raises(ValueError, match=r"evasion_fast_steps must lie in \[0, horizon = 8\], got 9"):
+        MPCConfig(evasion_fast_steps=9)
+
+
 def test_evasion_keeps_the_gap_to_a_slowed_rusher_coming_from_behind():
     """The robot drives on at 1 m/s; 1.375 m behind, a person walks the same way at 0.5 m/s after running
     at 2 m/s. At their speed now they never catch up and the command stands; at their top speed they close
     1 m/s and are within 0.1 m after 0.75 s, so with ``evasion_top_speed`` the check replaces the command by
     a motion that keeps the gap to both hypotheses."""
-    from planners.mpc.problem import MPCResult
-
-    results = {}
-    for top in (0.0, 1.5):
-        mpc = ConformalMPC(config=MPCConfig(evasion_top_speed=top))
-        mpc.reset(0, INFO)
-        for t, (x, velocity) in enumerate(((-2.0, [2.0, 0.0]), (-1.5, [2.0, 0.0]), (-1.375, [0.5, 0.0]))):
-            observation = moving_person([0.0, 0.0], [x, 0.0], velocity, t)
-            estimate = mpc.observe(observation)
-        data = mpc.step_data(observation, estimate)
-        ahead = np.tile([1.0, 0.0], (8, 1))
-        command = MPCResult(
-            action=np.array([1.0, 0.0]),
-            controls=ahead,
-            positions=np.cumsum(0.25 * ahead, axis=0),
-            slacks=np.zeros((20, 9)),
-            violation=np.zeros((20, 9)),
-            status="solved",
-            ok=True,
-            iterations=1,
-            solve_time=0.0,
-        )
-        results[top] = mpc._evade(command, data, observation)
+    track = [(-2.0, 0.0, [2.0, 0.0]), (-1.5, 0.0, [2.0, 0.0]), (-1.375, 0.0, [0.5, 0.0])]
+    results = {top: evade_after(MPCConfig(evasion_top_speed=top), track) for top in (0.0, 1.5)}
     assert results[0.0].safe_action == "" and np.allclose(results[0.0].action, [1.0, 0.0])
     assert results[1.5].safe_action == "evade"
     assert abs(results[1.5].action[1]) > 0.2  # out of the person's line, not running on ahead of them
