@@ -257,7 +257,9 @@ class ConformalMPC:
         ``evasion_gap`` and some candidate motion does better (a velocity held, or with
         ``evasion_switch_step`` a velocity held that long and then another), that motion's first velocity:
         of the motions that keep the gap (or come closest to it), the one that gains most towards the goal
-        over the checked steps. The plan is kept for warm starts."""
+        over the checked steps. The plan is kept for warm starts. With ``evasion_top_speed``, people once
+        seen running count twice when slower now (as predicted and at their top speed) and are checked
+        ``evasion_fast_steps`` ahead when that is set."""
         if not data.active.any():
             return result
         c = self.config
