@@ -915,24 +915,6 @@ def evade_after(config, *tracks):
     return mpc._evade(ahead_command(), mpc.step_data(observation, estimate), observation)
 
 
-def test_fast_people_are_checked_further_ahead_and_only_they():
-    """Head-on at 2 m/s from 5.5 m, the bodies come within 0.1 m at step 7 (gaps 0.4 m at step 6, -0.35 at
-    7); at 1.4 m/s from 4.6 m the same (0.4, then -0.2). With ``evasion_fast_steps=8`` the check acts on the
-    runner only; with the default 6 steps on neither."""
-    runner = [(6.0, 0.0, [-2.0, 0.0]), (5.5, 0.0, [-2.0, 0.0])]
-    walker = [(4.95, 0.0, [-1.4, 0.0]), (4.6, 0.0, [-1.4, 0.0])]
-    runner_away = [(-3.0, -3.0, [-2.0, 0.0]), (-3.5, -3.0, [-2.0, 0.0])]  # fast, harmless
-    six = MPCConfig(evasion_top_speed=1.5)
-    eight = MPCConfig(evasion_top_speed=1.5, evasion_fast_steps=8)
-    assert evade_after(six, runner).safe_action == ""
-    assert evade_after(eight, runner).safe_action == "evade"
-    assert evade_after(eight, walker).safe_action == ""
-    assert evade_after(eight, walker, runner_away).safe_action == ""  # 8 steps for the runner, 6 for the walker
-    assert evade_after(MPCConfig(evasion_steps=8), walker).safe_action == "evade"  # (8 steps for all: it acts)
-    with pytest.raises(ValueError, match=r"evasion_fast_steps must lie in \[0, horizon = 8\], got 9"):
-        MPCConfig(evasion_fast_steps=9)
-
-
 def test_evasion_keeps_the_gap_to_a_slowed_rusher_coming_from_behind():
     """The robot drives on at 1 m/s; 1.375 m behind, a person walks the same way at 0.5 m/s after running
     at 2 m/s. At their speed now they never catch up and the command stands; at their top speed they close

@@ -14,7 +14,6 @@ from ..base import EpisodeInfo
 from .problem import (
     BACKENDS,
     INSIDE_TOLERANCE,
-    OUT_OF_REACH,
     MPCConfig,
     MPCResult,
     StepData,
@@ -143,22 +142,18 @@ class ConformalMPC:
         speed = np.linalg.norm(observation.human_vel[observation.human_mask], axis=1)
         np.maximum.at(self._top_speed, ids, speed)
 
-    def top_speeds(self, observation: Observation) -> np.ndarray:
-        """(H,) the highest speed each observed person was seen at this episode (0 for empty slots); kept
-        only with ``evasion_top_speed`` > 0."""
-        mask = observation.human_mask
-        top = np.zeros(mask.shape[0])
-        top[mask] = self._top_speed[observation.human_id[mask]]
-        return top
-
     def top_speed_hypothesis(self, data: StepData, observation: Observation) -> tuple[np.ndarray, np.ndarray]:
         """(H, D, 2) disk centres of each observed person going on along their heading at the highest speed
         seen this episode, and (H,) whether that hypothesis applies: they were once faster than
         ``evasion_top_speed`` and are slower than that top speed now (and moving, so a heading exists)."""
-        top = self.top_speeds(observation)
+        mask = observation.human_mask
+        top = np.zeros(mask.shape[0])
+        top[mask] = self._top_speed[observation.human_id[mask]]
         velocity = observation.human_vel
         speed = np.linalg.norm(velocity, axis=1)
-        applies = (top > self.config.evasion_top_speed) & (speed < top - 1e-6) & (speed > self.config.standing_speed)
+        applies = (
+            mask & (top > self.config.evasion_top_speed) & (speed < top - 1e-6) & (speed > self.config.standing_speed)
+        )
         heading = velocity / np.maximum(speed, 1e-9)[:, None]
         k = np.arange(data.centers.shape[1]) * data.dt  # disk 0 is now
         centers = observation.human_pos[:, None] + k[None, :, None] * (top[:, None] * heading)[:, None]
@@ -258,15 +253,12 @@ class ConformalMPC:
         ``evasion_switch_step`` a velocity held that long and then another), that motion's first velocity:
         of the motions that keep the gap (or come closest to it), the one that gains most towards the goal
         over the checked steps. The plan is kept for warm starts. With ``evasion_top_speed``, people once
-        seen running count twice when slower now (as predicted and at their top speed) and are checked
-        ``evasion_fast_steps`` ahead when that is set."""
+        seen running count twice when slower now: as predicted and at their top speed."""
         if not data.active.any():
             return result
         c = self.config
         reach = self.info.robot_radius + observation.human_radius
-        steps = c.evasion_steps
         if c.evasion_top_speed > 0:
-            fast = self.top_speeds(observation) > c.evasion_top_speed
             centers, applies = self.top_speed_hypothesis(data, observation)
             if applies.any():  # the faster hypothesis as more people to keep the gap to
                 data = dataclasses.replace(
@@ -276,31 +268,24 @@ class ConformalMPC:
                     active=np.concatenate([data.active, applies[applies]]),
                 )
                 reach = np.concatenate([reach, reach[applies]])
-                fast = np.concatenate([fast, applies[applies]])
-            if c.evasion_fast_steps > steps and (fast & data.active).any():
-                # fast people are checked further ahead; the others' disks beyond evasion_steps moved out of reach
-                centers = data.centers.copy()
-                centers[~fast, steps + 1 :] = OUT_OF_REACH
-                data = dataclasses.replace(data, centers=centers)
-                steps = c.evasion_fast_steps
         command = clip_speed(result.action, data.v_max)
-        own = held_velocity_step_gaps(data, reach, command[None], steps)[0]
+        own = held_velocity_step_gaps(data, reach, command[None], c.evasion_steps)[0]
         if own.min() >= c.evasion_gap:
             return result
         candidates = candidate_velocities(c.evasion_directions, data.v_max)
         to_goal = observation.robot_goal - observation.robot_pos
         heading = to_goal / max(float(np.linalg.norm(to_goal)), 1e-9)
-        switch = c.evasion_switch_step or steps  # held throughout: all the travel is the first velocity's
+        switch = c.evasion_switch_step or c.evasion_steps  # held throughout: all the travel is the first velocity's
         if c.evasion_switch_step:
-            gaps = switched_velocity_step_gaps(data, reach, candidates, steps, switch)
+            gaps = switched_velocity_step_gaps(data, reach, candidates, c.evasion_steps, switch)
             first, then = np.divmod(np.arange(len(candidates) ** 2), len(candidates))
         else:
-            gaps = held_velocity_step_gaps(data, reach, candidates, steps)
+            gaps = held_velocity_step_gaps(data, reach, candidates, c.evasion_steps)
             first = then = np.arange(len(candidates))
         keeps = evasion_choices(gaps, own, c.evasion_gap, c.evasion_rule)
         if keeps.size == 0:
             return result
-        travel = switch * candidates[first[keeps]] + (steps - switch) * candidates[then[keeps]]
+        travel = switch * candidates[first[keeps]] + (c.evasion_steps - switch) * candidates[then[keeps]]
         chosen = candidates[first[keeps[np.argmax(travel @ heading)]]]
         return dataclasses.replace(result, action=chosen, safe_action="evade")
 

@@ -35,14 +35,10 @@ EVASION_SETTINGS = (
     "evasion_directions",
     "evasion_switch_step",
     "evasion_top_speed",
-    "evasion_fast_steps",
 )
 """The evasion check's own settings: read only when ``evasion`` is on."""
 
 INSIDE_TOLERANCE = 1e-3
-
-OUT_OF_REACH = 1e6
-"""A disk centre (m) no motion of the robot comes near: where a check leaves someone out."""
 """A plan is inside a disk when it lies more than this (m) within it: the solvers' own accuracy."""
 
 
@@ -124,10 +120,6 @@ class MPCConfig:
     """With a speed > 0 (m/s): a person seen faster than this earlier in the episode and slower now is also
     checked, by the evasion check, going on along their heading at the highest speed they were seen at (the
     check keeps the gap to both): a rusher slowed by the crowd speeds up again. 0 turns it off."""
-    evasion_fast_steps: int = 0
-    """With ``evasion_top_speed`` > 0 and more steps than ``evasion_steps``: people seen faster than
-    ``evasion_top_speed`` are checked this many steps ahead (everyone else ``evasion_steps``): someone at
-    2 m/s closes a gap twice as fast, so the robot must start out of their way sooner."""
     route: bool = True
     """Reference along the shortest way round the people who stand still (:mod:`planners.mpc.route`),
     instead of the straight line to the goal, whenever one of them blocks that line: without it the
@@ -170,7 +162,6 @@ class MPCConfig:
             "evasion_steps",
             "evasion_directions",
             "evasion_switch_step",
-            "evasion_fast_steps",
         ):
             value = getattr(self, name)
             if not isinstance(value, (int, np.integer)) or isinstance(value, bool):
@@ -206,10 +197,6 @@ class MPCConfig:
             raise ValueError(
                 f"mpc.evasion_switch_step must lie in [0, evasion_steps = {self.evasion_steps}), "
                 f"got {self.evasion_switch_step!r}"
-            )
-        if not 0 <= self.evasion_fast_steps <= self.horizon:
-            raise ValueError(
-                f"mpc.evasion_fast_steps must lie in [0, horizon = {self.horizon}], got {self.evasion_fast_steps!r}"
             )
         if self.evasion_top_speed < 0:
             raise ValueError(f"mpc.evasion_top_speed must be >= 0, got {self.evasion_top_speed!r}")
