@@ -289,7 +289,7 @@ def config_changes(
     today's code resolves differently. Only records that depend on a section count: DtACI's, every one;
     the MPC's, those of :func:`_uses_mpc`, each compared on the settings its method's MPC runs with
     (:func:`method_mpc_settings`; the methods are named). A key the run did not record (an option added
-    since) cannot be compared."""
+    since) counts with the value runs had before it (``SETTINGS_ADDED``), else it cannot be compared."""
     current = json.loads(json.dumps(current))  # tuples as lists, as run.json holds them
     previous = previous or {}
     changes = []
@@ -300,7 +300,10 @@ def config_changes(
                 changes.append(f"dtaci.{key}: {before[key]!r} -> {values[key]!r}")
     changed: dict[tuple, list[str]] = {}
     for method in sorted({r["method"] for r in records if _uses_mpc(r["method"])}):
-        before = method_mpc_settings(previous.get("mpc") or {}, method, mpc_options or {})
+        from planners.mpc.problem import SETTINGS_ADDED
+
+        recorded = previous.get("mpc") or {}
+        before = method_mpc_settings({**SETTINGS_ADDED, **recorded} if recorded else {}, method, mpc_options or {})
         values = method_mpc_settings(current.get("mpc") or {}, method, mpc_options or {})
         for key in sorted(set(before) & set(values)):
             if _canonical(before[key]) != _canonical(values[key]):

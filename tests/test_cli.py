@@ -281,6 +281,23 @@ def test_only_settings_a_methods_mpc_reads_refuse_its_records():
     assert changes == ["mpc.evasion_rule: 'worst-gap' -> 'latest-breach' (mpc-cost)"]
 
 
+def test_a_setting_added_since_a_run_counts_with_the_value_runs_had_before_it():
+    """A run recorded before ``evasion_top_speed`` existed ran with it off: today's default (off) resumes it;
+    a default turned on would not, though the run never named the setting."""
+    import copy
+
+    from harness.cli import _resolved_configs, config_changes
+
+    now = json.loads(json.dumps(_resolved_configs(["mpc"], {"predictor": None, "mpc": {}})))
+    then = copy.deepcopy(now)
+    del then["mpc"]["evasion_top_speed"]
+    records = [{"method": "mpc"}, {"method": "orca+fallback"}, {"method": "orca"}]
+    assert config_changes(then, now, records) == []
+    now["mpc"]["evasion_top_speed"] = 1.5
+    assert config_changes(then, now, records) == ["mpc.evasion_top_speed: 0.0 -> 1.5 (mpc, orca+fallback)"]
+    assert config_changes(then, now, records[2:]) == []  # orca reads no MPC setting
+
+
 def test_rerun_drops_one_methods_episodes_and_runs_them_with_todays_settings(tmp_path, capsys):
     """After a change to the MPC's defaults (here: the run says its evasion gap was 0.2), ``--rerun mpc``
     keeps orca's episodes as they were, reruns mpc's, and the run then equals a fresh one."""

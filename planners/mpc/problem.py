@@ -38,6 +38,11 @@ EVASION_SETTINGS = (
 )
 """The evasion check's own settings: read only when ``evasion`` is on."""
 
+SETTINGS_ADDED = {"evasion_top_speed": 0.0}
+"""MPCConfig fields added after runs were recorded, each with the value that gives the plans every run made
+before it had: a resume compares a run that did not record the field against this value, so a later change
+of the field's default is still caught."""
+
 INSIDE_TOLERANCE = 1e-3
 """A plan is inside a disk when it lies more than this (m) within it: the solvers' own accuracy."""
 
