@@ -299,11 +299,14 @@ def config_changes(
             if _canonical(before[key]) != _canonical(values[key]):
                 changes.append(f"dtaci.{key}: {before[key]!r} -> {values[key]!r}")
     changed: dict[tuple, list[str]] = {}
-    for method in sorted({r["method"] for r in records if _uses_mpc(r["method"])}):
+    mpc_methods = sorted({r["method"] for r in records if _uses_mpc(r["method"])})
+    if mpc_methods:
         from planners.mpc.problem import SETTINGS_ADDED
 
         recorded = previous.get("mpc") or {}
-        before = method_mpc_settings({**SETTINGS_ADDED, **recorded} if recorded else {}, method, mpc_options or {})
+        previous_mpc = {**SETTINGS_ADDED, **recorded} if recorded else {}
+    for method in mpc_methods:
+        before = method_mpc_settings(previous_mpc, method, mpc_options or {})
         values = method_mpc_settings(current.get("mpc") or {}, method, mpc_options or {})
         for key in sorted(set(before) & set(values)):
             if _canonical(before[key]) != _canonical(values[key]):

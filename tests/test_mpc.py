@@ -892,25 +892,13 @@ def ahead_command():
     )
 
 
-def evade_after(config, *tracks):
-    """The evasion check's answer to :func:`ahead_command` once the MPC has seen people along ``tracks`` (one
-    list of (x, y, velocity) a person, one entry per step), the robot standing at the origin."""
+def evade_after(config, track):
+    """The evasion check's answer to :func:`ahead_command` once the MPC has seen one person along ``track``
+    (one (x, velocity) on the x axis per step), the robot standing at the origin."""
     mpc = ConformalMPC(config=config)
     mpc.reset(0, INFO)
-    for t in range(len(tracks[0])):
-        observation = moving_person([0.0, 0.0], [0.0, 0.0], [0.0, 0.0], t)
-        pos, vel, mask = observation.human_pos.copy(), observation.human_vel.copy(), observation.human_mask.copy()
-        for slot, track in enumerate(tracks):
-            x, y, velocity = track[t]
-            pos[slot], vel[slot], mask[slot] = (x, y), velocity, True
-        observation = dataclasses.replace(
-            observation,
-            human_pos=pos,
-            human_vel=vel,
-            human_mask=mask,
-            human_radius=np.where(mask, 0.3, 0.0),
-            human_id=np.where(mask, 7 + np.arange(20), -1),
-        )
+    for t, (x, velocity) in enumerate(track):
+        observation = moving_person([0.0, 0.0], [x, 0.0], velocity, t)
         estimate = mpc.observe(observation)
     return mpc._evade(ahead_command(), mpc.step_data(observation, estimate), observation)
 
@@ -920,7 +908,7 @@ def test_evasion_keeps_the_gap_to_a_slowed_rusher_coming_from_behind():
     at 2 m/s. At their speed now they never catch up and the command stands; at their top speed they close
     1 m/s and are within 0.1 m after 0.75 s, so with ``evasion_top_speed`` the check replaces the command by
     a motion that keeps the gap to both hypotheses."""
-    track = [(-2.0, 0.0, [2.0, 0.0]), (-1.5, 0.0, [2.0, 0.0]), (-1.375, 0.0, [0.5, 0.0])]
+    track = [(-2.0, [2.0, 0.0]), (-1.5, [2.0, 0.0]), (-1.375, [0.5, 0.0])]
     results = {top: evade_after(MPCConfig(evasion_top_speed=top), track) for top in (0.0, 1.5)}
     assert results[0.0].safe_action == "" and np.allclose(results[0.0].action, [1.0, 0.0])
     assert results[1.5].safe_action == "evade"
