@@ -103,6 +103,7 @@ LEARNED = {
     "crowdnavpp-20m-anneal": "crowdnavpp trained on to 20 M steps, annealed as ours-cv-20m-anneal (the twin)",
     "ours-cv-stdadv": "ours-cv with the cost advantage standardised, as in the authors' code (ours-cv centres it)",
     "ours-cv-bc": "ours-cv warm-started from the MPC (24 DAgger rounds), annealed over its last 3.1 M of 10 M steps",
+    "ours-gst-bc": "ours-gst warm-started and annealed as ours-cv-bc (24 DAgger rounds of the MPC, 10 M steps)",
 }
 
 
@@ -143,8 +144,8 @@ def train_command(method: str) -> str:
         preset, sets = ANNEALED[base]
     elif base == "ours-cv-stdadv":
         preset, sets = "ours-cv", ["cost_advantage=standardise", *sets]
-    elif base == "ours-cv-bc":
-        preset, sets = "ours-cv", [*BC_WARM_START, *sets, "anneal_lr=true", "anneal_from_step=6900480"]
+    elif base in ("ours-cv-bc", "ours-gst-bc"):
+        preset, sets = base.removesuffix("-bc"), [*BC_WARM_START, *sets, "anneal_lr=true", "anneal_from_step=6900480"]
     return f"train --method {preset} --set {' '.join(sets)} --out runs/train/{base}"
 
 

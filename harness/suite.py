@@ -64,6 +64,7 @@ SUITES = {
             "rl-aci-20m-anneal",
             "crowdnavpp-20m-anneal",
             "ours-cv-bc",
+            "ours-gst-bc",
         ),
         scenarios=("default", "rushing", "sf", "groups"),
         episodes=250,
