@@ -104,6 +104,7 @@ LEARNED = {
     "ours-cv-stdadv": "ours-cv with the cost advantage standardised, as in the authors' code (ours-cv centres it)",
     "ours-cv-bc": "ours-cv warm-started from the MPC (24 DAgger rounds), annealed over its last 3.1 M of 10 M steps",
     "ours-gst-bc": "ours-gst warm-started and annealed as ours-cv-bc (24 DAgger rounds of the MPC, 10 M steps)",
+    "ours-cv-anneal": "ours-cv annealed as ours-cv-bc (over its last 3.1 M of 10 M steps), no warm start",
 }
 
 
@@ -111,6 +112,9 @@ ANNEAL_20M = ["total_steps=20000000", "anneal_lr=true", "anneal_from_step=176332
 """The 20 M recipe: the constant rate to 17,633,280 steps (where ``ours-gst-20m-anneal`` forked), then the decay."""
 ANNEAL_26M = ["total_steps=26000000", "anneal_lr=true", "anneal_from_step=22824960"]
 """The 26 M recipe: the constant rate to 22,824,960 steps (where ``ours-cv-26m-anneal`` forked), then the decay."""
+
+ANNEAL_10M = ["anneal_lr=true", "anneal_from_step=6900480"]
+"""The 10 M recipe of ``ours-cv-bc``: the constant rate to 6,900,480 steps (where it was resumed), then the decay."""
 
 BC_WARM_START = ["bc.rounds=24", "critic_warmup=10", "log_std_init=-1.0"]
 """The DAgger warm start of ``ours-cv-bc``: 24 rounds of cloning the MPC, then 10 critic-only iterations, the
@@ -145,7 +149,9 @@ def train_command(method: str) -> str:
     elif base == "ours-cv-stdadv":
         preset, sets = "ours-cv", ["cost_advantage=standardise", *sets]
     elif base in ("ours-cv-bc", "ours-gst-bc"):
-        preset, sets = base.removesuffix("-bc"), [*BC_WARM_START, *sets, "anneal_lr=true", "anneal_from_step=6900480"]
+        preset, sets = base.removesuffix("-bc"), [*BC_WARM_START, *sets, *ANNEAL_10M]
+    elif base == "ours-cv-anneal":
+        preset, sets = "ours-cv", [*sets, *ANNEAL_10M]
     return f"train --method {preset} --set {' '.join(sets)} --out runs/train/{base}"
 
 

@@ -65,6 +65,8 @@ SUITES = {
             "crowdnavpp-20m-anneal",
             "ours-cv-bc",
             "ours-gst-bc",
+            "ours-gst-bc+fallback",
+            "ours-cv-anneal",
         ),
         scenarios=("default", "rushing", "sf", "groups"),
         episodes=250,
