@@ -482,6 +482,14 @@ def test_an_unshipped_learned_method_is_one_line_with_the_train_command(tmp_path
         ("rl-aci-20m-anneal", "rl-aci --set total_steps=20000000 anneal_lr=true anneal_from_step=1763", "rl "),
         ("crowdnavpp-20m-anneal+fallback", "crowdnavpp --set total_steps=20000000 anneal_lr=true", "rl+fallback"),
         ("ours-cv-stdadv", "train --method ours-cv --set cost_advantage=standardise total_steps", "--method rl "),
+        (
+            "ours-gst-bc",
+            "ours-gst --set bc.rounds=24 critic_warmup=10 log_std_init=-1.0 total_steps=10000000 "
+            "anneal_lr=true anneal_from_step=6900480 --out",
+            "--method rl ",
+        ),
+        ("ours-cv-bc+fallback", "ours-cv --set bc.rounds=24", "rl+fallback"),
+        ("ours-cv-anneal", "ours-cv --set total_steps=10000000 anneal_lr=true anneal_from_step=6900480 --out", "rl "),
     ):
         out = tmp_path / "never"
         code, captured = run_cli(["--method", "orca", method, "--out", out], capsys)
