@@ -113,8 +113,8 @@ ANNEAL_20M = ["total_steps=20000000", "anneal_lr=true", "anneal_from_step=176332
 ANNEAL_26M = ["total_steps=26000000", "anneal_lr=true", "anneal_from_step=22824960"]
 """The 26 M recipe: the constant rate to 22,824,960 steps (where ``ours-cv-26m-anneal`` forked), then the decay."""
 
-ANNEAL_10M = ["anneal_lr=true", "anneal_from_step=6900480"]
-"""The 10 M recipe of ``ours-cv-bc``: the constant rate to 6,900,480 steps (where it was resumed), then the decay."""
+ANNEAL_10M = ["total_steps=10000000", "anneal_lr=true", "anneal_from_step=6900480"]
+"""The 10 M recipe: the constant rate to 6,900,480 steps (where ``ours-cv-bc`` was resumed), then the decay."""
 
 BC_WARM_START = ["bc.rounds=24", "critic_warmup=10", "log_std_init=-1.0"]
 """The DAgger warm start of ``ours-cv-bc``: 24 rounds of cloning the MPC, then 10 critic-only iterations, the
@@ -128,9 +128,11 @@ ANNEALED = {
     "rl-noaci-20m-anneal": ("rl-noaci", ANNEAL_20M),
     "rl-aci-20m-anneal": ("rl-aci", ANNEAL_20M),
     "crowdnavpp-20m-anneal": ("crowdnavpp", ANNEAL_20M),
+    "ours-cv-anneal": ("ours-cv", ANNEAL_10M),
 }
-"""Preset and settings of the annealed runs: a constant learning rate to ``anneal_from_step`` (where each
-was forked from its constant-rate run), then a linear decay to 0 at ``total_steps``."""
+"""Preset and settings of the annealed runs without a warm start: a constant learning rate to
+``anneal_from_step`` (where each was forked from its constant-rate run; ``ours-cv-anneal`` was trained from
+scratch on this schedule), then a linear decay to 0 at ``total_steps``."""
 
 
 def train_command(method: str) -> str:
@@ -149,9 +151,7 @@ def train_command(method: str) -> str:
     elif base == "ours-cv-stdadv":
         preset, sets = "ours-cv", ["cost_advantage=standardise", *sets]
     elif base in ("ours-cv-bc", "ours-gst-bc"):
-        preset, sets = base.removesuffix("-bc"), [*BC_WARM_START, *sets, *ANNEAL_10M]
-    elif base == "ours-cv-anneal":
-        preset, sets = "ours-cv", [*sets, *ANNEAL_10M]
+        preset, sets = base.removesuffix("-bc"), [*BC_WARM_START, *ANNEAL_10M]
     return f"train --method {preset} --set {' '.join(sets)} --out runs/train/{base}"
 
 
