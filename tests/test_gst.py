@@ -143,6 +143,19 @@ def test_packing_seen_people_gives_the_full_scene_prediction(buckets):
     np.testing.assert_array_equal(packed[~valid.any(-1)], np.repeat(pos[:, :, -1:], 5, axis=2)[~valid.any(-1)])
 
 
+def test_positions_alone_are_the_full_forward_positions_to_the_bit():
+    """predict_positions() skips the spread and the state after the last prediction; what it returns must
+    be exactly forward()'s positions, for any scene count, crowd size or visibility."""
+    model = GSTPredictor.load(DEFAULT_WEIGHTS).model
+    rng = np.random.default_rng(11)
+    for S, N in [(1, 1), (1, 20), (7, 13), (64, 20)]:
+        pos = np.cumsum(rng.normal(0, 0.2, (S, N, 5, 2)), axis=2) + rng.uniform(-5, 5, (S, N, 1, 2))
+        pos, valid = torch.as_tensor(pos, dtype=torch.float32), torch.as_tensor(rng.random((S, N, 5)) < 0.7)
+        with torch.inference_mode():
+            full, alone = model(pos, valid)[3], model.predict_positions(pos, valid)
+        assert torch.equal(alone, full), f"{S} x {N}"
+
+
 def test_the_traced_predictor_gives_the_eager_model_numbers_to_the_bit():
     """predict() runs a trace of the model made on its first call (here on one scene of two people); any
     later scene count or crowd size must give exactly the eager model's predictions."""
@@ -173,7 +186,7 @@ def test_a_dropped_predictor_frees_its_model_and_its_trace(monkeypatch, trace_fa
         raise RuntimeError("torch.jit unavailable")
 
     if trace_fails:
-        monkeypatch.setattr(torch.jit, "trace", no_jit)
+        monkeypatch.setattr(torch.jit, "trace_module", no_jit)
     predictor = GSTPredictor.load(DEFAULT_WEIGHTS)
     pos = np.cumsum(np.full((1, 3, 5, 2), 0.1), axis=2)
     predictor.predict(History(pos, np.ones((1, 3, 5), bool), 0.25))

@@ -138,6 +138,14 @@ class GumbelSocialTransformer(nn.Module):
         Returns mean (S, N, K, 2) and log std (S, N, K, 2) of the displacements in units of
         ``displacement_scale``, correlation (S, N, K), and predicted positions (S, N, K, 2) in metres.
         """
+        return self._rollout(obs_pos, obs_valid, tau, spread=True)
+
+    def predict_positions(self, obs_pos: torch.Tensor, obs_valid: torch.Tensor) -> torch.Tensor:
+        """The predicted positions (S, N, K, 2) of :meth:`forward`, the same numbers, without computing the
+        spread (what a planner does not use)."""
+        return self._rollout(obs_pos, obs_valid, 0.5, spread=False)[-1]
+
+    def _rollout(self, obs_pos: torch.Tensor, obs_valid: torch.Tensor, tau: float, spread: bool):
         cfg = self.cfg
         S, N, T, _ = obs_pos.shape
         disp = torch.zeros_like(obs_pos)
@@ -153,18 +161,21 @@ class GumbelSocialTransformer(nn.Module):
             h, c = self._step(disp[:, :, t], disp_valid[:, :, t], obs_pos[:, :, t], obs_valid[:, :, t], h, c, tau)
         means, log_stds, corrs, positions = [], [], [], []
         last = disp[:, :, -1]
-        for _ in range(cfg.pred_len):
+        for k in range(cfg.pred_len):
             # the network predicts a correction to the previous displacement (constant velocity is free)
             mean = last + self.mean_head(h).view(S, N, 2)
-            spread = self.spread_head(h.detach()).view(S, N, 3)
-            log_std, corr = spread[..., :2].clamp(-6.0, 3.0), torch.tanh(spread[..., 2]) * 0.95
+            if spread:
+                out = self.spread_head(h.detach()).view(S, N, 3)
+                log_stds.append(out[..., :2].clamp(-6.0, 3.0))
+                corrs.append(torch.tanh(out[..., 2]) * 0.95)
             last = mean
             means.append(mean)
-            log_stds.append(log_std)
-            corrs.append(corr)
             pos = pos + mean * cfg.displacement_scale
             positions.append(pos)
-            h, c = self._step(mean, present, pos, present, h, c, tau)
+            if k + 1 < cfg.pred_len:  # the state after the last prediction would feed nothing
+                h, c = self._step(mean, present, pos, present, h, c, tau)
+        if not spread:
+            return None, None, None, torch.stack(positions, 2)
         return (torch.stack(means, 2), torch.stack(log_stds, 2), torch.stack(corrs, 2), torch.stack(positions, 2))
 
     def _step(self, disp, disp_valid, pos, valid, h, c, tau):

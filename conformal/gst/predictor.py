@@ -48,10 +48,10 @@ class GSTPredictor:
     def _run(self, pos: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
         """Predicted positions (S, N, K, 2) of the model (its trace unless ``traced`` is off)."""
         if not self.traced:
-            return self.model(pos, valid)[-1]
+            return self.model.predict_positions(pos, valid)
         # the plain executor: the optimising one recompiles for every new crowd size (a few ms each)
         with torch.jit.optimized_execution(False):
-            return _trace(self.model, pos, valid)(pos, valid)[-1]
+            return _trace(self.model, pos, valid).predict_positions(pos, valid)
 
     @classmethod
     def load(cls, path: str | Path, dt: float | None = None) -> GSTPredictor:
@@ -124,7 +124,7 @@ def _trace(model: GumbelSocialTransformer, pos: torch.Tensor, valid: torch.Tenso
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", DeprecationWarning)
             try:
-                _TRACES[model] = torch.jit.trace(model, (pos, valid), check_trace=False)
+                _TRACES[model] = torch.jit.trace_module(model, {"predict_positions": (pos, valid)}, check_trace=False)
             except (AttributeError, RuntimeError):
                 _TRACES[model] = None  # not the model itself: a value holding its key would never be freed
     traced = _TRACES[model]
