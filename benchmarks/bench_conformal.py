@@ -7,7 +7,10 @@ Prints, in one run,
   - the uncertainty pipeline's time per batched step (tracking, scoring, DtACI, prediction) with the
     constant-velocity predictor and with GST (B = 128, H = 20), GST's packing beside the full scene;
   - the same on one scene (what an evaluated GST policy runs each step): the traced model beside the
-    model run op by op.
+    model run op by op;
+  - one traced GST call on 64 scenes of 14 people (a training rollout's bucket): the positions alone, as
+    the predictor asks for them, beside the full forward (spread heads, and the LSTM step after the last
+    prediction) that gives the same positions.
 Run: ``python benchmarks/bench_conformal.py [--repeats 20]``.
 """
 
@@ -119,6 +122,26 @@ def bench_pipeline(predictor, steps: int, envs: int = ENVS) -> float:
     return (time.perf_counter() - start) / steps
 
 
+def bench_positions_alone(repeats: int) -> tuple[float, float]:
+    """Seconds per traced GST call: positions alone, and the full forward (the reference)."""
+    import torch
+
+    from conformal.gst import GSTPredictor
+
+    model = GSTPredictor.pretrained().model
+    rng = np.random.default_rng(0)
+    pos = torch.as_tensor(np.cumsum(rng.normal(0, 0.2, (64, 14, 5, 2)), axis=2) * 3, dtype=torch.float32)
+    valid = torch.as_tensor(rng.random((64, 14, 5)) < 0.9)
+    with torch.inference_mode(), torch.jit.optimized_execution(False):
+        alone = torch.jit.trace_module(model, {"predict_positions": (pos, valid)}, check_trace=False)
+        full = torch.jit.trace(model, (pos, valid), check_trace=False)
+        assert torch.equal(alone.predict_positions(pos, valid), full(pos, valid)[-1])
+        return (
+            best_of(lambda: alone.predict_positions(pos, valid), repeats),
+            best_of(lambda: full(pos, valid), repeats),
+        )
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--repeats", type=int, default=20)
@@ -153,6 +176,11 @@ def main() -> int:
         print(
             f"pipeline step (B=1, H={HUMANS}, an evaluated policy's call) with GST: traced {one_traced * 1e3:.2f} ms; "
             f"the model run op by op {one_eager * 1e3:.2f} ms, ratio {one_eager / one_traced:.2f}x"
+        )
+        alone, forward = bench_positions_alone(args.repeats)
+        print(
+            f"GST call (64 scenes x 14 people, traced): positions alone {alone * 1e3:.2f} ms; the full forward "
+            f"{forward * 1e3:.2f} ms, ratio {forward / alone:.2f}x (the same positions, checked)"
         )
     except (ImportError, FileNotFoundError) as err:
         print(f"GST skipped: {err}")
