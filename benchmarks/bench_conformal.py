@@ -9,8 +9,8 @@ Prints, in one run,
   - the same on one scene (what an evaluated GST policy runs each step): the traced model beside the
     model run op by op;
   - one traced GST call on 64 scenes of 14 people (a training rollout's bucket): the positions alone, as
-    the predictor asks for them, beside the full forward (spread heads, and the LSTM step after the last
-    prediction) that gives the same positions.
+    the predictor asks for them, beside the full forward (with the spread heads that training reads), which
+    gives the same positions.
 Run: ``python benchmarks/bench_conformal.py [--repeats 20]``.
 """
 
