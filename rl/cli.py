@@ -6,6 +6,7 @@
     train --resume runs/train/ours-cv          # after a kill: continues the same run
     train --resume runs/train/ours-cv --set total_steps=20000000   # a finished run, trained further
     train --resume DIR --set anneal_lr=true anneal_from_step=N total_steps=M   # ... with the rates decaying from N
+    train --resume DIR --set lambda_lr=0.003   # go on with a faster multiplier (copy DIR first to fork it)
 
 Writes into ``--out``: ``config.json`` (the resolved configuration), ``checkpoint.pt`` (every
 ``checkpoint_minutes`` and at the end), ``policy.pt`` (the weights ``evaluate --method rl --checkpoint``
@@ -120,7 +121,7 @@ def main(argv: list[str] | None = None) -> int:
         default=[],
         metavar="KEY=VALUE",
         help="override any TrainConfig field, nested with dots (env.predictor=gst); with --resume only "
-        "total_steps=N (train a run further), anneal_lr and anneal_from_step (fine-tune it)",
+        "total_steps=N (train a run further), anneal_lr and anneal_from_step (fine-tune it), lambda_lr (λ's step)",
     )
     parser.add_argument("--out", default=None, help="run directory (required unless --resume)")
     parser.add_argument("--resume", default=None, metavar="DIR", help="continue the run saved in DIR")
@@ -194,8 +195,9 @@ def _check_scenario(name: str) -> None:
 
 
 def resume_changes(run: Path, assignments: list[str]) -> dict:
-    """The settings ``--set`` may change on ``--resume``: the budget (to train a finished run further) and
-    the learning-rate schedule (to fine-tune it), checked against the run's own config."""
+    """The settings ``--set`` may change on ``--resume``: the budget (to train a finished run further), the
+    learning-rate schedule (to fine-tune it) and λ's step size (to fork a run with a faster or slower
+    multiplier), checked against the run's own config."""
     from common.config import ConfigError
 
     from .ppo_lag import config_from_dict

@@ -100,8 +100,9 @@ COST_ADVANTAGE_SCALINGS = ("centre", "standardise")
 """Values of :attr:`TrainConfig.cost_advantage`."""
 
 
-RESUME_SETTINGS = ("total_steps", "anneal_lr", "anneal_from_step")
-"""The :class:`TrainConfig` fields ``train --resume`` may change: the budget and the learning-rate schedule."""
+RESUME_SETTINGS = ("total_steps", "anneal_lr", "anneal_from_step", "lambda_lr")
+"""The :class:`TrainConfig` fields ``train --resume`` may change: the budget, the learning-rate schedule and
+the multiplier's step size (optimisation settings: the policy, its inputs and the constraint stay the run's)."""
 
 
 @dataclass(frozen=True)

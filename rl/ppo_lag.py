@@ -450,7 +450,8 @@ class Trainer:
         """The run saved in ``out_dir``, continuing where its checkpoint left off (``threads``: run with
         another torch thread count; the numbers then match the uninterrupted run only to rounding;
         ``changes``: new values of :data:`rl.config.RESUME_SETTINGS`, a larger ``total_steps`` to train a
-        finished run further, ``anneal_lr`` and ``anneal_from_step`` to fine-tune it)."""
+        finished run further, ``anneal_lr`` and ``anneal_from_step`` to fine-tune it, ``lambda_lr`` to move λ
+        faster or slower from here on)."""
         path = Path(out_dir) / "checkpoint.pt"
         if not path.is_file():
             raise FileNotFoundError(f"no checkpoint to resume at {str(path)!r}")

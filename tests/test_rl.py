@@ -532,7 +532,7 @@ def test_resuming_from_a_damaged_checkpoint_is_one_line_and_exit_2(tmp_path, cap
     assert len(lines) == 1 and "--resume:" in lines[0] and "is not a file written by train" in lines[0], lines
 
 
-def test_resume_may_extend_the_budget_and_nothing_else(tmp_path, capsys):
+def test_resume_may_change_the_budget_and_the_optimisation_settings_and_nothing_else(tmp_path, capsys):
     from rl.cli import main
 
     run = tmp_path / "run"
@@ -540,10 +540,26 @@ def test_resume_may_extend_the_budget_and_nothing_else(tmp_path, capsys):
     small = ["num_envs=4", "num_steps=8", "minibatches=2", "epochs=1", "total_steps=32", "eval_every=0"]
     assert main([*first, *small]) == 0
     assert main(["--resume", str(run), "--set", "lr=0.1"]) == 2
-    assert "only total_steps, anneal_lr, anneal_from_step may change, got 'lr'" in capsys.readouterr().err
+    assert "only total_steps, anneal_lr, anneal_from_step, lambda_lr may change, got 'lr'" in capsys.readouterr().err
     assert main(["--resume", str(run), "--threads", "1", "--set", "total_steps=64"]) == 0
     history = [json.loads(line) for line in (run / "history.jsonl").read_text().splitlines()]
     assert history[-1]["step"] == 64 and json.loads((run / "config.json").read_text())["total_steps"] == 64
+
+
+def test_a_resume_with_a_new_lambda_lr_moves_the_multiplier_at_that_rate_from_the_checkpoint(tmp_path):
+    """A fork of a Lagrangian run with ``--set lambda_lr=0`` keeps λ where the checkpoint left it (it rose
+    before: every finished episode costs more than the limit 0), and records the new step size."""
+    from rl.cli import main
+
+    run = tmp_path / "run"
+    first = ["--method", "ours-cv", "--threads", "1", "--out", str(run), "--set", f"env.scenario={TINY}"]
+    small = ["num_envs=16", "num_steps=16", "minibatches=2", "epochs=1", "eval_every=0", "cost_limit=0"]
+    assert main([*first, *small, "lambda_lr=0.2", "total_steps=1536"]) == 0  # 6 iterations
+    before = [json.loads(line)["lambda"] for line in (run / "history.jsonl").read_text().splitlines()]
+    assert before[-1] > before[0] > 0, before
+    assert main(["--resume", str(run), "--threads", "1", "--set", "total_steps=2560", "lambda_lr=0"]) == 0
+    after = [json.loads(line)["lambda"] for line in (run / "history.jsonl").read_text().splitlines()][6:]
+    assert after == [before[-1]] * 4 and json.loads((run / "config.json").read_text())["lambda_lr"] == 0
 
 
 def test_the_learning_rate_holds_then_decays_linearly_to_zero_from_anneal_from_step():
