@@ -144,8 +144,8 @@ def test_packing_seen_people_gives_the_full_scene_prediction(buckets):
 
 
 def test_positions_alone_are_the_full_forward_positions_to_the_bit():
-    """predict_positions() skips the spread and the state after the last prediction; what it returns must
-    be exactly forward()'s positions, for any scene count, crowd size or visibility."""
+    """predict_positions() skips the spread heads; what it returns must be exactly forward()'s positions,
+    for any scene count, crowd size or visibility."""
     model = GSTPredictor.load(DEFAULT_WEIGHTS).model
     rng = np.random.default_rng(11)
     for S, N in [(1, 1), (1, 20), (7, 13), (64, 20)]:
