@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch  # a dev dependency: the GST tests must not be skipped silently
@@ -141,6 +143,20 @@ def test_packing_seen_people_gives_the_full_scene_prediction(buckets):
     assert packed.shape == (S, N, 5, 2) and np.isfinite(packed).all()
     np.testing.assert_allclose(packed[tracked], full[tracked], atol=2e-5)
     np.testing.assert_array_equal(packed[~valid.any(-1)], np.repeat(pos[:, :, -1:], 5, axis=2)[~valid.any(-1)])
+
+
+def test_the_shipped_weights_give_the_recorded_predictions():
+    """The shipped GST on a fixed input (4 scenes of 6 people, some unseen) gives the positions recorded in
+    tests/data when its results were made (the same numbers the results page's GST cells were made with);
+    a change to the model's arithmetic that moves a prediction shows here. The tolerance allows another
+    machine's floating point, not a changed step."""
+    recorded = np.load(Path(__file__).with_name("data") / "gst_reference.npz")
+    predictor = GSTPredictor.load(DEFAULT_WEIGHTS)
+    with torch.inference_mode():
+        full = predictor.model(torch.as_tensor(recorded["pos"]), torch.as_tensor(recorded["valid"]))[3].numpy()
+        alone = predictor._run(torch.as_tensor(recorded["pos"]), torch.as_tensor(recorded["valid"])).numpy()
+    np.testing.assert_allclose(full, recorded["positions"], atol=1e-5, rtol=0)
+    np.testing.assert_allclose(alone, recorded["positions"], atol=1e-5, rtol=0)
 
 
 def test_positions_alone_are_the_full_forward_positions_to_the_bit():
