@@ -516,10 +516,11 @@ def export_policy(policy: CrowdNavNet, config: TrainConfig, path: Path, steps: i
         torch.save(payload, tmp)
 
 
-def evaluate_policy(
+def policy_episodes(
     policy: CrowdNavNet, env_config: EnvConfig, episodes: int, seed: int, predictor=None, num_envs: int = 32
-) -> dict[str, float]:
-    """SR, CR, TR and mean episode cost of the deterministic policy (action = mean) over ``episodes``."""
+) -> list[tuple[int, float]]:
+    """(outcome, episode cost) of ``episodes`` episodes of the deterministic policy (action = mean), in the
+    order they finish; the same episodes for a seed whatever the policy (episode k of slot b is fixed)."""
     env = SafeCrowdVectorEnv(env_config, min(num_envs, episodes), predictor=predictor)
     obs, _ = env.reset(seed=seed)
     B = env.num_envs
@@ -540,7 +541,14 @@ def evaluate_policy(
         started += done
         counted = started <= (episodes - np.arange(B) + B - 1) // B
         starts = torch.from_numpy(done)
-    results = results[:episodes]
+    return results[:episodes]
+
+
+def evaluate_policy(
+    policy: CrowdNavNet, env_config: EnvConfig, episodes: int, seed: int, predictor=None, num_envs: int = 32
+) -> dict[str, float]:
+    """SR, CR, TR and mean episode cost of the deterministic policy (action = mean) over ``episodes``."""
+    results = policy_episodes(policy, env_config, episodes, seed, predictor, num_envs)
     outcomes = np.array([r[0] for r in results])
     return {
         "eval_success_rate": float(np.mean(outcomes == 1)),

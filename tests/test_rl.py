@@ -690,3 +690,29 @@ def test_episodes_run_torch_on_one_thread_and_leave_it_as_found():
         assert torch.get_num_threads() == 2
     finally:
         torch.set_num_threads(before)
+
+
+def test_the_cost_breakdown_of_hand_made_episodes():
+    from rl.costs import cost_breakdown
+
+    # two successes (0.2, 0.6), one collision (3.0), one timeout (0.2): 4.0 of cost in all
+    split = cost_breakdown([(1, 0.2), (2, 3.0), (1, 0.6), (3, 0.2)], limit=0.4)
+    assert split["episodes"] == 4 and split["mean_cost"] == pytest.approx(1.0)
+    assert split["success"] == pytest.approx(
+        {"episodes": 2, "rate": 0.5, "mean_cost": 0.4, "share_of_cost": 0.2, "above_limit": 0.5}
+    )
+    assert split["collision"] == pytest.approx(
+        {"episodes": 1, "rate": 0.25, "mean_cost": 3.0, "share_of_cost": 0.75, "above_limit": 1.0}
+    )
+    assert split["timeout"]["share_of_cost"] == pytest.approx(0.05) and split["timeout"]["above_limit"] == 0.0
+
+
+def test_rl_costs_runs_a_shipped_policy_and_refuses_an_unknown_one_in_one_line(capsys):
+    from rl.costs import main
+
+    assert main(["ours-cv", "--episodes", "4"]) == 0
+    table = capsys.readouterr().out.splitlines()
+    assert table[2].startswith("| ours-cv | 4 | ") and len(table) == 3, table
+    assert main(["ours-cv", "no-such-policy"]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == "" and captured.err.count("\n") == 1 and "no-such-policy" in captured.err
