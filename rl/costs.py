@@ -16,7 +16,10 @@ from pathlib import Path
 
 import numpy as np
 
-OUTCOMES = ((1, "success"), (2, "collision"), (3, "timeout"))
+from sim.world import OUTCOMES, RUNNING
+
+ENDINGS = [(code, name) for code, name in enumerate(OUTCOMES) if code != RUNNING]
+"""How an episode can end: (outcome code, name), from the world's own table."""
 
 
 def cost_breakdown(results: list[tuple[int, float]], limit: float) -> dict:
@@ -26,7 +29,7 @@ def cost_breakdown(results: list[tuple[int, float]], limit: float) -> dict:
     costs = np.array([r[1] for r in results], dtype=float)
     total = costs.sum()
     out = {"episodes": len(costs), "mean_cost": float(costs.mean()) if len(costs) else float("nan")}
-    for code, name in OUTCOMES:
+    for code, name in ENDINGS:
         mine = costs[outcomes == code]
         out[name] = {
             "episodes": len(mine),
@@ -67,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
         parts = [
             f"{outcome} {split[outcome]['rate']:.1%}, {split[outcome]['mean_cost']:.2f}, "
             f"{split[outcome]['share_of_cost']:.0%}, {split[outcome]['above_limit']:.0%}"
-            for _, outcome in OUTCOMES
+            for _, outcome in ENDINGS
             if split[outcome]["episodes"]
         ]
         print(
