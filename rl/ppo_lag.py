@@ -35,6 +35,7 @@ import numpy as np
 import torch
 
 from common import atomic_output, write_atomic
+from sim.world import COLLISION, SUCCESS, TIMEOUT
 
 from .bc import clone
 from .config import TrainConfig, network_config
@@ -383,9 +384,9 @@ class Trainer:
                     "episode_return": float(np.mean([e["return"] for e in episodes])),
                     "episode_cost": float(np.mean([e["cost"] for e in episodes])),
                     "episode_length": float(np.mean([e["length"] for e in episodes])),
-                    "success_rate": float(np.mean(outcomes == 1)),
-                    "collision_rate": float(np.mean(outcomes == 2)),
-                    "timeout_rate": float(np.mean(outcomes == 3)),
+                    "success_rate": float(np.mean(outcomes == SUCCESS)),
+                    "collision_rate": float(np.mean(outcomes == COLLISION)),
+                    "timeout_rate": float(np.mean(outcomes == TIMEOUT)),
                 }
             )
         return row
@@ -551,8 +552,8 @@ def evaluate_policy(
     results = policy_episodes(policy, env_config, episodes, seed, predictor, num_envs)
     outcomes = np.array([r[0] for r in results])
     return {
-        "eval_success_rate": float(np.mean(outcomes == 1)),
-        "eval_collision_rate": float(np.mean(outcomes == 2)),
-        "eval_timeout_rate": float(np.mean(outcomes == 3)),
+        "eval_success_rate": float(np.mean(outcomes == SUCCESS)),
+        "eval_collision_rate": float(np.mean(outcomes == COLLISION)),
+        "eval_timeout_rate": float(np.mean(outcomes == TIMEOUT)),
         "eval_cost": float(np.mean([r[1] for r in results])),
     }
