@@ -189,6 +189,16 @@ def test_the_traced_predictor_gives_the_eager_model_numbers_to_the_bit():
     assert GSTPredictor.pretrained().model is GSTPredictor.pretrained().model  # loaded once, traced once
 
 
+def test_loading_the_weights_leaves_torch_s_random_numbers_alone():
+    """A training run seeds torch, then builds its environment (loading GST the first time in a process)
+    and its networks: the networks' initial weights must not depend on whether GST was loaded before."""
+    torch.manual_seed(0)
+    expected = torch.rand(3)
+    torch.manual_seed(0)
+    GSTPredictor.load(DEFAULT_WEIGHTS)
+    assert torch.equal(torch.rand(3), expected)
+
+
 @pytest.mark.parametrize("trace_fails", [False, True])
 def test_a_dropped_predictor_frees_its_model_and_its_trace(monkeypatch, trace_fails):
     """The trace cache must not keep a model alive once no predictor holds it, also where tracing is

@@ -363,6 +363,18 @@ def test_the_dagger_warm_start_imitates_the_mpc_and_is_not_repeated_on_resume(tm
     assert resumed.iteration == 1
 
 
+def test_two_gst_runs_of_one_seed_in_one_process_start_from_the_same_networks(tmp_path):
+    """The first GST run in a process loads GST's weights after seeding torch; the networks it then builds
+    must be those of a later run of the same seed (a sweep's second run, a rerun in a notebook)."""
+    from conformal.gst.predictor import _shipped_model
+
+    _shipped_model.cache_clear()  # as in a fresh process: the first run loads the weights
+    config = _tiny_config(env=dataclasses.replace(_tiny_config().env, predictor="gst", scenario=TINY))
+    first, second = Trainer(config, tmp_path / "first"), Trainer(config, tmp_path / "second")
+    for (name, p), q in zip(first.policy.state_dict().items(), second.policy.state_dict().values()):
+        assert torch.equal(p, q), name
+
+
 def test_checkpoint_and_resume_continue_the_same_run(tmp_path):
     config = _tiny_config(total_steps=8 * 16 * 4)
     straight = Trainer(config, tmp_path / "a")

@@ -60,7 +60,11 @@ class GSTPredictor:
         if not path.is_file():
             raise FileNotFoundError(f"GST weights {str(path)!r} not found")
         checkpoint = torch.load(path, map_location="cpu", weights_only=True)
-        model = GumbelSocialTransformer(GSTConfig(**checkpoint["config"]))
+        # building the model draws its initial weights, which the checkpoint's then replace: on a fork of
+        # torch's generator, so that loading GST leaves the caller's random numbers (a training run's
+        # network initialisation, its action samples) as they were
+        with torch.random.fork_rng(devices=[]):
+            model = GumbelSocialTransformer(GSTConfig(**checkpoint["config"]))
         model.load_state_dict(checkpoint["state_dict"])
         trained_dt = float(checkpoint["dt"])
         _check_dt(trained_dt, dt)
