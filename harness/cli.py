@@ -144,6 +144,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="trajectory predictor of every MPC (and safety fallback); default: the method's own",
     )
     p.add_argument(
+        "--policy-predictor",
+        choices=["cv", "gst"],
+        default=None,
+        help="trajectory predictor of every learned policy's observation (a cross-evaluation: a policy "
+        "trained on CV predictions driven with GST's); default: the one each policy was trained with",
+    )
+    p.add_argument(
         "--dtaci-preset",
         choices=["default", "authors"],
         default="default",
@@ -498,23 +505,34 @@ def _method_options(args) -> dict:
         except ValueError as err:
             raise UsageError(f"--fallback-option: {err}") from None
         options["fallback"] = fallback
+    if args.policy_predictor is not None:
+        # only when given, as --fallback-option: earlier runs resume with the same description
+        if not any(_learned_method(m) for m in args.method):
+            raise UsageError("--policy-predictor is for learned methods (ours-cv, rl, ...); none among --method")
+        options["policy_predictor"] = args.policy_predictor
     if args.dtaci_preset != "default":
         options["dtaci"] = args.dtaci_preset
     try:
         make_mpc_config(options)
     except ValueError as err:
         raise UsageError(f"--mpc-option: {err}") from None
-    if args.predictor == "gst":
-        try:
-            from common import require
+    for flag, predictor in (("--predictor", args.predictor), ("--policy-predictor", args.policy_predictor)):
+        if predictor == "gst":
+            try:
+                from common import require
 
-            from .predictors import make_predictor
+                from .predictors import make_predictor
 
-            require("rl", "--predictor gst")
-            make_predictor("gst")
-        except (ImportError, FileNotFoundError) as err:
-            raise UsageError(f"--predictor gst is unavailable: {err}") from None
+                require("rl", f"{flag} gst")
+                make_predictor("gst")
+            except (ImportError, FileNotFoundError) as err:
+                raise UsageError(f"{flag} gst is unavailable: {err}") from None
     return options
+
+
+def _learned_method(name: str) -> bool:
+    base = name.removesuffix(FALLBACK_SUFFIX)
+    return base in LEARNED or base == "rl"
 
 
 def _run_description(

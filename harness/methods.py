@@ -2,7 +2,8 @@
 
 Any method can be wrapped in the safety fallback by appending ``+fallback`` (``orca+fallback``).
 Options (``--predictor``, ``--mpc-option KEY=VALUE``) reach every MPC, the fallback's included;
-``--fallback-option KEY=VALUE`` sets the fallback's own (``options["fallback"]``).
+``--fallback-option KEY=VALUE`` sets the fallback's own (``options["fallback"]``); ``--policy-predictor``
+replaces the predictor in every learned policy's observation (``options["policy_predictor"]``).
 """
 
 from __future__ import annotations
@@ -53,7 +54,9 @@ def _learned(method: str) -> Callable[[dict], Planner]:
     def factory(options: dict) -> Planner:
         from rl.policy import LoadedPolicy, RLPlanner, shipped_policy
 
-        return RLPlanner(_loaded(LoadedPolicy, shipped_policy(method)), name=method)
+        return RLPlanner(
+            _loaded(LoadedPolicy, shipped_policy(method)), name=method, predictor=_policy_predictor(options)
+        )
 
     return factory
 
@@ -64,7 +67,17 @@ def _checkpoint(options: dict) -> Planner:
     path = options.get("checkpoint")
     if not path:
         raise ValueError("method rl needs --checkpoint PATH (a policy.pt or checkpoint.pt written by train)")
-    return RLPlanner(_loaded(LoadedPolicy, path), name="rl")
+    return RLPlanner(_loaded(LoadedPolicy, path), name="rl", predictor=_policy_predictor(options))
+
+
+def _policy_predictor(options: dict):
+    """The predictor ``--policy-predictor`` puts in a learned policy's observation (None: its own)."""
+    name = options.get("policy_predictor")
+    if name is None:
+        return None
+    from .predictors import make_predictor
+
+    return make_predictor(name)
 
 
 _policies: dict = {}

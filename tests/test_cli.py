@@ -110,6 +110,8 @@ def test_summary_is_identical_for_any_worker_count(tmp_path):
         (["--method", "orca+fallback", "--fallback-option", "horizon=3"], "unknown fallback setting 'horizon'"),
         (["--method", "orca+fallback", "--fallback-option", "check_steps"], "expects KEY=VALUE"),
         (["--method", "orca", "--fallback-option", "check_steps=6"], "is for NAME+fallback methods"),
+        (["--method", "orca+fallback", "mpc", "--policy-predictor", "gst"], "--policy-predictor is for learned"),
+        (["--method", "ours-cv", "--policy-predictor", "lstm"], "invalid choice: 'lstm'"),
         (["--method", "orca", "--batch-size", "0"], "--batch-size must be positive"),
         (["--method", "orca", "--render", "-1"], "--render must be >= 0"),
         (["--method", "orca", "orca"], "lists a method twice"),
@@ -225,6 +227,29 @@ def test_fallback_options_reach_the_fallback_and_a_resume_must_repeat_them(tmp_p
     assert rates[8] > rates[1] + 0.05, rates
     code, captured = run_cli([*args, "--resume"], capsys)
     assert code == 2 and "method_options" in captured.err
+
+
+def test_a_policy_predictor_replaces_the_one_a_learned_policy_was_trained_with(tmp_path, capsys):
+    """``ours-cv --policy-predictor gst`` drives the CV-trained policy on GST's predictions: the planners
+    it makes carry GST (the fallback's MPC keeps its own), the episodes differ from the policy's own, and
+    the option is part of the run's description."""
+    from conformal.gst import GSTPredictor
+    from harness.methods import make_planner
+
+    planner = make_planner("ours-cv+fallback", {"policy_predictor": "gst"})
+    assert isinstance(planner.policy.predictor, GSTPredictor)
+    assert not isinstance(planner.mpc.predictor, GSTPredictor)
+    assert make_planner("ours-cv", {}).predictor is None  # its own: CV
+    paths = {}
+    for predictor in (None, "gst"):
+        out = tmp_path / str(predictor)
+        extra = [] if predictor is None else ["--policy-predictor", predictor]
+        args = ["--method", "ours-cv", "--scenario", "default", "--episodes", "3", "--quiet", "--out", out]
+        assert run_cli([*args, *extra], capsys)[0] == 0
+        paths[predictor] = [r["path_length"] for r in EpisodeLog.read(out / "episodes.jsonl")]
+        options = json.loads((out / "run.json").read_text())["method_options"]
+        assert options.get("policy_predictor") == predictor
+    assert paths[None] != paths["gst"], paths
 
 
 def test_a_resume_refuses_records_made_with_other_mpc_settings(tmp_path, capsys):
