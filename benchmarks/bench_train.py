@@ -5,9 +5,13 @@ critic's update), the CPU preset with GST, and the paper preset (128 envs x 30 s
 5 epochs), it runs a few PPO-Lagrangian iterations and prints environment steps per second including the
 updates, and the seconds per iteration spent in the world's step, the uncertainty pipeline (predictor +
 DtACI + tokens), the rollout's network forwards and the update. The reference is CrowdNav++'s reported
-training speed (about 204 env-steps/s on a desktop with a GPU, its shipped progress logs).
+training speed (about 204 env-steps/s on a desktop with a GPU, its shipped progress logs). ``cv-in-turn`` and
+``gst-in-turn`` are the same runs with everything in turn (on one torch thread training runs the cost
+critic's update beside the policy's, and GST's scene groups side by side: the same numbers); the ratio to
+them is what that gains.
 
-    python benchmarks/bench_train.py [--iterations 3] [--threads 2] [--presets cv plain gst paper] [--check]
+    python benchmarks/bench_train.py [--iterations 3] [--threads 1] [--check]
+        [--presets cv cv-in-turn plain gst gst-in-turn paper]
 """
 
 from __future__ import annotations
@@ -40,9 +44,13 @@ class Timed:
             self.seconds += time.perf_counter() - start
 
 
-def measure(config: TrainConfig, iterations: int, out) -> dict[str, float]:
+def measure(config: TrainConfig, iterations: int, out, in_turn: bool = False) -> dict[str, float]:
     trainer = Trainer(config, out, log=lambda line: None)
     env = trainer.env
+    if in_turn:
+        trainer.cost_critic_side_by_side = False
+        if hasattr(env.predictor, "side_by_side"):  # GST's (a predictor of this run's own)
+            env.predictor.side_by_side = False
     world_step = Timed(env.world.step)
     env.world.step = world_step
     observe = Timed(env._observe)
@@ -78,12 +86,12 @@ def measure(config: TrainConfig, iterations: int, out) -> dict[str, float]:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--iterations", type=int, default=3)
-    parser.add_argument("--threads", type=int, default=2, help="torch threads (numba follows)")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads (numba follows)")
     parser.add_argument(
         "--presets",
         nargs="+",
-        choices=("cv", "plain", "gst", "paper"),
-        default=["cv", "plain", "gst", "paper"],
+        choices=("cv", "cv-in-turn", "plain", "gst", "gst-in-turn", "paper"),
+        default=["cv", "cv-in-turn", "plain", "gst", "gst-in-turn", "paper"],
         help="which to measure (default all; the paper preset takes minutes)",
     )
     add_check_flag(parser)
@@ -91,13 +99,16 @@ def main() -> int:
     import tempfile
 
     base = TrainConfig(eval_every=0, checkpoint_minutes=1e9, torch_threads=args.threads)
-    presets = {
-        "cv": ("cpu preset, CV", base),
-        "plain": ("cpu preset, no λ", dataclasses.replace(base, lagrangian=False)),  # rl-aci, rl-noaci, crowdnavpp
-        "gst": ("cpu preset, GST", dataclasses.replace(base, env=dataclasses.replace(base.env, predictor="gst"))),
+    gst = dataclasses.replace(base, env=dataclasses.replace(base.env, predictor="gst"))
+    presets = {  # name: (label, (config, everything in turn))
+        "cv": ("cpu preset, CV", (base, False)),
+        "cv-in-turn": ("  CV in turn", (base, True)),
+        "plain": ("cpu preset, no λ", (dataclasses.replace(base, lagrangian=False), False)),  # the ablations
+        "gst": ("cpu preset, GST", (gst, False)),
+        "gst-in-turn": ("  GST in turn", (gst, True)),
         "paper": (
             "paper preset, CV",
-            dataclasses.replace(base, network="paper", minibatches=32, clip=0.08, lr=3e-5, cost_lr=1.5e-5),
+            (dataclasses.replace(base, network="paper", minibatches=32, clip=0.08, lr=3e-5, cost_lr=1.5e-5), False),
         ),
     }
     variants = dict(presets[key] for key in args.presets)
@@ -107,13 +118,21 @@ def main() -> int:
     )
     results = {}
     with tempfile.TemporaryDirectory() as out:
-        for name, config in variants.items():
-            r = measure(config, args.iterations, out)
+        for name, (config, in_turn) in variants.items():
+            r = measure(config, args.iterations, out, in_turn)
             results[name] = r
             print(
                 f"{name:18s} {r['sps']:7.0f} env-steps/s  ({r['sps'] / CROWDNAVPP_SPS:4.1f}x CrowdNav++'s "
                 f"{CROWDNAVPP_SPS:.0f}) | per iteration: env {r['env']:.2f} s, pipeline {r['pipeline']:.2f} s, "
                 f"rollout forwards {r['forward']:.2f} s (rollout {r['rollout']:.2f} s), update {r['update']:.2f} s"
+            )
+    for side, turn in (("cpu preset, CV", "  CV in turn"), ("cpu preset, GST", "  GST in turn")):
+        if side in results and turn in results:
+            a, b = results[side], results[turn]
+            print(
+                f"{side}, side by side against in turn: {a['sps'] / b['sps']:.2f}x end to end (update "
+                f"{a['update']:.2f} s against {b['update']:.2f}, pipeline {a['pipeline']:.2f} s against "
+                f"{b['pipeline']:.2f})"
             )
     targets = Targets()
     if "cpu preset, CV" in results:

@@ -27,6 +27,7 @@ import math
 import pickle
 import time
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -149,6 +150,10 @@ class Trainer:
         # (its update is more than half of an update's time); the policy's training is the same to the bit
         # either way (tested)
         self.trains_cost_critic = c.lagrangian
+        self.cost_critic_side_by_side = True
+        """Train the cost critic on a thread of its own beside the policy when torch runs on one thread (the
+        same numbers as in turn; False: always in turn)."""
+        self._side_thread: ThreadPoolExecutor | None = None
         self.iteration = 0
         self.global_step = 0
         self.stats = EpisodeStats(c.lambda_window)
@@ -252,11 +257,14 @@ class Trainer:
         B = c.num_envs
         per_batch = B // c.minibatches
         sums = collections.defaultdict(float)
+        if self.trains_cost_critic:
+            sums["cost_value_loss"] = 0.0  # first, as the log has always had it
         count = 0
         for _ in range(c.epochs):
             order = torch.randperm(B)
-            for start in range(0, B, per_batch):
-                envs = order[start : start + per_batch]
+            batches = [order[start : start + per_batch] for start in range(0, B, per_batch)]
+            cost_losses = self._cost_critic_epoch(buf, ret_c, batches) if self.trains_cost_critic else None
+            for envs in batches:
                 seq = {k: buf[k][:, envs] for k in ("humans", "mask", "robot", "starts")}
                 mean, value, _ = self.policy(
                     seq["humans"], seq["mask"], seq["robot"], buf["state"][envs], seq["starts"]
@@ -280,18 +288,6 @@ class Trainer:
                     (policy_loss + c.value_coef * value_loss - c.entropy_coef * entropy).backward()
                 torch.nn.utils.clip_grad_norm_(self.policy.parameters(), c.max_grad_norm)
                 self.optimizer.step()
-
-                if self.trains_cost_critic:
-                    _, cost_value, _ = self.cost_critic(
-                        seq["humans"], seq["mask"], seq["robot"], buf["cost_state"][envs], seq["starts"]
-                    )
-                    cost_loss = 0.5 * ((cost_value - ret_c[:, envs]) ** 2).mean()
-                    self.cost_optimizer.zero_grad()
-                    cost_loss.backward()
-                    torch.nn.utils.clip_grad_norm_(self.cost_critic.parameters(), c.max_grad_norm)
-                    self.cost_optimizer.step()
-                    sums["cost_value_loss"] += cost_loss.item()
-
                 with torch.no_grad():
                     approx_kl = ((ratio - 1) - log_ratio).mean().item()
                     sums["clipfrac"] += ((ratio - 1).abs() > c.clip).float().mean().item()
@@ -300,6 +296,9 @@ class Trainer:
                 sums["entropy"] += entropy.item()
                 sums["approx_kl"] += approx_kl
                 count += 1
+            if cost_losses is not None:
+                for loss in cost_losses.result():
+                    sums["cost_value_loss"] += loss
             if c.target_kl is not None and approx_kl > c.target_kl:
                 break
         out = {k: v / max(count, 1) for k, v in sums.items()}
@@ -307,6 +306,44 @@ class Trainer:
         var = ret_r.var()
         out["explained_variance"] = float(1 - (ret_r - buf["values"]).var() / var) if var > 0 else float("nan")
         return out
+
+    def _cost_critic_epoch(self, buf: dict, returns: torch.Tensor, batches: list[torch.Tensor]) -> Future:
+        """One epoch of the cost critic's regression on ``batches``, the policy's minibatches. Nothing of
+        it feeds the policy's epoch (the advantages were fixed before), so with torch on one thread it runs
+        on a thread of its own while the policy trains: the same single-threaded work on the same inputs,
+        the same numbers (tested), in about the time of the longer of the two on two cores. The result:
+        its minibatch losses, in order."""
+        if self.cost_critic_side_by_side and torch.get_num_threads() == 1:
+            if self._side_thread is None:
+                self._side_thread = ThreadPoolExecutor(1, thread_name_prefix="cost-critic")
+            return self._side_thread.submit(self._regress_on_one_thread, buf, returns, batches)
+        done = Future()
+        done.set_result(self._regress_cost_critic(buf, returns, batches))
+        return done
+
+    def _regress_on_one_thread(self, *args) -> list[float]:
+        if torch.get_num_threads() != 1:  # a thread first used while torch ran on more
+            torch.set_num_threads(1)
+        return self._regress_cost_critic(*args)
+
+    def _regress_cost_critic(self, buf: dict, returns: torch.Tensor, batches: list[torch.Tensor]) -> list[float]:
+        c = self.config
+        losses = []
+        for envs in batches:
+            _, cost_value, _ = self.cost_critic(
+                buf["humans"][:, envs],
+                buf["mask"][:, envs],
+                buf["robot"][:, envs],
+                buf["cost_state"][envs],
+                buf["starts"][:, envs],
+            )
+            cost_loss = 0.5 * ((cost_value - returns[:, envs]) ** 2).mean()
+            self.cost_optimizer.zero_grad()
+            cost_loss.backward()
+            torch.nn.utils.clip_grad_norm_(self.cost_critic.parameters(), c.max_grad_norm)
+            self.cost_optimizer.step()
+            losses.append(cost_loss.item())
+        return losses
 
     # ------------------------------------------------------------------ loop
     def run(

@@ -199,6 +199,39 @@ def test_loading_the_weights_leaves_torch_s_random_numbers_alone():
     assert torch.equal(torch.rand(3), expected)
 
 
+def test_scene_groups_run_side_by_side_to_the_same_numbers(monkeypatch):
+    """A training batch (128 scenes, 20 people, crowds from empty to full) runs in two groups; on one torch
+    thread their calls run at once on a pool of two threads, and the predictions are exactly those of the
+    calls in turn. With more torch threads, or in a forked process, the pool is not the parent's."""
+    import conformal.gst.predictor as gst_module
+
+    rng = np.random.default_rng(4)
+    S, N = 128, 20
+    pos = np.cumsum(rng.normal(0, 0.2, (S, N, 5, 2)), axis=2) + rng.uniform(-5, 5, (S, N, 1, 2))
+    history = History(pos, rng.random((S, N, 5)) < rng.uniform(0.0, 0.9, (S, 1, 1)), 0.25)
+    in_turn, side_by_side = GSTPredictor.pretrained(), GSTPredictor.pretrained()
+    in_turn.side_by_side = False
+    pools = []
+    real_pool = gst_module._thread_pool
+    monkeypatch.setattr(gst_module, "_thread_pool", lambda n: pools.append(n) or real_pool(n))
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        expected = in_turn.predict(history)
+        assert pools == []
+        np.testing.assert_array_equal(side_by_side.predict(history), expected)
+        assert pools == [2]
+        torch.set_num_threads(2)
+        side_by_side.predict(history)
+        assert pools == [2]  # in turn, on torch's threads
+    finally:
+        torch.set_num_threads(before)
+    first = real_pool(2)
+    assert real_pool(2) is first
+    monkeypatch.setattr(gst_module.os, "getpid", lambda: -1)
+    assert real_pool(2) is not first
+
+
 @pytest.mark.parametrize("trace_fails", [False, True])
 def test_a_dropped_predictor_frees_its_model_and_its_trace(monkeypatch, trace_fails):
     """The trace cache must not keep a model alive once no predictor holds it, also where tracing is

@@ -375,6 +375,26 @@ def test_two_gst_runs_of_one_seed_in_one_process_start_from_the_same_networks(tm
         assert torch.equal(p, q), name
 
 
+def test_the_cost_critic_beside_the_policy_trains_the_same_run_to_the_bit(tmp_path):
+    """With torch on one thread each epoch of the cost critic runs on a thread of its own while the policy
+    trains; every weight and every logged number must be those of the two trained in turn."""
+    config = _tiny_config(epochs=3)
+    side = Trainer(config, tmp_path / "side")
+    side.run()
+    turn = Trainer(config, tmp_path / "turn")  # after the first has run: both draw from torch's generator
+    turn.cost_critic_side_by_side = False
+    turn.run()
+    assert side._side_thread is not None and turn._side_thread is None
+    for net in ("policy", "cost_critic"):
+        for (name, p), q in zip(getattr(side, net).state_dict().items(), getattr(turn, net).state_dict().values()):
+            assert torch.equal(p, q), f"{net}.{name}"
+    timing = ("sps", "rollout_sps")
+    assert [{k: v for k, v in r.items() if k not in timing} for r in side.history] == [
+        {k: v for k, v in r.items() if k not in timing} for r in turn.history
+    ]
+    assert all(r["cost_value_loss"] > 0 for r in side.history)
+
+
 def test_checkpoint_and_resume_continue_the_same_run(tmp_path):
     config = _tiny_config(total_steps=8 * 16 * 4)
     straight = Trainer(config, tmp_path / "a")

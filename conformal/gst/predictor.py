@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import functools
+import os
 import warnings
 import weakref
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -39,6 +41,11 @@ class GSTPredictor:
     """Run the model as a TorchScript trace (made on the first call, shared by every predictor of the same
     model): the same kernels on the same inputs, so the same numbers to the bit (tested), with less of
     Python's per-operation cost, which is most of a call's time on one scene (about 1.5x faster there)."""
+    side_by_side: bool = True
+    """Run the groups' calls at once, one thread each, when torch runs on one thread (as training and
+    evaluation do): each call is the same single-threaded work on the same input, so the numbers are those
+    of running them one after another (tested), in less time where a core is free (about 1.5x on two idle
+    cores). With more torch threads the calls run in turn, each on torch's own threads."""
     horizon: int = field(init=False)
 
     def __post_init__(self) -> None:
@@ -95,6 +102,7 @@ class GSTPredictor:
         out = np.repeat(pos[:, :, -1:], self.horizon, axis=2).astype(np.float64)
         by_count = np.argsort(counts, kind="stable")
         groups = max(1, min(self.buckets, len(by_count) // self.min_bucket))
+        calls = []
         for scenes in np.array_split(by_count, groups):
             kept = int(counts[scenes].max(initial=0))
             if kept == 0:
@@ -103,11 +111,27 @@ class GSTPredictor:
             order = np.argsort(~scene_seen, axis=1, kind="stable")[:, :kept]  # seen first, slot order
             packed_pos = np.take_along_axis(pos[scenes], order[:, :, None, None], axis=1)
             packed_valid = np.take_along_axis(valid[scenes], order[:, :, None], axis=1)
-            with torch.inference_mode():
-                positions = self._run(torch.as_tensor(packed_pos, dtype=torch.float32), torch.as_tensor(packed_valid))
+            inputs = (torch.as_tensor(packed_pos, dtype=torch.float32), torch.as_tensor(packed_valid))
+            calls.append((scenes, scene_seen, order, inputs))
+        if self.side_by_side and len(calls) > 1 and torch.get_num_threads() == 1:
+            if self.traced:
+                _trace(self.model, *calls[0][3])  # made here, once, not by two threads at the same time
+            results = list(_thread_pool(len(calls)).map(self._call_on_one_thread, [c[3] for c in calls]))
+        else:
+            results = [self._call(*c[3]) for c in calls]
+        for (scenes, scene_seen, order, _), positions in zip(calls, results, strict=True):
             scene, slot = np.nonzero(np.take_along_axis(scene_seen, order, axis=1))
-            out[scenes[scene], order[scene, slot]] = positions.numpy()[scene, slot]
+            out[scenes[scene], order[scene, slot]] = positions[scene, slot]
         return out
+
+    def _call(self, pos: torch.Tensor, valid: torch.Tensor) -> np.ndarray:
+        with torch.inference_mode():  # thread-local, as is the executor setting _run makes
+            return self._run(pos, valid).numpy()
+
+    def _call_on_one_thread(self, inputs: tuple[torch.Tensor, torch.Tensor]) -> np.ndarray:
+        if torch.get_num_threads() != 1:  # a pool thread first used while torch ran on more
+            torch.set_num_threads(1)
+        return self._call(*inputs)
 
 
 @functools.cache
@@ -133,6 +157,21 @@ def _trace(model: GumbelSocialTransformer, pos: torch.Tensor, valid: torch.Tenso
                 _TRACES[model] = None  # not the model itself: a value holding its key would never be freed
     traced = _TRACES[model]
     return model if traced is None else traced
+
+
+_POOL: dict = {}
+
+
+def _thread_pool(threads: int) -> ThreadPoolExecutor:
+    """Threads for the groups' calls, made once per process (a forked child, a Ray worker, makes its own:
+    it inherits the pool but not its threads)."""
+    pool = _POOL.get("pool")
+    if pool is None or _POOL["pid"] != os.getpid() or _POOL["threads"] < threads:
+        if pool is not None and _POOL["pid"] == os.getpid():
+            pool.shutdown(wait=False)
+        pool = ThreadPoolExecutor(threads, thread_name_prefix="gst")
+        _POOL.update(pool=pool, pid=os.getpid(), threads=threads)
+    return pool
 
 
 def _check_dt(trained_dt: float, dt: float | None) -> None:
