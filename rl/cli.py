@@ -130,7 +130,7 @@ def main(argv: list[str] | None = None) -> int:
         type=int,
         default=None,
         help="torch threads (default: the config's torch_threads); an execution setting, not a "
-        "hyperparameter: also applies on --resume. Use 1 when the cores are shared",
+        "hyperparameter: also applies on --resume; 1, the default, already keeps two cores busy",
     )
     parser.add_argument(
         "--sweep",

@@ -169,7 +169,10 @@ class TrainConfig:
     """How the cost advantage is scaled before it meets lambda: ``"centre"`` subtracts its mean (OmniSafe,
     safety-starter-agents), ``"standardise"`` also divides by its standard deviation (the authors' code), so
     that lambda = 1 weighs cost and reward alike whatever the cost's units."""
-    torch_threads: int = 2
+    torch_threads: int = 1
+    """Torch's threads. On one, training still uses two cores with one thread's numbers (the cost critic's
+    update beside the policy's, GST's scene groups side by side), faster on two cores than torch's own
+    threads (``benchmarks/bench_train.py``); every shipped run trained on one."""
     checkpoint_minutes: float = 5.0
     eval_every: int = 50
     """Iterations between deterministic evaluations (0: never)."""
