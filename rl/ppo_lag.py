@@ -150,9 +150,9 @@ class Trainer:
         # (its update is more than half of an update's time); the policy's training is the same to the bit
         # either way (tested)
         self.trains_cost_critic = c.lagrangian
+        # the cost critic trains on a thread of its own beside the policy when torch runs on one thread
+        # (the same numbers as in turn; False: always in turn)
         self.cost_critic_side_by_side = True
-        """Train the cost critic on a thread of its own beside the policy when torch runs on one thread (the
-        same numbers as in turn; False: always in turn)."""
         self._side_thread: ThreadPoolExecutor | None = None
         self.iteration = 0
         self.global_step = 0

@@ -42,10 +42,10 @@ class GSTPredictor:
     model): the same kernels on the same inputs, so the same numbers to the bit (tested), with less of
     Python's per-operation cost, which is most of a call's time on one scene (about 1.5x faster there)."""
     side_by_side: bool = True
-    """Run the groups' calls at once, one thread each, when torch runs on one thread (as training and
-    evaluation do): each call is the same single-threaded work on the same input, so the numbers are those
-    of running them one after another (tested), in less time where a core is free (about 1.5x on two idle
-    cores). With more torch threads the calls run in turn, each on torch's own threads."""
+    """Run the groups' calls at once, one thread each, when torch runs on one thread (as training does; an
+    evaluated policy's scene is one group): each call is the same single-threaded work on the same input,
+    so the numbers are those of running them one after another (tested), in less time where a core is free
+    (about 1.5x on two idle cores). With more torch threads the calls run in turn, on torch's own threads."""
     horizon: int = field(init=False)
 
     def __post_init__(self) -> None:
