@@ -36,6 +36,7 @@ import numpy as np
 import torch
 
 from common import atomic_output, write_atomic
+from common.threads import one_thread_pool
 from sim.world import COLLISION, SUCCESS, TIMEOUT
 
 from .bc import clone
@@ -153,7 +154,7 @@ class Trainer:
         # the cost critic trains on a thread of its own beside the policy when torch runs on one thread
         # (the same numbers as in turn; False: always in turn)
         self.cost_critic_side_by_side = True
-        self._side_thread: ThreadPoolExecutor | None = None
+        self._side_thread: ThreadPoolExecutor | None = None  # the pool it last ran on
         self.iteration = 0
         self.global_step = 0
         self.stats = EpisodeStats(c.lambda_window)
@@ -314,17 +315,11 @@ class Trainer:
         the same numbers (tested), in about the time of the longer of the two on two cores. The result:
         its minibatch losses, in order."""
         if self.cost_critic_side_by_side and torch.get_num_threads() == 1:
-            if self._side_thread is None:
-                self._side_thread = ThreadPoolExecutor(1, thread_name_prefix="cost-critic")
-            return self._side_thread.submit(self._regress_on_one_thread, buf, returns, batches)
+            self._side_thread = one_thread_pool(1)
+            return self._side_thread.submit(self._regress_cost_critic, buf, returns, batches)
         done = Future()
         done.set_result(self._regress_cost_critic(buf, returns, batches))
         return done
-
-    def _regress_on_one_thread(self, *args) -> list[float]:
-        if torch.get_num_threads() != 1:  # a thread first used while torch ran on more
-            torch.set_num_threads(1)
-        return self._regress_cost_critic(*args)
 
     def _regress_cost_critic(self, buf: dict, returns: torch.Tensor, batches: list[torch.Tensor]) -> list[float]:
         c = self.config

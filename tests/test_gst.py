@@ -203,6 +203,7 @@ def test_scene_groups_run_side_by_side_to_the_same_numbers(monkeypatch):
     """A training batch (128 scenes, 20 people, crowds from empty to full) runs in two groups; on one torch
     thread their calls run at once on a pool of two threads, and the predictions are exactly those of the
     calls in turn. With more torch threads, or in a forked process, the pool is not the parent's."""
+    import common.threads
     import conformal.gst.predictor as gst_module
 
     rng = np.random.default_rng(4)
@@ -212,8 +213,8 @@ def test_scene_groups_run_side_by_side_to_the_same_numbers(monkeypatch):
     in_turn, side_by_side = GSTPredictor.pretrained(), GSTPredictor.pretrained()
     in_turn.side_by_side = False
     pools = []
-    real_pool = gst_module._thread_pool
-    monkeypatch.setattr(gst_module, "_thread_pool", lambda n: pools.append(n) or real_pool(n))
+    real_pool = common.threads.one_thread_pool
+    monkeypatch.setattr(gst_module, "one_thread_pool", lambda n: pools.append(n) or real_pool(n))
     before = torch.get_num_threads()
     try:
         torch.set_num_threads(1)
@@ -228,7 +229,7 @@ def test_scene_groups_run_side_by_side_to_the_same_numbers(monkeypatch):
         torch.set_num_threads(before)
     first = real_pool(2)
     assert real_pool(2) is first
-    monkeypatch.setattr(gst_module.os, "getpid", lambda: -1)
+    monkeypatch.setattr(common.threads.os, "getpid", lambda: -1)
     assert real_pool(2) is not first
 
 

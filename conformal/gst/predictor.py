@@ -3,15 +3,15 @@
 from __future__ import annotations
 
 import functools
-import os
 import warnings
 import weakref
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
+
+from common.threads import one_thread_pool
 
 from ..predictors import History
 from .model import GSTConfig, GumbelSocialTransformer
@@ -116,7 +116,7 @@ class GSTPredictor:
         if self.side_by_side and len(calls) > 1 and torch.get_num_threads() == 1:
             if self.traced:
                 _trace(self.model, *calls[0][3])  # made here, once, not by two threads at the same time
-            results = list(_thread_pool(len(calls)).map(self._call_on_one_thread, [c[3] for c in calls]))
+            results = list(one_thread_pool(len(calls)).map(self._call, *zip(*(c[3] for c in calls), strict=True)))
         else:
             results = [self._call(*c[3]) for c in calls]
         for (scenes, scene_seen, order, _), positions in zip(calls, results, strict=True):
@@ -127,11 +127,6 @@ class GSTPredictor:
     def _call(self, pos: torch.Tensor, valid: torch.Tensor) -> np.ndarray:
         with torch.inference_mode():  # thread-local, as is the executor setting _run makes
             return self._run(pos, valid).numpy()
-
-    def _call_on_one_thread(self, inputs: tuple[torch.Tensor, torch.Tensor]) -> np.ndarray:
-        if torch.get_num_threads() != 1:  # a pool thread first used while torch ran on more
-            torch.set_num_threads(1)
-        return self._call(*inputs)
 
 
 @functools.cache
@@ -157,21 +152,6 @@ def _trace(model: GumbelSocialTransformer, pos: torch.Tensor, valid: torch.Tenso
                 _TRACES[model] = None  # not the model itself: a value holding its key would never be freed
     traced = _TRACES[model]
     return model if traced is None else traced
-
-
-_POOL: dict = {}
-
-
-def _thread_pool(threads: int) -> ThreadPoolExecutor:
-    """Threads for the groups' calls, made once per process (a forked child, a Ray worker, makes its own:
-    it inherits the pool but not its threads)."""
-    pool = _POOL.get("pool")
-    if pool is None or _POOL["pid"] != os.getpid() or _POOL["threads"] < threads:
-        if pool is not None and _POOL["pid"] == os.getpid():
-            pool.shutdown(wait=False)
-        pool = ThreadPoolExecutor(threads, thread_name_prefix="gst")
-        _POOL.update(pool=pool, pid=os.getpid(), threads=threads)
-    return pool
 
 
 def _check_dt(trained_dt: float, dt: float | None) -> None:
