@@ -151,6 +151,14 @@ def build_parser() -> argparse.ArgumentParser:
         "trained on CV predictions driven with GST's); default: the one each policy was trained with",
     )
     p.add_argument(
+        "--batch-policies",
+        action="store_true",
+        help="run each learned policy (not one under +fallback) for a worker's whole batch in one call a step: "
+        "several times faster (GST policies most); the episodes still do not depend on --workers or "
+        "--batch-size, but differ in the last bits from the default one-scene calls, so compare such runs "
+        "with each other",
+    )
+    p.add_argument(
         "--dtaci-preset",
         choices=["default", "authors"],
         default="default",
@@ -510,6 +518,14 @@ def _method_options(args) -> dict:
         if not any(_learned_method(m) for m in args.method):
             raise UsageError("--policy-predictor is for learned methods (ours-cv, rl, ...); none among --method")
         options["policy_predictor"] = args.policy_predictor
+    if args.batch_policies:
+        # only when given, as --fallback-option: earlier runs resume with the same description
+        if not any(_learned_method(m) and not m.endswith(FALLBACK_SUFFIX) for m in args.method):
+            raise UsageError(
+                f"--batch-policies is for learned methods (ours-cv, rl, ...) not under {FALLBACK_SUFFIX}; "
+                "none among --method"
+            )
+        options["batch_policies"] = True
     if args.dtaci_preset != "default":
         options["dtaci"] = args.dtaci_preset
     try:

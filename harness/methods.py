@@ -3,7 +3,9 @@
 Any method can be wrapped in the safety fallback by appending ``+fallback`` (``orca+fallback``).
 Options (``--predictor``, ``--mpc-option KEY=VALUE``) reach every MPC, the fallback's included;
 ``--fallback-option KEY=VALUE`` sets the fallback's own (``options["fallback"]``); ``--policy-predictor``
-replaces the predictor in every learned policy's observation (``options["policy_predictor"]``).
+replaces the predictor in every learned policy's observation (``options["policy_predictor"]``);
+``--batch-policies`` runs each learned policy (not under a fallback) for a worker's whole batch at once
+(``options["batch_policies"]``).
 """
 
 from __future__ import annotations
@@ -25,6 +27,8 @@ class MethodSpec:
     factory: Callable[[dict], Planner]
     extras: tuple[str, ...] = ()
     """Package extras the method needs (checked before a run starts)."""
+    batched_factory: Callable[[dict, int], Planner] | None = None
+    """A learned method's planner for a whole batch of environments (``--batch-policies``)."""
 
 
 def _mpc(backend: str, predictor: str, name: str, **defaults) -> Callable[[dict], Planner]:
@@ -48,26 +52,35 @@ def _mpc(backend: str, predictor: str, name: str, **defaults) -> Callable[[dict]
     return factory
 
 
-def _learned(method: str) -> Callable[[dict], Planner]:
-    """Factory of a shipped learned policy (``rl/policies/<method>``)."""
+def _learned(method: str) -> Callable:
+    """Factory of a shipped learned policy (``rl/policies/<method>``): ``factory(options)`` for one
+    environment, ``factory(options, num_envs)`` for a batch."""
 
-    def factory(options: dict) -> Planner:
-        from rl.policy import LoadedPolicy, RLPlanner, shipped_policy
+    def factory(options: dict, num_envs: int | None = None) -> Planner:
+        from rl.policy import LoadedPolicy, shipped_policy
 
-        return RLPlanner(
-            _loaded(LoadedPolicy, shipped_policy(method)), name=method, predictor=_policy_predictor(options)
-        )
+        return _policy_planner(_loaded(LoadedPolicy, shipped_policy(method)), method, options, num_envs)
 
     return factory
 
 
-def _checkpoint(options: dict) -> Planner:
-    from rl.policy import LoadedPolicy, RLPlanner
+def _checkpoint(options: dict, num_envs: int | None = None) -> Planner:
+    from rl.policy import LoadedPolicy
 
     path = options.get("checkpoint")
     if not path:
         raise ValueError("method rl needs --checkpoint PATH (a policy.pt or checkpoint.pt written by train)")
-    return RLPlanner(_loaded(LoadedPolicy, path), name="rl", predictor=_policy_predictor(options))
+    return _policy_planner(_loaded(LoadedPolicy, path), "rl", options, num_envs)
+
+
+def _policy_planner(policy, name: str, options: dict, num_envs: int | None) -> Planner:
+    """A learned policy's planner for one environment (``num_envs`` None) or for a batch."""
+    from rl.policy import BatchedRLPlanner, RLPlanner
+
+    predictor = _policy_predictor(options)
+    if num_envs is None:
+        return RLPlanner(policy, name=name, predictor=predictor)
+    return BatchedRLPlanner(policy, num_envs, name=name, predictor=predictor)
 
 
 def _policy_predictor(options: dict):
@@ -249,9 +262,16 @@ METHODS: dict[str, MethodSpec] = {
             _mpc("osqp", "cv", "mpc-cost", **MPC_DEFAULTS["mpc-cost"]),
             ("mpc",),
         ),
-        *(MethodSpec(name, text + " (shipped weights)", _learned(name), ("rl",)) for name, text in LEARNED.items()),
+        *(
+            MethodSpec(name, text + " (shipped weights)", _learned(name), ("rl",), _learned(name))
+            for name, text in LEARNED.items()
+        ),
         MethodSpec(
-            "rl", "any learned policy: --checkpoint PATH (policy.pt or checkpoint.pt from train)", _checkpoint, ("rl",)
+            "rl",
+            "any learned policy: --checkpoint PATH (policy.pt or checkpoint.pt from train)",
+            _checkpoint,
+            ("rl",),
+            _checkpoint,
         ),
     )
 }
@@ -301,18 +321,27 @@ def make_planner(name: str, options: dict | None = None) -> Planner:
 
 def make_planners(name: str, num_envs: int, options: dict | None = None) -> tuple[list[Planner], bool]:
     """The planners of ``num_envs`` environments: ``([planner], True)`` for a planner that acts for the
-    whole batch at once (no per-episode state), else one planner per environment and ``False``."""
+    whole batch at once (no per-episode state, or a learned policy under ``--batch-policies``:
+    ``options["batch_policies"]``), else one planner per environment and ``False``."""
+    check_method(name)
+    options = options or {}
+    spec = METHODS.get(name)
+    if options.get("batch_policies") and spec is not None and spec.batched_factory is not None:
+        return [spec.batched_factory(options, num_envs)], True
     first = make_planner(name, options)
     if isinstance(first, BatchedPlanner):
         return [first], True
     return [first] + [make_planner(name, options) for _ in range(num_envs - 1)], False
 
 
-def act_all(planners: list[Planner], batched: bool, observation, world=None) -> np.ndarray:
+def act_all(planners: list[Planner], batched: bool, observation, world=None, active=None) -> np.ndarray:
     """(B, 2) commands of :func:`make_planners`' planners for a batched observation. A privileged planner
-    (the authors' baselines) is also shown ``world``'s true future."""
+    (the authors' baselines) is also shown ``world``'s true future; a planner with a state per environment
+    (``reset_envs``: a batched learned policy) acts only for the ``active`` ones (None: all)."""
     if batched:
         planner = planners[0]
+        if hasattr(planner, "reset_envs"):
+            return np.asarray(planner.act_batch(observation, active), dtype=np.float64)
         if getattr(planner, "privileged", False):
             if world is None:
                 raise ValueError(f"{planner.name} needs the world's future: pass world")

@@ -198,6 +198,7 @@ def _run_episodes(
     # per-step arrays a planner exposes (plans, disks) are kept for renders and trajectory files
     keep_steps = outputs.trajectory_dir is not None or outputs.render_dir is not None
     step_records: list[list[dict]] = [[] for _ in range(B)]
+    episodic_batch = batched and hasattr(planners[0], "reset_envs")  # one planner, a state per environment
 
     def start(envs: list[int]) -> None:
         assigned, idle = envs[: len(pending)], envs[len(pending) :]
@@ -210,10 +211,14 @@ def _run_episodes(
             return
         world.reset([episode_seed(s, e) for s, e in tasks], assigned)
         recorder.start(np.array(assigned))
-        for b, (s, e) in zip(assigned, tasks):
-            slot_task[b] = (s, e)
+        seeds = [episode_int_seed(s, e) for s, e in tasks]
+        if episodic_batch:
+            planners[0].reset_envs(assigned, seeds, info)
+        for b, task, seed in zip(assigned, tasks, seeds):
+            slot_task[b] = task
             step_records[b] = []
-            planners[0 if batched else b].reset(episode_int_seed(s, e), info)
+            if not episodic_batch:
+                planners[0 if batched else b].reset(seed, info)
         if observer is not None:
             observer.start(assigned, tasks)
 
@@ -226,7 +231,7 @@ def _run_episodes(
         if observer is not None:
             observer.step(obs, active)
         if batched:
-            actions = act_all(planners, True, obs, world)
+            actions = act_all(planners, True, obs, world, active)
         else:
             actions = np.zeros((B, 2))
             for b in np.flatnonzero(active):

@@ -21,7 +21,7 @@ from planners import EpisodeInfo
 from sim.observation import Observation
 
 from .config import NetworkConfig, TrainConfig, network_config
-from .env import make_predictor
+from .env import EnvConfig, make_predictor
 from .features import ROBOT_FEATURES, human_feature_count, human_tokens, robot_token, update_heading
 from .network import CrowdNavNet
 
@@ -74,6 +74,114 @@ class LoadedPolicy:
         )
 
 
+MIN_CALL_ROWS = 8
+"""Fewest scenes in a batched planner's network call (repeats of a scene fill smaller ones): on the CPU a call
+of 1 to 3 scenes runs other kernels than a larger one, so a scene's action would depend on how many share its
+call (``benchmarks/bench_batch_invariance.py``: from 4 scenes on, none differs)."""
+
+
+def policy_inputs(env: EnvConfig, view: Observation, estimate, heading: np.ndarray):
+    """The network's tokens (humans, mask, robot) for a batched observation ``view`` of n environments, with
+    their pipeline's ``estimate`` and the robots' ``heading`` (n,), as training builds them."""
+    humans, mask = human_tokens(
+        view.robot_pos,
+        view.human_pos,
+        view.human_mask,
+        estimate.predictions,
+        estimate.radii,
+        env.use_radii,
+        env.radius_clip,
+    )
+    robot = robot_token(
+        view.robot_pos, view.robot_vel, view.robot_goal, view.robot_radius[:, None], view.robot_v_max[:, None], heading
+    )
+    return humans, mask, robot
+
+
+def _batch_invariant(predictor):
+    """The predictor run so that a scene's forecast does not depend on the scenes forecast with it: GST at
+    shapes each scene sets alone (constant velocity is that already)."""
+    if getattr(predictor, "fixed_shapes", True):
+        return predictor
+    return dataclasses.replace(predictor, fixed_shapes=True)
+
+
+@dataclass
+class BatchedRLPlanner:
+    """A learned policy driving the robots of ``num_envs`` environments, one pipeline update and one network
+    call a step for all of them (``evaluate --batch-policies``); each environment keeps its own GRU state,
+    DtACI streams and heading, restarted by :meth:`reset_envs`.
+
+    Every call holds at least :data:`MIN_CALL_ROWS` scenes and GST runs each scene at a shape of its own, so an
+    environment's actions are the same whichever other environments share the batch (tested): records do not
+    depend on ``--workers`` or ``--batch-size``. They are not those of :class:`RLPlanner`, whose one-scene
+    calls run other kernels (the same policy, other last bits)."""
+
+    policy: LoadedPolicy
+    num_envs: int
+    name: str = "rl"
+    predictor: object = None
+    """Overrides the predictor the policy was trained with (None: the same kind)."""
+
+    def __post_init__(self) -> None:
+        if self.policy.config.env.dtaci.summary == "sample":
+            raise ValueError(
+                f"{self.name}: a policy whose DtACI radii are sampled (summary 'sample') draws from one generator "
+                "for the whole batch; evaluate it without --batch-policies"
+            )
+        self.info: EpisodeInfo | None = None
+        self.pipeline: UncertaintyPipeline | None = None
+        self.heading = np.full(self.num_envs, np.pi / 2)
+        self.starts = np.ones(self.num_envs, dtype=bool)
+        self.state = self.policy.net.initial_state(self.num_envs)
+
+    def reset_envs(self, envs, seeds, info: EpisodeInfo) -> None:
+        """Environments ``envs`` start new episodes (``seeds``: theirs; the policy acts deterministically)."""
+        envs = np.asarray(envs, dtype=np.int64)
+        self.info = info
+        self.heading[envs] = np.pi / 2
+        self.starts[envs] = True
+        if self.pipeline is not None:
+            self.pipeline.reset(envs)
+
+    def _ensure(self, num_humans: int) -> UncertaintyPipeline:
+        if self.info is None:
+            raise RuntimeError("call reset_envs(envs, seeds, info) before act_batch")
+        if self.pipeline is None:
+            env = self.policy.config.env
+            predictor = _batch_invariant(self.predictor or make_predictor(env.predictor, self.info.dt))
+            self.pipeline = UncertaintyPipeline(self.num_envs, num_humans, predictor, self.info.dt, dtaci=env.dtaci)
+        elif self.pipeline.H != num_humans:
+            raise ValueError(f"{self.name}: observations hold {num_humans} human slots, earlier ones {self.pipeline.H}")
+        return self.pipeline
+
+    def act_batch(self, observation: Observation, active: np.ndarray | None = None) -> np.ndarray:
+        """(B, 2) commands for the batched observation; rows where ``active`` is False get zeros and keep
+        their state."""
+        actions = np.zeros((self.num_envs, 2))
+        rows = np.arange(self.num_envs) if active is None else np.flatnonzero(active)
+        if not len(rows):
+            return actions
+        view = observation[rows]
+        pipeline = self._ensure(view.human_mask.shape[1])
+        estimate = pipeline.update(view.human_pos, view.human_id, view.human_mask, rows)
+        self.heading[rows] = update_heading(self.heading[rows], view.robot_vel)
+        humans, mask, robot = policy_inputs(self.policy.config.env, view, estimate, self.heading[rows])
+        call = np.resize(np.arange(len(rows)), max(len(rows), MIN_CALL_ROWS))
+        with torch.inference_mode():
+            mean, _, state = self.policy.net(
+                torch.from_numpy(humans[call])[None],
+                torch.from_numpy(mask[call])[None],
+                torch.from_numpy(robot[call])[None],
+                self.state[rows][call],
+                torch.from_numpy(self.starts[rows][call])[None],
+            )
+        self.state[rows] = state[: len(rows)]
+        self.starts[rows] = False
+        actions[rows] = mean[0, : len(rows)].numpy()
+        return actions
+
+
 @dataclass
 class RLPlanner:
     """A learned policy driving one robot."""
@@ -117,23 +225,10 @@ class RLPlanner:
             observation.human_pos[None], observation.human_id[None], observation.human_mask[None]
         )
         self.heading = update_heading(self.heading, observation.robot_vel[None])
-        humans, mask = human_tokens(
-            observation.robot_pos[None],
-            observation.human_pos[None],
-            observation.human_mask[None],
-            estimate.predictions,
-            estimate.radii,
-            env.use_radii,
-            env.radius_clip,
+        view = Observation(
+            **{f.name: np.asarray(getattr(observation, f.name))[None] for f in dataclasses.fields(observation)}
         )
-        robot = robot_token(
-            observation.robot_pos[None],
-            observation.robot_vel[None],
-            observation.robot_goal[None],
-            float(observation.robot_radius),
-            float(observation.robot_v_max),
-            self.heading,
-        )
+        humans, mask, robot = policy_inputs(env, view, estimate, self.heading)
         starts = torch.tensor([[self.start]])
         with torch.inference_mode():
             mean, _, self._state = self.policy.net(

@@ -112,6 +112,8 @@ def test_summary_is_identical_for_any_worker_count(tmp_path):
         (["--method", "orca", "--fallback-option", "check_steps=6"], "is for NAME+fallback methods"),
         (["--method", "orca+fallback", "mpc", "--policy-predictor", "gst"], "--policy-predictor is for learned"),
         (["--method", "ours-cv", "--policy-predictor", "lstm"], "invalid choice: 'lstm'"),
+        (["--method", "orca", "mpc", "--batch-policies"], "--batch-policies is for learned methods"),
+        (["--method", "ours-cv+fallback", "--batch-policies"], "not under +fallback; none among --method"),
         (["--method", "orca", "--batch-size", "0"], "--batch-size must be positive"),
         (["--method", "orca", "--render", "-1"], "--render must be >= 0"),
         (["--method", "orca", "orca"], "lists a method twice"),
@@ -250,6 +252,33 @@ def test_a_policy_predictor_replaces_the_one_a_learned_policy_was_trained_with(t
         options = json.loads((out / "run.json").read_text())["method_options"]
         assert options.get("policy_predictor") == predictor
     assert paths[None] != paths["gst"], paths
+
+
+def test_batched_policies_give_the_same_episodes_whatever_shares_their_batch(tmp_path, capsys):
+    """``--batch-policies`` runs a learned policy for the whole batch in one call a step (its pipeline, GST,
+    its network); an episode must not depend on which others share the batch: the same records for batches
+    of 7 and of 3 environments (a GST policy and a CV one), and on 2 workers. The option is part of the
+    run's description, a learned method under the fallback keeps its own planner per environment."""
+    from harness.methods import make_planners
+    from rl.policy import BatchedRLPlanner, RLPlanner
+
+    planners, batched = make_planners("ours-gst-bc", 4, {"batch_policies": True})
+    assert batched and isinstance(planners[0], BatchedRLPlanner) and planners[0].num_envs == 4
+    planners, batched = make_planners("ours-gst-bc+fallback", 2, {"batch_policies": True})
+    assert not batched and isinstance(planners[0].policy, RLPlanner)
+    records = {}
+    for name, extra in (("7", ["--batch-size", "7"]), ("3", ["--batch-size", "3"]), ("w2", ["--workers", "2"])):
+        out = tmp_path / name
+        args = ["--method", "ours-gst-bc", "ours-cv-bc", "--episodes", "7", "--batch-policies", "--quiet"]
+        assert run_cli([*args, *extra, "--out", out], capsys)[0] == 0
+        records[name] = sorted(
+            (r["method"], r["episode"], r["outcome"], r["steps"], r["path_length"], r["itr"])
+            for r in EpisodeLog.read(out / "episodes.jsonl")
+        )
+        assert json.loads((out / "run.json").read_text())["method_options"]["batch_policies"] is True
+    assert len(records["7"]) == 14
+    assert records["3"] == records["7"]
+    assert records["w2"] == records["7"]
 
 
 def test_a_resume_refuses_records_made_with_other_mpc_settings(tmp_path, capsys):

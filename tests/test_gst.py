@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -231,6 +232,33 @@ def test_scene_groups_run_side_by_side_to_the_same_numbers(monkeypatch):
     assert real_pool(2) is first
     monkeypatch.setattr(common.threads.os, "getpid", lambda: -1)
     assert real_pool(2) is not first
+
+
+def test_fixed_shapes_give_a_scene_the_same_forecast_whatever_is_forecast_with_it():
+    """With ``fixed_shapes`` (a batched evaluation's GST) a scene's predictions are exactly the same predicted
+    alone, in a chunk of 3 or 5 scenes, or among 48, and match the full-scene model as the grouping does."""
+    rng = np.random.default_rng(8)
+    S, N = 48, 20
+    pos = np.cumsum(rng.normal(0, 0.2, (S, N, 5, 2)), axis=2) + rng.uniform(-5, 5, (S, N, 1, 2))
+    valid = rng.random((S, N, 5)) < rng.uniform(0.0, 0.9, (S, 1, 1))  # crowds from empty to full
+    gst = GSTPredictor.pretrained()
+    fixed = dataclasses.replace(gst, fixed_shapes=True)
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)  # as evaluate runs it
+        together = fixed.predict(History(pos, valid, 0.25))
+        for chunk in (1, 3, 5):
+            order = rng.permutation(S)
+            for start in range(0, S, chunk):
+                rows = order[start : start + chunk]
+                alone = fixed.predict(History(pos[rows], valid[rows], 0.25))
+                np.testing.assert_array_equal(alone, together[rows], err_msg=f"chunks of {chunk}")
+        grouped = gst.predict(History(pos, valid, 0.25))
+    finally:
+        torch.set_num_threads(before)
+    tracked = valid[..., -1]
+    np.testing.assert_allclose(together[tracked], grouped[tracked], atol=2e-5)
+    np.testing.assert_array_equal(together[~valid.any(-1)], grouped[~valid.any(-1)])
 
 
 @pytest.mark.parametrize("trace_fails", [False, True])

@@ -17,6 +17,8 @@ from ..predictors import History
 from .model import GSTConfig, GumbelSocialTransformer
 
 WEIGHTS_DIR = Path(__file__).with_name("weights")
+SIDE_BY_SIDE_THREADS = 2
+"""Threads the groups' calls share when they run side by side (the two cores this project is sized for)."""
 DEFAULT_WEIGHTS = WEIGHTS_DIR / "gst_default.pt"
 """Trained on the ``default`` scenario (see ``weights/README.md`` for the command and its log)."""
 
@@ -46,6 +48,15 @@ class GSTPredictor:
     evaluated policy's scene is one group): each call is the same single-threaded work on the same input,
     so the numbers are those of running them one after another (tested), in less time where a core is free
     (about 1.5x on two idle cores). With more torch threads the calls run in turn, on torch's own threads."""
+    fixed_shapes: bool = False
+    """Run every scene at a shape set by the scene alone instead of grouping by head count: its people
+    padded to a multiple of ``people_step`` (unobserved ones fill), in calls of at least ``min_call_scenes``
+    scenes (repeats of a scene fill smaller ones). On the CPU a call's kernels depend on its shape, so only
+    then are a scene's predictions the same whatever is predicted with it (tested;
+    ``benchmarks/bench_batch_invariance.py``): what a batched evaluation needs. Training keeps the grouping,
+    which makes fewer calls."""
+    people_step: int = 4
+    min_call_scenes: int = 8
     horizon: int = field(init=False)
 
     def __post_init__(self) -> None:
@@ -94,35 +105,59 @@ class GSTPredictor:
             pos = np.concatenate([np.repeat(pos[:, :, :1], pad, axis=2), pos], axis=2)
             valid = np.concatenate([np.zeros(valid.shape[:2] + (pad,), bool), valid], axis=2)
         # Only people seen somewhere in the window can influence anyone (attention is masked to
-        # observed pairs), so each scene keeps just those, packed first, and scenes with similar
-        # counts run together: a crowd of 20 of whom a few are in view costs a fraction of the full
-        # scene. The others stand still (their rows are unspecified).
+        # observed pairs), so each scene keeps just those, packed first, and runs in a group of scenes
+        # (similar head counts, or one shape): a crowd of 20 of whom a few are in view costs a fraction
+        # of the full scene. The others stand still (their rows are unspecified).
         seen = valid.any(axis=2)
         counts = seen.sum(axis=1)
         out = np.repeat(pos[:, :, -1:], self.horizon, axis=2).astype(np.float64)
-        by_count = np.argsort(counts, kind="stable")
-        groups = max(1, min(self.buckets, len(by_count) // self.min_bucket))
+        groups = self._by_shape(counts) if self.fixed_shapes else self._by_head_count(counts)
         calls = []
-        for scenes in np.array_split(by_count, groups):
-            kept = int(counts[scenes].max(initial=0))
-            if kept == 0:
-                continue
-            scene_seen = seen[scenes]
-            order = np.argsort(~scene_seen, axis=1, kind="stable")[:, :kept]  # seen first, slot order
-            packed_pos = np.take_along_axis(pos[scenes], order[:, :, None, None], axis=1)
-            packed_valid = np.take_along_axis(valid[scenes], order[:, :, None], axis=1)
-            inputs = (torch.as_tensor(packed_pos, dtype=torch.float32), torch.as_tensor(packed_valid))
-            calls.append((scenes, scene_seen, order, inputs))
+        for scenes, people in groups:
+            order = np.argsort(~seen[scenes], axis=1, kind="stable")[:, : min(people, pos.shape[1])]
+            calls.append((scenes, order, self._packed(pos[scenes], valid[scenes], order, people)))
         if self.side_by_side and len(calls) > 1 and torch.get_num_threads() == 1:
             if self.traced:
-                _trace(self.model, *calls[0][3])  # made here, once, not by two threads at the same time
-            results = list(one_thread_pool(len(calls)).map(self._call, *zip(*(c[3] for c in calls), strict=True)))
+                _trace(self.model, *calls[0][2])  # made here, once, not by two threads at the same time
+            threads = min(len(calls), SIDE_BY_SIDE_THREADS)
+            results = list(one_thread_pool(threads).map(self._call, *zip(*(c[2] for c in calls), strict=True)))
         else:
-            results = [self._call(*c[3]) for c in calls]
-        for (scenes, scene_seen, order, _), positions in zip(calls, results, strict=True):
-            scene, slot = np.nonzero(np.take_along_axis(scene_seen, order, axis=1))
+            results = [self._call(*c[2]) for c in calls]
+        for (scenes, order, _), positions in zip(calls, results, strict=True):
+            scene, slot = np.nonzero(np.take_along_axis(seen[scenes], order, axis=1))
             out[scenes[scene], order[scene, slot]] = positions[scene, slot]
         return out
+
+    def _packed(
+        self, pos: np.ndarray, valid: np.ndarray, order: np.ndarray, people: int
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The model's inputs for these scenes: the slots ``order`` names, then unobserved people up to
+        ``people``; with ``fixed_shapes``, repeats of the scenes up to ``min_call_scenes``."""
+        pos = np.take_along_axis(pos, order[:, :, None, None], axis=1)
+        valid = np.take_along_axis(valid, order[:, :, None], axis=1)
+        if people > order.shape[1]:
+            extra = people - order.shape[1]
+            pos = np.concatenate([pos, np.zeros((len(pos), extra) + pos.shape[2:])], axis=1)
+            valid = np.concatenate([valid, np.zeros((len(valid), extra, valid.shape[2]), bool)], axis=1)
+        if self.fixed_shapes and len(pos) < self.min_call_scenes:
+            rows = np.resize(np.arange(len(pos)), self.min_call_scenes)
+            pos, valid = pos[rows], valid[rows]
+        return torch.as_tensor(pos, dtype=torch.float32), torch.as_tensor(valid)
+
+    def _by_head_count(self, counts: np.ndarray) -> list[tuple[np.ndarray, int]]:
+        """``buckets`` groups of scenes of similar head counts, each padded to its largest (fewest calls)."""
+        by_count = np.argsort(counts, kind="stable")
+        groups = max(1, min(self.buckets, len(by_count) // self.min_bucket))
+        return [
+            (scenes, int(counts[scenes].max(initial=0)))
+            for scenes in np.array_split(by_count, groups)
+            if counts[scenes].max(initial=0) > 0
+        ]
+
+    def _by_shape(self, counts: np.ndarray) -> list[tuple[np.ndarray, int]]:
+        """One group per padded head count (a multiple of ``people_step``), which each scene's own count sets."""
+        people = -(-counts // self.people_step) * self.people_step
+        return [(np.flatnonzero(people == size), int(size)) for size in np.unique(people[people > 0])]
 
     def _call(self, pos: torch.Tensor, valid: torch.Tensor) -> np.ndarray:
         with torch.inference_mode():  # thread-local, as is the executor setting _run makes
