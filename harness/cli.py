@@ -153,7 +153,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--batch-policies",
         action="store_true",
-        help="run each learned policy (not one under +fallback) for a worker's whole batch in one call a step: "
+        help="run each learned policy (under +fallback too) for a worker's whole batch in one call a step: "
         "several times faster (GST policies most); the episodes still do not depend on --workers or "
         "--batch-size, but differ in the last bits from the default one-scene calls, so compare such runs "
         "with each other",
@@ -520,11 +520,8 @@ def _method_options(args) -> dict:
         options["policy_predictor"] = args.policy_predictor
     if args.batch_policies:
         # only when given, as --fallback-option: earlier runs resume with the same description
-        if not any(_learned_method(m) and not m.endswith(FALLBACK_SUFFIX) for m in args.method):
-            raise UsageError(
-                f"--batch-policies is for learned methods (ours-cv, rl, ...) not under {FALLBACK_SUFFIX}; "
-                "none among --method"
-            )
+        if not any(_learned_method(m) for m in args.method):
+            raise UsageError("--batch-policies is for learned methods (ours-cv, rl, ...); none among --method")
         options["batch_policies"] = True
     if args.dtaci_preset != "default":
         options["dtaci"] = args.dtaci_preset

@@ -4,7 +4,7 @@ Any method can be wrapped in the safety fallback by appending ``+fallback`` (``o
 Options (``--predictor``, ``--mpc-option KEY=VALUE``) reach every MPC, the fallback's included;
 ``--fallback-option KEY=VALUE`` sets the fallback's own (``options["fallback"]``); ``--policy-predictor``
 replaces the predictor in every learned policy's observation (``options["policy_predictor"]``);
-``--batch-policies`` runs each learned policy (not under a fallback) for a worker's whole batch at once
+``--batch-policies`` runs each learned policy for a worker's whole batch at once, under ``+fallback`` too
 (``options["batch_policies"]``).
 """
 
@@ -304,30 +304,40 @@ def make_planner(name: str, options: dict | None = None) -> Planner:
     check_method(name)
     options = options or {}
     if name.endswith(FALLBACK_SUFFIX):
-        from planners.fallback import SafetyFallback
-        from planners.mpc import ConformalMPC
-
-        from .predictors import make_dtaci_config, make_mpc_config, make_predictor
-
-        policy = make_planner(name[: -len(FALLBACK_SUFFIX)], options)
-        mpc = ConformalMPC(
-            predictor=make_predictor(options.get("predictor") or "cv"),
-            config=make_mpc_config(options),
-            dtaci=make_dtaci_config(options),
-        )
-        return SafetyFallback(policy=policy, mpc=mpc, name=name, **options.get("fallback", {}))
+        return _fallback(make_planner(name[: -len(FALLBACK_SUFFIX)], options), name, options)
     return METHODS[name].factory(options)
+
+
+def _fallback(policy: Planner, name: str, options: dict) -> Planner:
+    """``policy`` under the safety fallback of method ``name`` (``NAME+fallback``), with its own MPC."""
+    from planners.fallback import SafetyFallback
+    from planners.mpc import ConformalMPC
+
+    from .predictors import make_dtaci_config, make_mpc_config, make_predictor
+
+    mpc = ConformalMPC(
+        predictor=make_predictor(options.get("predictor") or "cv"),
+        config=make_mpc_config(options),
+        dtaci=make_dtaci_config(options),
+    )
+    return SafetyFallback(policy=policy, mpc=mpc, name=name, **options.get("fallback", {}))
 
 
 def make_planners(name: str, num_envs: int, options: dict | None = None) -> tuple[list[Planner], bool]:
     """The planners of ``num_envs`` environments: ``([planner], True)`` for a planner that acts for the
-    whole batch at once (no per-episode state, or a learned policy under ``--batch-policies``:
-    ``options["batch_policies"]``), else one planner per environment and ``False``."""
+    whole batch at once (no per-episode state, or a learned policy, alone or under the fallback, with
+    ``--batch-policies``: ``options["batch_policies"]``), else one planner per environment and ``False``."""
     check_method(name)
     options = options or {}
-    spec = METHODS.get(name)
-    if options.get("batch_policies") and spec is not None and spec.batched_factory is not None:
-        return [spec.batched_factory(options, num_envs)], True
+    fallback = name.endswith(FALLBACK_SUFFIX)
+    spec = METHODS[name.removesuffix(FALLBACK_SUFFIX)]
+    if options.get("batch_policies") and spec.batched_factory is not None:
+        policy = spec.batched_factory(options, num_envs)
+        if not fallback:
+            return [policy], True
+        from planners.fallback import BatchedSafetyFallback
+
+        return [BatchedSafetyFallback(policy, num_envs, lambda p: _fallback(p, name, options), name)], True
     first = make_planner(name, options)
     if isinstance(first, BatchedPlanner):
         return [first], True

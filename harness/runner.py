@@ -232,6 +232,9 @@ def _run_episodes(
             observer.step(obs, active)
         if batched:
             actions = act_all(planners, True, obs, world, active)
+            if episodic_batch and keep_steps and hasattr(planners[0], "step_record"):
+                for b in np.flatnonzero(active):
+                    step_records[b].append(planners[0].step_record(int(b)))
         else:
             actions = np.zeros((B, 2))
             for b in np.flatnonzero(active):
@@ -249,7 +252,7 @@ def _run_episodes(
             diagnostics = {}
             planner_diag = getattr(planners[0 if batched else b], "episode_diagnostics", None)
             if callable(planner_diag):
-                diagnostics = dict(planner_diag())
+                diagnostics = dict(planner_diag(int(b)) if episodic_batch else planner_diag())
             _write_outputs(job, seed, episode, traj, outputs)
             if observer is not None:
                 observer.finish(int(b), (seed, episode), traj)

@@ -145,3 +145,55 @@ class SafetyFallback:
             "disk_mask": estimate.mask[0],
             "intervened": np.array(self.last_intervened),
         }
+
+
+@dataclass
+class _Proposal:
+    """The policy of one environment's :class:`SafetyFallback` in a :class:`BatchedSafetyFallback`: it
+    hands over the action the batched policy proposed for that environment this step."""
+
+    name: str
+    action: np.ndarray | None = None
+
+    def reset(self, seed: int, info: EpisodeInfo) -> None:
+        self.action = None
+
+    def act(self, observation: Observation) -> np.ndarray:
+        if self.action is None:
+            raise RuntimeError("no proposal for this step: BatchedSafetyFallback.act_batch sets it")
+        action, self.action = self.action, None
+        return action
+
+
+class BatchedSafetyFallback:
+    """The safety fallback under a policy that acts for a whole batch (``evaluate --batch-policies``): the
+    policy proposes for every environment in one call, then each environment's own :class:`SafetyFallback`
+    (its MPC, its checks, its counters) takes the proposal or takes over, exactly as it would from a policy
+    of its own. ``make_fallback(policy)`` builds one environment's fallback around a given policy."""
+
+    def __init__(self, policy, num_envs: int, make_fallback, name: str):
+        self.policy = policy
+        self.name = name
+        self.fallbacks: list[SafetyFallback] = [
+            make_fallback(_Proposal(getattr(policy, "name", "policy"))) for _ in range(num_envs)
+        ]
+
+    def reset_envs(self, envs, seeds, info: EpisodeInfo) -> None:
+        self.policy.reset_envs(envs, seeds, info)
+        for b, seed in zip(envs, seeds, strict=True):
+            self.fallbacks[b].reset(seed, info)
+
+    def act_batch(self, observation: Observation, active: np.ndarray | None = None) -> np.ndarray:
+        proposals = self.policy.act_batch(observation, active)
+        actions = np.zeros((len(self.fallbacks), 2))
+        rows = range(len(self.fallbacks)) if active is None else np.flatnonzero(active)
+        for b in rows:
+            self.fallbacks[b].policy.action = proposals[b]
+            actions[b] = self.fallbacks[b].act(observation[b])
+        return actions
+
+    def episode_diagnostics(self, env: int) -> dict:
+        return self.fallbacks[env].episode_diagnostics()
+
+    def step_record(self, env: int) -> dict[str, np.ndarray]:
+        return self.fallbacks[env].step_record()

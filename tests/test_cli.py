@@ -113,7 +113,6 @@ def test_summary_is_identical_for_any_worker_count(tmp_path):
         (["--method", "orca+fallback", "mpc", "--policy-predictor", "gst"], "--policy-predictor is for learned"),
         (["--method", "ours-cv", "--policy-predictor", "lstm"], "invalid choice: 'lstm'"),
         (["--method", "orca", "mpc", "--batch-policies"], "--batch-policies is for learned methods"),
-        (["--method", "ours-cv+fallback", "--batch-policies"], "not under +fallback; none among --method"),
         (["--method", "orca", "--batch-size", "0"], "--batch-size must be positive"),
         (["--method", "orca", "--render", "-1"], "--render must be >= 0"),
         (["--method", "orca", "orca"], "lists a method twice"),
@@ -256,27 +255,30 @@ def test_a_policy_predictor_replaces_the_one_a_learned_policy_was_trained_with(t
 
 def test_batched_policies_give_the_same_episodes_whatever_shares_their_batch(tmp_path, capsys):
     """``--batch-policies`` runs a learned policy for the whole batch in one call a step (its pipeline, GST,
-    its network); an episode must not depend on which others share the batch: the same records for batches
-    of 7 and of 3 environments (a GST policy and a CV one), and on 2 workers. The option is part of the
-    run's description, a learned method under the fallback keeps its own planner per environment."""
+    its network), under the fallback too (each environment's own MPC checks the batch's proposal); an
+    episode must not depend on which others share the batch: the same records, the fallback's counters
+    included, for batches of 7 and of 3 environments and on 2 workers (a GST policy under the fallback, a
+    CV one alone). The option is part of the run's description."""
     from harness.methods import make_planners
-    from rl.policy import BatchedRLPlanner, RLPlanner
+    from planners.fallback import BatchedSafetyFallback
+    from rl.policy import BatchedRLPlanner
 
     planners, batched = make_planners("ours-gst-bc", 4, {"batch_policies": True})
     assert batched and isinstance(planners[0], BatchedRLPlanner) and planners[0].num_envs == 4
     planners, batched = make_planners("ours-gst-bc+fallback", 2, {"batch_policies": True})
-    assert not batched and isinstance(planners[0].policy, RLPlanner)
+    assert batched and isinstance(planners[0], BatchedSafetyFallback) and len(planners[0].fallbacks) == 2
     records = {}
     for name, extra in (("7", ["--batch-size", "7"]), ("3", ["--batch-size", "3"]), ("w2", ["--workers", "2"])):
         out = tmp_path / name
-        args = ["--method", "ours-gst-bc", "ours-cv-bc", "--episodes", "7", "--batch-policies", "--quiet"]
+        args = ["--method", "ours-gst-bc+fallback", "ours-cv-bc", "--episodes", "7", "--batch-policies", "--quiet"]
         assert run_cli([*args, *extra, "--out", out], capsys)[0] == 0
         records[name] = sorted(
-            (r["method"], r["episode"], r["outcome"], r["steps"], r["path_length"], r["itr"])
+            (r["method"], r["episode"], r["outcome"], r["steps"], r["path_length"], r["itr"], r.get("fallback_rate"))
             for r in EpisodeLog.read(out / "episodes.jsonl")
         )
         assert json.loads((out / "run.json").read_text())["method_options"]["batch_policies"] is True
     assert len(records["7"]) == 14
+    assert any(r[-1] for r in records["7"] if r[0].endswith("+fallback")), "the MPC never took over"
     assert records["3"] == records["7"]
     assert records["w2"] == records["7"]
 

@@ -453,6 +453,44 @@ def test_rl_planner_sees_what_the_policy_saw_in_training(tmp_path):
     assert len(trained_actions) >= 10
 
 
+@pytest.mark.parametrize("method", ["ours-gst-bc", "ours-cv-bc"])
+def test_the_batched_planner_gives_each_environment_the_actions_of_its_own_planner(method):
+    """Fed the same observations, the batched planner (one call for 5 environments, two of them starting new
+    episodes midway) and one RLPlanner per environment give the same actions, but for the last bits of
+    their different kernels."""
+    from planners import EpisodeInfo
+    from rl.policy import BatchedRLPlanner, LoadedPolicy, RLPlanner, shipped_policy
+    from sim.scenario import get_scenario
+    from sim.world import CrowdWorld
+
+    policy = LoadedPolicy.load(shipped_policy(method))
+    scenario = get_scenario("default")
+    info = EpisodeInfo.from_scenario(scenario)
+    B = 5
+    world = CrowdWorld(scenario.config, B)
+    world.reset([np.random.SeedSequence(3, spawn_key=(b,)) for b in range(B)])
+    batched = BatchedRLPlanner(policy, B, name=method)
+    batched.reset_envs(np.arange(B), list(range(B)), info)
+    alone = [RLPlanner(policy, name=method) for _ in range(B)]
+    for b, planner in enumerate(alone):
+        planner.reset(b, info)
+    active = np.array([True, True, True, False, True])  # slot 3 idle for a while
+    for step in range(30):
+        if step == 12:  # slots 1 and 3 start new episodes
+            restarted = [1, 3]
+            world.reset([np.random.SeedSequence(4, spawn_key=(b,)) for b in restarted], restarted)
+            batched.reset_envs(restarted, restarted, info)
+            for b in restarted:
+                alone[b].reset(b, info)
+            active[:] = True
+        obs = world.observe()
+        actions = batched.act_batch(obs, active)
+        assert not actions[~active].any()
+        for b in np.flatnonzero(active):
+            np.testing.assert_allclose(actions[b], alone[b].act(obs[b]), atol=1e-5, err_msg=f"step {step} env {b}")
+        world.step(actions)
+
+
 TINY = str(Path(__file__).with_name("data") / "tiny.yaml")  # 6 people in a small arena, 10 s episodes
 
 
