@@ -491,6 +491,19 @@ def test_the_batched_planner_gives_each_environment_the_actions_of_its_own_plann
         world.step(actions)
 
 
+def test_a_policy_with_sampled_radii_is_refused_by_the_batched_planner_in_one_line():
+    """Sampled DtACI radii draw from one generator for the whole batch, so a batch would decide an episode's
+    radii: refused, naming the setting."""
+    from conformal import DtACIConfig
+    from rl.policy import BatchedRLPlanner, LoadedPolicy, shipped_policy
+
+    policy = LoadedPolicy.load(shipped_policy("ours-cv-bc"))
+    env = dataclasses.replace(policy.config.env, dtaci=DtACIConfig(summary="sample"))
+    sampled = dataclasses.replace(policy, config=dataclasses.replace(policy.config, env=env))
+    with pytest.raises(ValueError, match="summary 'sample'"):
+        BatchedRLPlanner(sampled, 4)
+
+
 TINY = str(Path(__file__).with_name("data") / "tiny.yaml")  # 6 people in a small arena, 10 s episodes
 
 
