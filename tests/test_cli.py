@@ -253,12 +253,19 @@ def test_a_policy_predictor_replaces_the_one_a_learned_policy_was_trained_with(t
     assert paths[None] != paths["gst"], paths
 
 
+def _records(out: Path) -> list[tuple]:
+    return sorted(
+        (r["method"], r["episode"], r["outcome"], r["steps"], r["path_length"], r["itr"], r.get("fallback_rate"))
+        for r in EpisodeLog.read(out / "episodes.jsonl")
+    )
+
+
 def test_batched_policies_give_the_same_episodes_whatever_shares_their_batch(tmp_path, capsys):
     """``--batch-policies`` runs a learned policy for the whole batch in one call a step (its pipeline, GST,
     its network), under the fallback too (each environment's own MPC checks the batch's proposal); an
-    episode must not depend on which others share the batch: the same records, the fallback's counters
-    included, for batches of 7 and of 3 environments and on 2 workers (a GST policy under the fallback, a
-    CV one alone). The option is part of the run's description."""
+    episode must not depend on which others share the batch: the same records for batches of 16 and of 3
+    environments and on 2 workers (a GST policy, a CV one), and for a GST policy under the fallback in batches
+    of 5 and 2, its counters included. The option is part of the run's description."""
     from harness.methods import make_planners
     from planners.fallback import BatchedSafetyFallback
     from rl.policy import BatchedRLPlanner
@@ -267,20 +274,25 @@ def test_batched_policies_give_the_same_episodes_whatever_shares_their_batch(tmp
     assert batched and isinstance(planners[0], BatchedRLPlanner) and planners[0].num_envs == 4
     planners, batched = make_planners("ours-gst-bc+fallback", 2, {"batch_policies": True})
     assert batched and isinstance(planners[0], BatchedSafetyFallback) and len(planners[0].fallbacks) == 2
-    records = {}
-    for name, extra in (("7", ["--batch-size", "7"]), ("3", ["--batch-size", "3"]), ("w2", ["--workers", "2"])):
-        out = tmp_path / name
-        args = ["--method", "ours-gst-bc+fallback", "ours-cv-bc", "--episodes", "7", "--batch-policies", "--quiet"]
-        assert run_cli([*args, *extra, "--out", out], capsys)[0] == 0
-        records[name] = sorted(
-            (r["method"], r["episode"], r["outcome"], r["steps"], r["path_length"], r["itr"], r.get("fallback_rate"))
-            for r in EpisodeLog.read(out / "episodes.jsonl")
-        )
-        assert json.loads((out / "run.json").read_text())["method_options"]["batch_policies"] is True
-    assert len(records["7"]) == 14
-    assert any(r[-1] for r in records["7"] if r[0].endswith("+fallback")), "the MPC never took over"
-    assert records["3"] == records["7"]
-    assert records["w2"] == records["7"]
+    for methods, episodes, runs in (
+        (
+            ["ours-gst-bc", "ours-cv-bc"],
+            16,
+            {"16": ["--batch-size", "16"], "3": ["--batch-size", "3"], "w2": ["--workers", "2"]},
+        ),
+        (["ours-gst-bc+fallback"], 5, {"5": ["--batch-size", "5"], "2": ["--batch-size", "2"]}),
+    ):
+        records = {}
+        for name, extra in runs.items():
+            out = tmp_path / f"{methods[0]}-{name}"
+            args = ["--method", *methods, "--episodes", episodes, "--batch-policies", "--quiet", *extra, "--out", out]
+            assert run_cli(args, capsys)[0] == 0
+            records[name] = _records(out)
+            assert json.loads((out / "run.json").read_text())["method_options"]["batch_policies"] is True
+        first, *others = records.values()
+        assert len(first) == episodes * len(methods)
+        assert all(other == first for other in others), methods
+    assert any(r[-1] for r in first), "the MPC never took over"
 
 
 def test_a_resume_refuses_records_made_with_other_mpc_settings(tmp_path, capsys):
