@@ -27,8 +27,9 @@ class MethodSpec:
     factory: Callable[[dict], Planner]
     extras: tuple[str, ...] = ()
     """Package extras the method needs (checked before a run starts)."""
-    batched_factory: Callable[[dict, int], Planner] | None = None
-    """A learned method's planner for a whole batch of environments (``--batch-policies``)."""
+    batchable: bool = False
+    """``factory(options, num_envs)`` gives one planner for a whole batch of environments (the learned
+    methods, ``--batch-policies``)."""
 
 
 def _mpc(backend: str, predictor: str, name: str, **defaults) -> Callable[[dict], Planner]:
@@ -263,7 +264,7 @@ METHODS: dict[str, MethodSpec] = {
             ("mpc",),
         ),
         *(
-            MethodSpec(name, text + " (shipped weights)", _learned(name), ("rl",), _learned(name))
+            MethodSpec(name, text + " (shipped weights)", _learned(name), ("rl",), batchable=True)
             for name, text in LEARNED.items()
         ),
         MethodSpec(
@@ -271,7 +272,7 @@ METHODS: dict[str, MethodSpec] = {
             "any learned policy: --checkpoint PATH (policy.pt or checkpoint.pt from train)",
             _checkpoint,
             ("rl",),
-            _checkpoint,
+            batchable=True,
         ),
     )
 }
@@ -331,8 +332,8 @@ def make_planners(name: str, num_envs: int, options: dict | None = None) -> tupl
     options = options or {}
     fallback = name.endswith(FALLBACK_SUFFIX)
     spec = METHODS[name.removesuffix(FALLBACK_SUFFIX)]
-    if options.get("batch_policies") and spec.batched_factory is not None:
-        policy = spec.batched_factory(options, num_envs)
+    if options.get("batch_policies") and spec.batchable:
+        policy = spec.factory(options, num_envs)
         if not fallback:
             return [policy], True
         from planners.fallback import BatchedSafetyFallback

@@ -220,14 +220,10 @@ class RLPlanner:
 
     def act(self, observation: Observation) -> np.ndarray:
         env = self.policy.config.env
-        pipeline = self._ensure(observation.human_mask.shape[0])
-        estimate = pipeline.update(
-            observation.human_pos[None], observation.human_id[None], observation.human_mask[None]
-        )
-        self.heading = update_heading(self.heading, observation.robot_vel[None])
-        view = Observation(
-            **{f.name: np.asarray(getattr(observation, f.name))[None] for f in dataclasses.fields(observation)}
-        )
+        view = Observation.stack([observation])  # a batch of one, as the pipeline and the tokens take
+        pipeline = self._ensure(view.human_mask.shape[1])
+        estimate = pipeline.update(view.human_pos, view.human_id, view.human_mask)
+        self.heading = update_heading(self.heading, view.robot_vel)
         humans, mask, robot = policy_inputs(env, view, estimate, self.heading)
         starts = torch.tensor([[self.start]])
         with torch.inference_mode():

@@ -17,10 +17,10 @@ from ..predictors import History
 from .model import GSTConfig, GumbelSocialTransformer
 
 WEIGHTS_DIR = Path(__file__).with_name("weights")
-SIDE_BY_SIDE_THREADS = 2
-"""Threads the groups' calls share when they run side by side (the two cores this project is sized for)."""
 DEFAULT_WEIGHTS = WEIGHTS_DIR / "gst_default.pt"
 """Trained on the ``default`` scenario (see ``weights/README.md`` for the command and its log)."""
+SIDE_BY_SIDE_THREADS = 2
+"""Threads the groups' calls share when they run side by side (the two cores this project is sized for)."""
 
 
 @dataclass
@@ -148,11 +148,8 @@ class GSTPredictor:
         """``buckets`` groups of scenes of similar head counts, each padded to its largest (fewest calls)."""
         by_count = np.argsort(counts, kind="stable")
         groups = max(1, min(self.buckets, len(by_count) // self.min_bucket))
-        return [
-            (scenes, int(counts[scenes].max(initial=0)))
-            for scenes in np.array_split(by_count, groups)
-            if counts[scenes].max(initial=0) > 0
-        ]
+        sized = [(scenes, int(counts[scenes].max(initial=0))) for scenes in np.array_split(by_count, groups)]
+        return [(scenes, people) for scenes, people in sized if people > 0]
 
     def _by_shape(self, counts: np.ndarray) -> list[tuple[np.ndarray, int]]:
         """One group per padded head count (a multiple of ``people_step``), which each scene's own count sets."""
