@@ -132,6 +132,7 @@ LEARNED = {
     "ours-cv-bc": "ours-cv warm-started from the MPC (24 DAgger rounds), annealed over its last 3.1 M of 10 M steps",
     "ours-gst-bc": "ours-gst warm-started and annealed as ours-cv-bc (24 DAgger rounds of the MPC, 10 M steps)",
     "ours-cv-anneal": "ours-cv annealed as ours-cv-bc (over its last 3.1 M of 10 M steps), no warm start",
+    "ours-gst-bc-20m-anneal": "ours-gst-bc's warm start trained on to 20 M steps, annealed over the last 2.4 M",
 }
 
 
@@ -179,6 +180,8 @@ def train_command(method: str) -> str:
         preset, sets = "ours-cv", ["cost_advantage=standardise", *sets]
     elif base in ("ours-cv-bc", "ours-gst-bc"):
         preset, sets = base.removesuffix("-bc"), [*BC_WARM_START, *ANNEAL_10M]
+    elif base == "ours-gst-bc-20m-anneal":
+        preset, sets = "ours-gst", [*BC_WARM_START, *ANNEAL_20M]
     return f"train --method {preset} --set {' '.join(sets)} --out runs/train/{base}"
 
 

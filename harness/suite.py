@@ -67,6 +67,8 @@ SUITES = {
             "ours-gst-bc",
             "ours-gst-bc+fallback",
             "ours-cv-anneal",
+            "ours-gst-bc-20m-anneal",
+            "ours-gst-bc-20m-anneal+fallback",
         ),
         scenarios=("default", "rushing", "sf", "groups"),
         episodes=250,

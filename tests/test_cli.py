@@ -557,6 +557,12 @@ def test_an_unshipped_learned_method_is_one_line_with_the_train_command(tmp_path
             "--method rl ",
         ),
         ("ours-cv-bc+fallback", "ours-cv --set bc.rounds=24", "rl+fallback"),
+        (
+            "ours-gst-bc-20m-anneal",
+            "ours-gst --set bc.rounds=24 critic_warmup=10 log_std_init=-1.0 total_steps=20000000 "
+            "anneal_lr=true anneal_from_step=17633280 --out",
+            "--method rl ",
+        ),
         ("ours-cv-anneal", "ours-cv --set total_steps=10000000 anneal_lr=true anneal_from_step=6900480 --out", "rl "),
     ):
         out = tmp_path / "never"
