@@ -74,10 +74,11 @@ class LoadedPolicy:
         )
 
 
-MIN_CALL_ROWS = 8
-"""Fewest scenes in a batched planner's network call (repeats of a scene fill smaller ones): on the CPU a call
-of 1 to 3 scenes runs other kernels than a larger one, so a scene's action would depend on how many share its
-call (``benchmarks/bench_batch_invariance.py``: from 4 scenes on, none differs)."""
+MIN_CALL_ROWS = 32
+"""Fewest scenes in a batched planner's network call (repeats of a scene fill smaller ones): on the CPU a small
+call runs other kernels than a larger one, so a scene's action would depend on how many share its call. Where
+that stops depends on the processor (``benchmarks/bench_batch_invariance.py``: on one machine calls of 4 or
+more scenes agreed, on an AVX-512 one only calls of 16 or more); 32 leaves a margin, for about the time of 8."""
 
 
 def policy_inputs(env: EnvConfig, view: Observation, estimate, heading: np.ndarray):

@@ -491,6 +491,44 @@ def test_the_batched_planner_gives_each_environment_the_actions_of_its_own_plann
         world.step(actions)
 
 
+@pytest.mark.parametrize("method", ["ours-gst-bc", "ours-cv-bc"])
+def test_the_batched_planner_gives_an_environment_the_same_bits_whatever_shares_its_call(method):
+    """Where a call's kernels stop depending on its size varies with the processor; the batched planner's
+    floors (its network's rows, GST's scenes) must cover it: 32 environments acted on in one call give, to the
+    bit, the actions they get acted on in chunks of 1, 5, 9 or 13 (each once a step, in a shuffled order)."""
+    from planners import EpisodeInfo
+    from rl.policy import BatchedRLPlanner, LoadedPolicy, shipped_policy
+    from sim.scenario import get_scenario
+    from sim.world import CrowdWorld
+
+    policy = LoadedPolicy.load(shipped_policy(method))
+    scenario = get_scenario("default")
+    info = EpisodeInfo.from_scenario(scenario)
+    B = 32
+    world = CrowdWorld(scenario.config, B)
+    world.reset([np.random.SeedSequence(5, spawn_key=(b,)) for b in range(B)])
+    together, chunked = (BatchedRLPlanner(policy, B, name=method) for _ in range(2))
+    for planner in (together, chunked):
+        planner.reset_envs(np.arange(B), list(range(B)), info)
+    rng = np.random.default_rng(0)
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)  # as evaluate runs it
+        for step, chunk in enumerate((1, 5, 9, 13)):
+            obs = world.observe()
+            actions = together.act_batch(obs)
+            pieces = np.zeros_like(actions)
+            order = rng.permutation(B)
+            for start in range(0, B, chunk):
+                active = np.zeros(B, bool)
+                active[order[start : start + chunk]] = True
+                pieces[active] = chunked.act_batch(obs, active)[active]
+            np.testing.assert_array_equal(pieces, actions, err_msg=f"step {step}, chunks of {chunk}")
+            world.step(actions)
+    finally:
+        torch.set_num_threads(before)
+
+
 def test_a_policy_with_sampled_radii_is_refused_by_the_batched_planner_in_one_line():
     """Sampled DtACI radii draw from one generator for the whole batch, so a batch would decide an episode's
     radii: refused, naming the setting."""

@@ -56,7 +56,10 @@ class GSTPredictor:
     ``benchmarks/bench_batch_invariance.py``): what a batched evaluation needs. Training keeps the grouping,
     which makes fewer calls."""
     people_step: int = 4
-    min_call_scenes: int = 8
+    min_call_scenes: int = 16
+    """Fewest scenes in a ``fixed_shapes`` call. Where calls stop depending on their size varies with the
+    processor (``benchmarks/bench_batch_invariance.py``: from 4 scenes on one machine; on an AVX-512 one, 3
+    people from 9 scenes, 8 people from 16)."""
     horizon: int = field(init=False)
 
     def __post_init__(self) -> None:
