@@ -157,10 +157,13 @@ ANNEALED = {
     "rl-aci-20m-anneal": ("rl-aci", ANNEAL_20M),
     "crowdnavpp-20m-anneal": ("crowdnavpp", ANNEAL_20M),
     "ours-cv-anneal": ("ours-cv", ANNEAL_10M),
+    "ours-cv-bc": ("ours-cv", [*BC_WARM_START, *ANNEAL_10M]),
+    "ours-gst-bc": ("ours-gst", [*BC_WARM_START, *ANNEAL_10M]),
+    "ours-gst-bc-20m-anneal": ("ours-gst", [*BC_WARM_START, *ANNEAL_20M]),
 }
-"""Preset and settings of the annealed runs without a warm start: a constant learning rate to
-``anneal_from_step`` (where each was forked from its constant-rate run; ``ours-cv-anneal`` was trained from
-scratch on this schedule), then a linear decay to 0 at ``total_steps``."""
+"""Preset and settings of the annealed runs: a constant learning rate to ``anneal_from_step`` (where each was
+forked from its constant-rate run; ``ours-cv-anneal`` was trained from scratch on this schedule), then a linear
+decay to 0 at ``total_steps``; the ``-bc`` runs begin with the warm start :data:`BC_WARM_START`."""
 
 
 def train_command(method: str) -> str:
@@ -178,10 +181,6 @@ def train_command(method: str) -> str:
         preset, sets = ANNEALED[base]
     elif base == "ours-cv-stdadv":
         preset, sets = "ours-cv", ["cost_advantage=standardise", *sets]
-    elif base in ("ours-cv-bc", "ours-gst-bc"):
-        preset, sets = base.removesuffix("-bc"), [*BC_WARM_START, *ANNEAL_10M]
-    elif base == "ours-gst-bc-20m-anneal":
-        preset, sets = "ours-gst", [*BC_WARM_START, *ANNEAL_20M]
     return f"train --method {preset} --set {' '.join(sets)} --out runs/train/{base}"
 
 

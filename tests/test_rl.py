@@ -453,22 +453,29 @@ def test_rl_planner_sees_what_the_policy_saw_in_training(tmp_path):
     assert len(trained_actions) >= 10
 
 
+def _shipped_policy_in_default_worlds(method: str, num_envs: int, seed: int):
+    """(the shipped policy of ``method``, the default scenario's EpisodeInfo, ``num_envs`` default worlds reset
+    from ``seed``): what the batched planner's tests drive."""
+    from planners import EpisodeInfo
+    from rl.policy import LoadedPolicy, shipped_policy
+    from sim.scenario import get_scenario
+    from sim.world import CrowdWorld
+
+    scenario = get_scenario("default")
+    world = CrowdWorld(scenario.config, num_envs)
+    world.reset([np.random.SeedSequence(seed, spawn_key=(b,)) for b in range(num_envs)])
+    return LoadedPolicy.load(shipped_policy(method)), EpisodeInfo.from_scenario(scenario), world
+
+
 @pytest.mark.parametrize("method", ["ours-gst-bc", "ours-cv-bc"])
 def test_the_batched_planner_gives_each_environment_the_actions_of_its_own_planner(method):
     """Fed the same observations, the batched planner (one call for 5 environments, two of them starting new
     episodes midway) and one RLPlanner per environment give the same actions, but for the last bits of
     their different kernels."""
-    from planners import EpisodeInfo
-    from rl.policy import BatchedRLPlanner, LoadedPolicy, RLPlanner, shipped_policy
-    from sim.scenario import get_scenario
-    from sim.world import CrowdWorld
+    from rl.policy import BatchedRLPlanner, RLPlanner
 
-    policy = LoadedPolicy.load(shipped_policy(method))
-    scenario = get_scenario("default")
-    info = EpisodeInfo.from_scenario(scenario)
     B = 5
-    world = CrowdWorld(scenario.config, B)
-    world.reset([np.random.SeedSequence(3, spawn_key=(b,)) for b in range(B)])
+    policy, info, world = _shipped_policy_in_default_worlds(method, B, seed=3)
     batched = BatchedRLPlanner(policy, B, name=method)
     batched.reset_envs(np.arange(B), list(range(B)), info)
     alone = [RLPlanner(policy, name=method) for _ in range(B)]
@@ -496,17 +503,10 @@ def test_the_batched_planner_gives_an_environment_the_same_bits_whatever_shares_
     """Where a call's kernels stop depending on its size varies with the processor; the batched planner's
     floors (its network's rows, GST's scenes) must cover it: 32 environments acted on in one call give, to the
     bit, the actions they get acted on in chunks of 1, 5, 9 or 13 (each once a step, in a shuffled order)."""
-    from planners import EpisodeInfo
-    from rl.policy import BatchedRLPlanner, LoadedPolicy, shipped_policy
-    from sim.scenario import get_scenario
-    from sim.world import CrowdWorld
+    from rl.policy import BatchedRLPlanner
 
-    policy = LoadedPolicy.load(shipped_policy(method))
-    scenario = get_scenario("default")
-    info = EpisodeInfo.from_scenario(scenario)
     B = 32
-    world = CrowdWorld(scenario.config, B)
-    world.reset([np.random.SeedSequence(5, spawn_key=(b,)) for b in range(B)])
+    policy, info, world = _shipped_policy_in_default_worlds(method, B, seed=5)
     together, chunked = (BatchedRLPlanner(policy, B, name=method) for _ in range(2))
     for planner in (together, chunked):
         planner.reset_envs(np.arange(B), list(range(B)), info)
