@@ -101,7 +101,7 @@ class MPCConfig:
     ``evasion_rule`` is used instead (:func:`evasion_choices`). With every disk of a crowded scene violated
     at once, the slacks' summed price may buy a deep cut into one disk for shallow cuts elsewhere; this step
     looks at the gaps only. It lowers the collision rate of ``mpc`` and of every
-    ``+fallback`` method in the crowded scenarios (README, "The MPC")."""
+    ``+fallback`` method in the crowded scenarios (docs/mpc.md)."""
     evasion_steps: int = 6
     """Steps (of dt) each candidate velocity is held for the evasion check (6 x 0.25 s)."""
     evasion_gap: float = 0.1
@@ -112,7 +112,7 @@ class MPCConfig:
     better), then by the smallest gap; ``"worst-gap"`` (the default until December 2026) by the smallest gap
     over the steps alone. The worst gap over 1.5 s is often a far step's, so "worst-gap" can trade a
     near-contact now for room later; "latest-breach" keeps the near steps clear first, and has fewer
-    collisions under ``mpc`` in every scenario (README, "The MPC", for what each does)."""
+    collisions under ``mpc`` in every scenario (docs/mpc.md, "The ranking rule")."""
     evasion_directions: int = 48
     """Headings of the candidate velocities (each at 1/4, 1/2, 3/4 and all of v_max, plus standing still)."""
     evasion_switch_step: int = 2
@@ -120,7 +120,7 @@ class MPCConfig:
     any candidate velocity for the rest ((1 + 4 x ``evasion_directions``) squared motions, 193 x 193 by
     default; the command is the first velocity, and the robot checks again at the next step); with 0, each
     velocity held throughout. In a squeeze, a sidestep followed by a turn keeps the gap where no single
-    velocity does (README, "The MPC")."""
+    velocity does (docs/mpc.md)."""
     evasion_top_speed: float = 0.0
     """With a speed > 0 (m/s): a person seen faster than this earlier in the episode and slower now is also
     checked, by the evasion check, going on along their heading at the highest speed they were seen at (the
