@@ -32,7 +32,7 @@ from common import version
 from common.cli import plain
 from common.stopping import stop_requests
 from sim.config import ConfigError
-from sim.scenario import Scenario, builtin_scenarios, get_scenario
+from sim.scenario import Scenario, builtin_scenarios, get_scenario, with_settings_added
 
 from .methods import (
     FALLBACK_SUFFIX,
@@ -589,7 +589,7 @@ def _prepare_out(out: Path, description: dict, resume: bool) -> list[dict]:
         previous = json.loads(run_file.read_text())
     except json.JSONDecodeError:
         raise UsageError(f"{str(run_file)!r} is not valid JSON; cannot resume") from None
-    previous_description = {k: previous.get(k) for k in description}
+    previous_description = _with_scenario_settings_added({k: previous.get(k) for k in description})
     wanted = json.loads(json.dumps(description))
     changed = [k for k in description if wanted[k] != previous_description[k]]
     changed = [k for k in changed if not (k in _GROWABLE and _grows(previous_description[k], wanted[k]))]
@@ -615,6 +615,17 @@ def _update_run_file(out: Path, change) -> None:
 def _canonical(entry) -> str:
     """A run-description entry as comparable text (dicts in key order)."""
     return json.dumps(entry, sort_keys=True)
+
+
+def _with_scenario_settings_added(description: dict) -> dict:
+    """A recorded run description whose scenarios lack config fields added since get the value they ran
+    with (:func:`sim.scenario.with_settings_added`)."""
+    out = dict(description)
+    if out.get("scenarios"):
+        out["scenarios"] = [with_settings_added(s) for s in out["scenarios"]]
+    if out.get("cross_cells"):
+        out["cross_cells"] = [[m, with_settings_added(s)] for m, s in out["cross_cells"]]
+    return out
 
 
 def _grows(previous: list | None, wanted: list) -> bool:

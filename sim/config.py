@@ -128,6 +128,12 @@ class GroupConfig:
     as_unit: bool = False
     """The group avoids others as one wide agent (ORCA on a disk around its members, which then keep
     their slots in the formation), instead of each member avoiding everyone on its own."""
+    spawn_clearance: str = "formation"
+    """What a group's spawn keeps clear of the robot's start and goal and of the other people:
+    ``"formation"``, every member's whole body, ``humans.spawn_margin`` beyond it, as for people who walk
+    alone (an ``abreast`` line reaches half its width from the centre); ``"centre"``, a disk of
+    ``spawn_spread`` plus the largest radius round the centre and no margin, the rule until December 2026,
+    which a line of 4 or 5 outgrows (the built-in ``groups`` keeps it; see its file)."""
 
     def __post_init__(self) -> None:
         check_finite(self, "groups.")
@@ -140,6 +146,10 @@ class GroupConfig:
             f"groups.formation must be 'cluster' or 'abreast', got {self.formation!r}",
         )
         _check(self.member_gap >= 0, f"groups.member_gap must be >= 0, got {self.member_gap!r}")
+        _check(
+            self.spawn_clearance in ("formation", "centre"),
+            f"groups.spawn_clearance must be 'formation' or 'centre', got {self.spawn_clearance!r}",
+        )
         _check(
             self.member_safety_space >= 0, f"groups.member_safety_space must be >= 0, got {self.member_safety_space!r}"
         )

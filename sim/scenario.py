@@ -16,6 +16,7 @@ Any field of :class:`~sim.config.WorldConfig` may appear, nested as in the datac
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import tomllib
 from dataclasses import dataclass
@@ -30,6 +31,25 @@ from .config import ConfigError, WorldConfig
 
 BUILTIN_DIR = Path(__file__).with_name("scenarios")
 _FILE_KEYS = ("name", "description", "base")
+
+
+SETTINGS_ADDED: dict[tuple[str, ...], Any] = {("humans", "groups", "spawn_clearance"): "centre"}
+"""Config fields added since runs began recording their scenarios (``run.json``), each with the value every
+run had before it existed: :func:`with_settings_added` fills them into such a record, so that a resumed
+run is compared on what it ran."""
+
+
+def with_settings_added(record: dict[str, Any]) -> dict[str, Any]:
+    """A copy of a :meth:`Scenario.to_dict` record with each field of :data:`SETTINGS_ADDED` it lacks set
+    to its earlier value (only where the field's section exists: ``groups`` is null without groups)."""
+    record = copy.deepcopy(record)
+    for path, value in SETTINGS_ADDED.items():
+        section = record.get("config")
+        for key in path[:-1]:
+            section = section.get(key) if isinstance(section, dict) else None
+        if isinstance(section, dict) and path[-1] not in section:
+            section[path[-1]] = value
+    return record
 
 
 class ScenarioError(ConfigError):

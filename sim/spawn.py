@@ -70,6 +70,7 @@ class SpawnRules(NamedTuple):
     group_spread: float
     group_abreast: bool
     group_gap: float
+    group_clear_formation: bool
     goal_noise_scale: float
     goal_change_prob: float
     standing_spread: float
@@ -202,6 +203,25 @@ def _line_up(b, members, cx, cy, hx, hy, gap, crowd):
 
 
 @numba.njit(cache=True)
+def _group_reach(b, members, crowd, rules):
+    """The radius round a group's centre that its spawn keeps clear, and the margin beyond it.
+
+    ``spawn_clearance="centre"`` (the rule until December 2026): ``spawn_spread`` plus the largest radius,
+    no margin. ``"formation"``: at least that, and for an ``abreast`` line its half-width (a line of 5
+    reaches about 2.2 m from its centre, beyond the 1.5 m of the old rule, so it could spawn on the robot),
+    with ``spawn_margin`` beyond it, as for people who walk alone."""
+    reach = rules.group_spread + rules.radius_hi
+    if not rules.group_clear_formation:
+        return reach, 0.0
+    if rules.group_abreast:
+        width = -rules.group_gap
+        for h in members:
+            width += 2.0 * crowd.radius[b, h] + rules.group_gap
+        reach = max(reach, 0.5 * width)
+    return reach, rules.margin
+
+
+@numba.njit(cache=True)
 def spawn_group(rng, b, members, group, crowd, robots, rules):
     """Spawn a whole group (slots ``members``) around a centre on the circle.
 
@@ -221,12 +241,13 @@ def spawn_group(rng, b, members, group, crowd, robots, rules):
         crowd.rushing[b, h] = crowd.rushing[b, first]
         crowd.radius[b, h] = rng.uniform(rules.radius_lo, rules.radius_hi)
         crowd.neighbor_dist[b, h] = rng.uniform(rules.nd_lo, rules.nd_hi)
+    reach, margin = _group_reach(b, members, crowd, rules)
     cx = cy = 0.0
     for attempt in range(rules.max_tries):
         angle = rng.random() * 2.0 * math.pi
         cx = rules.circle_radius * math.cos(angle) + rng.uniform(0.0, 1.0) * rules.spawn_noise
         cy = rules.circle_radius * math.sin(angle) + rng.uniform(0.0, 1.0) * rules.spawn_noise
-        if _clear_of_agents(b, cx, cy, rules.group_spread + rules.radius_hi, lo, hi, crowd, robots, rules, 0.0):
+        if _clear_of_agents(b, cx, cy, reach, lo, hi, crowd, robots, rules, margin):
             break
         if attempt == rules.max_tries - 1:
             relaxed += 1

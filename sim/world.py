@@ -71,6 +71,7 @@ def _spawn_rules(config: WorldConfig) -> spawn.SpawnRules:
         group_spread=hc.groups.spawn_spread if hc.groups is not None else 0.0,
         group_abreast=hc.groups is not None and hc.groups.formation == "abreast",
         group_gap=hc.groups.member_gap if hc.groups is not None else 0.0,
+        group_clear_formation=hc.groups is not None and hc.groups.spawn_clearance == "formation",
         goal_noise_scale=hc.goal_noise_scale,
         goal_change_prob=hc.goal_change_prob,
         standing_spread=standing.cluster_spread if standing is not None else 0.0,

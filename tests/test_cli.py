@@ -187,6 +187,22 @@ def test_existing_run_needs_resume_and_resume_must_match(tmp_path, capsys):
     assert code == 2 and "nothing to resume" in captured.err
 
 
+def test_a_resume_of_a_run_recorded_before_a_scenario_field_existed_compares_its_old_value(tmp_path, capsys):
+    """``groups.spawn_clearance`` came after runs (the results page's among them) recorded their groups
+    scenario without it: such a run resumes as the value it ran with, "centre", and only as that."""
+    out = tmp_path / "run"
+    args = ["--method", "orca", "--scenario", "groups", "--episodes", "1", "--quiet", "--out", out]
+    assert run_cli(args, capsys)[0] == 0
+    meta = json.loads((out / "run.json").read_text())
+    assert meta["scenarios"][0]["config"]["humans"]["groups"].pop("spawn_clearance") == "centre"
+    (out / "run.json").write_text(json.dumps(meta))  # as recorded before the field existed
+    assert run_cli([*args, "--resume"], capsys)[0] == 0
+    meta["scenarios"][0]["config"]["humans"]["groups"]["spawn_clearance"] = "formation"
+    (out / "run.json").write_text(json.dumps(meta))
+    code, captured = run_cli([*args, "--resume"], capsys)
+    assert code == 2 and "scenarios" in captured.err
+
+
 def test_a_resume_may_add_methods_and_runs_only_theirs(tmp_path, capsys):
     out, fresh = tmp_path / "run", tmp_path / "fresh"
     base = ["--episodes", "3", "--seeds", "0", "1", "--quiet"]

@@ -312,6 +312,42 @@ def test_abreast_groups_walk_side_by_side_across_their_heading():
             np.testing.assert_allclose(gaps, radii[:-1] + radii[1:] + 0.1)  # ... shoulder to shoulder
 
 
+def _spawn_gaps(config, seed, episodes):
+    """Each episode's smallest gap at reset between a person's body and the robot's start, and between
+    bodies of people from different groups (m; negative: overlapping)."""
+    w = CrowdWorld(config, len(episodes))
+    w.reset([episode_seed(seed, e) for e in episodes])
+    robot = np.linalg.norm(w.human_pos - w.robot_pos[:, None], axis=-1) - w.human_radius - config.robot.radius
+    apart = np.linalg.norm(w.human_pos[:, :, None] - w.human_pos[:, None], axis=-1)
+    apart -= w.human_radius[:, :, None] + w.human_radius[:, None]
+    strangers = w.human_group[:, :, None] != w.human_group[:, None]
+    return robot.min(1), np.where(strangers, apart, np.inf).min((1, 2))
+
+
+def test_abreast_groups_spawn_clear_of_the_robot_and_of_each_other():
+    """Lines of 4 or 5 outgrew the old clearance round their centre and could start on the robot; the
+    ``formation`` rule keeps every member ``spawn_margin`` clear, and the built-in ``groups`` keeps the old
+    rule (its results were made with it) until they are rerun: these are its overlapping episodes."""
+    builtin = get_scenario("groups").config
+    assert builtin.humans.groups.spawn_clearance == "centre"
+    formation = dataclasses.replace(
+        builtin,
+        humans=dataclasses.replace(
+            builtin.humans, groups=dataclasses.replace(builtin.humans.groups, spawn_clearance="formation")
+        ),
+    )
+    for seed, episode in ((0, 194), (2, 86), (4, 66)):
+        robot, _ = _spawn_gaps(builtin, seed, [episode])
+        assert robot[0] < 0  # the old rule: someone starts on the robot (every method collides in 2 of 3)
+        robot, _ = _spawn_gaps(formation, seed, [episode])
+        assert robot[0] >= builtin.humans.spawn_margin
+    robot, strangers = _spawn_gaps(formation, 0, range(64))
+    assert (robot >= builtin.humans.spawn_margin).all()
+    assert (strangers >= 0).mean() > 0.95  # the old rule: strangers overlap at the start of 1 episode in 6
+    _, strangers_before = _spawn_gaps(builtin, 0, range(64))
+    assert (strangers_before < 0).sum() > 5
+
+
 def test_group_members_keep_apart():
     cfg = get_scenario("groups-loose").config
     w = CrowdWorld(cfg, 4)
@@ -334,6 +370,8 @@ def test_config_validation_names_the_value():
         RobotConfig(radius=-1)
     with pytest.raises(ConfigError, match="groups.size_range"):
         GroupConfig(size_range=(3, 2))
+    with pytest.raises(ConfigError, match="groups.spawn_clearance must be 'formation' or 'centre', got 'middle'"):
+        GroupConfig(spawn_clearance="middle")
     with pytest.raises(ConfigError, match="collision_check"):
         WorldConfig(collision_check="maybe")
 

@@ -9,3 +9,4 @@ humans:
     spawn_spread: 1.0
     cohesion_gain: 1.0
     member_safety_space: 0.02
+    spawn_clearance: centre  # the rule its results were made with (see groups.yaml)

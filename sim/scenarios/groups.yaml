@@ -16,3 +16,8 @@ humans:
     member_gap: 0.1
     cohesion_gain: 1.5
     member_safety_space: 0.0
+    # The spawn rule every result of docs/results.md was made with: a line of 4 or 5 can outgrow it and
+    # start on the robot (4 of the 1,250 episodes of seeds 0-4; 2 of them collide at the first step,
+    # whatever the robot does). "formation", the default for other files, keeps every member clear; this
+    # file moves to it when the results page's groups cells are rerun.
+    spawn_clearance: centre
