@@ -232,6 +232,15 @@ def build_parser() -> argparse.ArgumentParser:
         help="with --resume: drop these methods' episodes first, so they run again (after a change to their "
         "code or defaults; the other methods' episodes are kept)",
     )
+    p.add_argument(
+        "--rerun-scenario",
+        nargs="+",
+        metavar="SCENARIO",
+        default=None,
+        help="with --resume: drop every method's episodes of these scenarios first and run them again, with "
+        "the scenario as it is now (after a change to its file or code; the run's description takes the new "
+        "config, and the other scenarios' episodes are kept)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--list", action="store_true", help="list methods and scenarios, then exit")
     return p
@@ -345,17 +354,36 @@ def _check_resolved_configs(out: Path, current: dict, records: list[dict], mpc_o
     _update_run_file(out, lambda m: m.__setitem__("resolved_configs", current))
 
 
-def _drop_method_records(out: Path, kept: list[dict], methods: list[str], dropped: int) -> None:
-    """``--rerun``: the run's records without the ``dropped`` ones of ``methods`` (``kept``), written back
-    atomically, and the drop entered in run.json (which methods, how many episodes, when, at which commit)."""
+def _drop_records(
+    out: Path, kept: list[dict], methods: list[str], scenarios: list[str], description: dict, dropped: int
+) -> None:
+    """``--rerun`` / ``--rerun-scenario``: the run's records without the ``dropped`` ones of ``methods`` and
+    of ``scenarios`` (``kept``), written back atomically, and the drop entered in run.json (which methods or
+    scenarios, how many episodes, when, at which commit); a rerun scenario's config in run.json becomes
+    today's (``description``'s), which its new episodes run with."""
     write_atomic(out / EPISODES_FILE, "".join(episode_line(r) for r in kept))
     entry = {
-        "methods": list(methods),
+        **({"methods": list(methods)} if methods else {}),
+        **({"scenarios": list(scenarios)} if scenarios else {}),
         "episodes_dropped": dropped,
         "at": datetime.now(UTC).isoformat(timespec="seconds"),
         **_provenance(),
     }
-    _update_run_file(out, lambda meta: meta.setdefault("reruns", []).append(entry))
+    now = {s["name"]: s for s in json.loads(json.dumps(description["scenarios"]))}
+    now_cross = [json.loads(json.dumps(cell)) for cell in description["cross_cells"]]
+
+    def change(meta: dict) -> None:
+        meta.setdefault("reruns", []).append(entry)
+        meta["scenarios"] = [now[s["name"]] if s["name"] in scenarios else s for s in meta["scenarios"]]
+        cells = meta.get("cross_cells") or []
+        meta["cross_cells"] = [
+            next((c for c in now_cross if c[0] == m and c[1]["name"] == s["name"]), [m, s])
+            if s["name"] in scenarios
+            else [m, s]
+            for m, s in cells
+        ]
+
+    _update_run_file(out, change)
 
 
 def _check_writable(out: Path) -> None:
@@ -409,6 +437,14 @@ def _validate(args) -> tuple[list[str], list[Scenario]]:
         for name in args.rerun:
             if name not in args.method:
                 raise UsageError(f"--rerun {name!r} is not among the run's methods ({' '.join(args.method)})")
+    if args.rerun_scenario is not None:
+        if not args.resume:
+            raise UsageError("--rerun-scenario is for --resume: it drops scenarios' episodes from an existing run")
+        for name in args.rerun_scenario:
+            if name not in args.scenario:
+                raise UsageError(
+                    f"--rerun-scenario {name!r} is not among the run's scenarios ({' '.join(args.scenario)})"
+                )
     if args.address is not None and args.backend != "ray":
         raise UsageError("--address is for --backend ray")
     if args.backend == "ray":
@@ -570,8 +606,9 @@ _GROWABLE = ("methods", "cross_cells")
 _lock: RunLock | None = None
 
 
-def _prepare_out(out: Path, description: dict, resume: bool) -> list[dict]:
-    """Check the output directory, lock it and return the records already there (resume)."""
+def _prepare_out(out: Path, description: dict, resume: bool, rerun_scenarios: list[str] = ()) -> list[dict]:
+    """Check the output directory, lock it and return the records already there (resume). The configs of
+    ``rerun_scenarios`` may differ from the run's (their episodes are dropped and run again)."""
     global _lock
     run_file, episodes_file = out / RUN_FILE, out / EPISODES_FILE
     if out.is_dir():
@@ -591,6 +628,14 @@ def _prepare_out(out: Path, description: dict, resume: bool) -> list[dict]:
         raise UsageError(f"{str(run_file)!r} is not valid JSON; cannot resume") from None
     previous_description = _with_scenario_settings_added({k: previous.get(k) for k in description})
     wanted = json.loads(json.dumps(description))
+    if rerun_scenarios:
+        for entry in (previous_description, wanted):
+            entry["scenarios"] = [
+                s if s["name"] not in rerun_scenarios else s["name"] for s in entry["scenarios"] or []
+            ]
+            entry["cross_cells"] = [
+                [m, s if s["name"] not in rerun_scenarios else s["name"]] for m, s in entry["cross_cells"] or []
+            ]
     changed = [k for k in description if wanted[k] != previous_description[k]]
     changed = [k for k in changed if not (k in _GROWABLE and _grows(previous_description[k], wanted[k]))]
     if changed:
@@ -685,7 +730,8 @@ def _main(argv: list[str] | None) -> int:
     description = _run_description(methods, scenarios, args, options, cross)
     if args.suite is not None and args.resume:
         _restore_suite_run(args, out, console)
-    existing = _prepare_out(out, description, args.resume)
+    rerun_scenarios = [get_scenario(name).name for name in args.rerun_scenario or []]
+    existing = _prepare_out(out, description, args.resume, rerun_scenarios)
     if not args.resume:
         meta = {
             **description,
@@ -697,10 +743,10 @@ def _main(argv: list[str] | None) -> int:
         write_atomic(out / RUN_FILE, json.dumps(meta, indent=2) + "\n")
     else:
         rerun = args.rerun or []
-        kept = [r for r in existing if r["method"] not in rerun]
+        kept = [r for r in existing if r["method"] not in rerun and r["scenario"] not in rerun_scenarios]
         _check_resolved_configs(out, _resolved_configs(methods, options), kept, options["mpc"])  # before any drop
-        if rerun:
-            _drop_method_records(out, kept, rerun, dropped=len(existing) - len(kept))
+        if rerun or rerun_scenarios:
+            _drop_records(out, kept, rerun, rerun_scenarios, description, dropped=len(existing) - len(kept))
             existing = kept
         _record_added_methods(out, description)
 
@@ -806,7 +852,10 @@ def _write_suite_report(args, out: Path, summary, records, scenarios, methods, m
         "methods_added": [
             (a["methods"], a.get("git_commit"), a.get("git_dirty")) for a in meta.get("methods_added", [])
         ],
-        "reruns": [(r["methods"], r.get("git_commit"), r.get("git_dirty")) for r in meta.get("reruns", [])],
+        "reruns": [
+            (r.get("methods", []), r.get("scenarios", []), r.get("git_commit"), r.get("git_dirty"))
+            for r in meta.get("reruns", [])
+        ],
         "backend": args.backend,
         "workers": args.workers,
         "machine": f"{meta.get('machine')} ({os.cpu_count()} CPUs)",

@@ -66,6 +66,16 @@ DIFFERENCES = (
 )
 
 
+def _rerun_what(methods: list[str], scenarios: list[str]) -> str:
+    """What one ``--rerun`` / ``--rerun-scenario`` of the run dropped and ran again, in words."""
+    parts = []
+    if methods:
+        parts.append(f"{', '.join(f'`{m}`' for m in methods)} rerun (`--rerun`)")
+    if scenarios:
+        parts.append(f"every method on {', '.join(f'`{s}`' for s in scenarios)} rerun (`--rerun-scenario`)")
+    return " and ".join(parts)
+
+
 def bootstrap_interval(values: np.ndarray, resamples: int = 2000, seed: int = 0) -> tuple[float, float]:
     """Percentile bootstrap 95 % interval of the mean (fixed seed: the page is reproducible)."""
     from scipy.stats import bootstrap
@@ -376,9 +386,8 @@ def write_report(
             for added, commit, dirty in run.get("methods_added", [])
         )
         + "".join(
-            f"; {', '.join(f'`{m}`' for m in methods)} rerun (`--rerun`) at commit `{commit}`"
-            f"{' (uncommitted changes)' if dirty else ''}"
-            for methods, commit, dirty in run.get("reruns", [])
+            f"; {_rerun_what(methods, scenarios)} at commit `{commit}`{' (uncommitted changes)' if dirty else ''}"
+            for methods, scenarios, commit, dirty in run.get("reruns", [])
         )
         + f". {len(records):,} episodes."
         + (

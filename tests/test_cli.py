@@ -409,6 +409,37 @@ def test_rerun_drops_one_methods_episodes_and_runs_them_with_todays_settings(tmp
     assert meta["resolved_configs"]["mpc"]["evasion_gap"] == 0.1
 
 
+def test_rerun_scenario_runs_a_changed_scenario_again_and_keeps_the_others(tmp_path, capsys):
+    """After a change to a scenario (here its groups' spawn rule), a plain resume is refused; ``--rerun-scenario``
+    drops that scenario's episodes of every method, runs them with the new config (which run.json then
+    holds), keeps the other scenarios' episodes, and the run then equals a fresh one."""
+    lines = (
+        "name: lines\ndescription: groups, spawned by RULE\nbase: groups\nhumans: {groups: {spawn_clearance: RULE}}\n"
+    )
+    scenario = tmp_path / "lines.yaml"
+    scenario.write_text(lines.replace("RULE", "centre"))
+    out, fresh = tmp_path / "run", tmp_path / "fresh"
+    base = ["--method", "orca", "--scenario", "default", scenario, "--episodes", "2", "--seeds", "0", "--quiet"]
+    assert run_cli([*base, "--out", out], capsys)[0] == 0
+    default_lines = [x for x in (out / "episodes.jsonl").read_text().splitlines() if '"scenario": "default"' in x]
+    scenario.write_text(lines.replace("RULE", "formation"))
+    code, captured = run_cli([*base, "--out", out, "--resume"], capsys)
+    assert code == 2 and "scenarios" in captured.err
+    code, captured = run_cli([*base, "--out", out, "--resume", "--rerun-scenario", "default"], capsys)
+    assert code == 2 and "scenarios" in captured.err  # the changed one is not named: still refused
+    assert run_cli([*base, "--out", out, "--resume", "--rerun-scenario", scenario], capsys)[0] == 0
+    after = (out / "episodes.jsonl").read_text().splitlines()
+    assert after[:2] == default_lines and len(after) == 4
+    assert run_cli([*base, "--out", fresh], capsys)[0] == 0
+    assert (out / "summary.json").read_text() == (fresh / "summary.json").read_text()
+    meta = json.loads((out / "run.json").read_text())
+    assert meta["scenarios"][1]["config"]["humans"]["groups"]["spawn_clearance"] == "formation"
+    assert [(r["scenarios"], r["episodes_dropped"]) for r in meta["reruns"]] == [(["lines"], 2)]
+    assert run_cli([*base, "--out", out, "--resume"], capsys)[0] == 0  # now the run is of the new config
+    code, captured = run_cli([*base, "--out", tmp_path / "new", "--rerun-scenario", scenario], capsys)
+    assert code == 2 and "--rerun-scenario is for --resume" in captured.err
+
+
 def test_resume_after_a_torn_write_gives_the_uninterrupted_result(tmp_path):
     full, cut = tmp_path / "full", tmp_path / "cut"
     args = ["--method", "orca", "sf", "--episodes", "5", "--seeds", "0", "1", "--quiet"]

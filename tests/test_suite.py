@@ -159,6 +159,8 @@ def test_paper_suite_writes_the_results_page(tmp_path, monkeypatch):
     assert main([*argv, "--resume", "--rerun", "orca"]) == 0  # a resumed suite reuses the coverage measured before
     assert "(over 2 invocations: the run was resumed)" in report.read_text()  # the wall times add up
     assert "`orca` rerun (`--rerun`) at commit" in report.read_text()
+    assert main([*argv, "--resume", "--rerun-scenario", "groups"]) == 0
+    assert "every method on `groups` rerun (`--rerun-scenario`) at commit" in report.read_text()
     assert "Started by `evaluate --suite paper" in report.read_text()  # the first invocation's command
     assert "(1 worker in the last invocation)" in report.read_text()
 
@@ -177,7 +179,7 @@ def test_paper_suite_writes_the_results_page(tmp_path, monkeypatch):
     monkeypatch.setattr("harness.cli.run_jobs", run_nothing)
     assert main([*argv, "--resume"]) == 0
     assert EpisodeLog.read(tmp_path / "run" / "episodes.jsonl") == archived
-    assert "(over 3 invocations: the run was resumed)" in report.read_text()
+    assert "(over 4 invocations: the run was resumed)" in report.read_text()
 
 
 def test_restoring_an_archived_run_refuses_a_directory_that_holds_one(tmp_path):
