@@ -348,6 +348,15 @@ def test_abreast_groups_spawn_clear_of_the_robot_and_of_each_other():
     assert (strangers_before < 0).sum() > 5
 
 
+@pytest.mark.parametrize("name", ["default", "rushing", "sf", "static", "groups-loose"])
+def test_nobody_starts_on_the_robot(name):
+    """Every built-in scenario but ``groups`` (whose old spawn rule is kept for its results: the test
+    above) starts everyone clear of the robot, and those who walk alone ``spawn_margin`` clear."""
+    config = get_scenario(name).config
+    robot, _ = _spawn_gaps(config, 0, range(128))
+    assert (robot >= (0.0 if config.humans.groups is not None else config.humans.spawn_margin)).all()
+
+
 def test_group_members_keep_apart():
     cfg = get_scenario("groups-loose").config
     w = CrowdWorld(cfg, 4)
