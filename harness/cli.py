@@ -369,18 +369,15 @@ def _drop_records(
         "at": datetime.now(UTC).isoformat(timespec="seconds"),
         **_provenance(),
     }
-    now = {s["name"]: s for s in json.loads(json.dumps(description["scenarios"]))}
-    now_cross = [json.loads(json.dumps(cell)) for cell in description["cross_cells"]]
+    now = json.loads(json.dumps(description))  # tuples as lists, as run.json holds them
+    scenario_now = {s["name"]: s for s in now["scenarios"]}
+    cell_now = {(m, s["name"]): [m, s] for m, s in now["cross_cells"]}
 
     def change(meta: dict) -> None:
         meta.setdefault("reruns", []).append(entry)
-        meta["scenarios"] = [now[s["name"]] if s["name"] in scenarios else s for s in meta["scenarios"]]
-        cells = meta.get("cross_cells") or []
+        meta["scenarios"] = [scenario_now[s["name"]] if s["name"] in scenarios else s for s in meta["scenarios"]]
         meta["cross_cells"] = [
-            next((c for c in now_cross if c[0] == m and c[1]["name"] == s["name"]), [m, s])
-            if s["name"] in scenarios
-            else [m, s]
-            for m, s in cells
+            cell_now[m, s["name"]] if s["name"] in scenarios else [m, s] for m, s in meta.get("cross_cells") or []
         ]
 
     _update_run_file(out, change)

@@ -183,14 +183,20 @@ def _place_members(rng, b, members, cx, cy, spread, gap, crowd, rules):
 
 
 @numba.njit(cache=True)
+def _line_length(b, members, gap, crowd):
+    """End to end length (m) of ``members`` side by side, ``gap`` apart beyond their radii."""
+    width = 0.0
+    for h in members:
+        width += 2.0 * crowd.radius[b, h] + gap
+    return width - gap
+
+
+@numba.njit(cache=True)
 def _line_up(b, members, cx, cy, hx, hy, gap, crowd):
     """Members side by side through (cx, cy), across the heading (hx, hy), ``gap`` apart beyond radii."""
     norm = math.sqrt(hx * hx + hy * hy)
     px, py = (-hy / norm, hx / norm) if norm > 0 else (1.0, 0.0)
-    width = 0.0
-    for h in members:
-        width += 2.0 * crowd.radius[b, h] + gap
-    along = -0.5 * (width - gap)
+    along = -0.5 * _line_length(b, members, gap, crowd)
     for h in members:
         r = crowd.radius[b, h]
         along += r
@@ -214,10 +220,7 @@ def _group_reach(b, members, crowd, rules):
     if not rules.group_clear_formation:
         return reach, 0.0
     if rules.group_abreast:
-        width = -rules.group_gap
-        for h in members:
-            width += 2.0 * crowd.radius[b, h] + rules.group_gap
-        reach = max(reach, 0.5 * width)
+        reach = max(reach, 0.5 * _line_length(b, members, rules.group_gap, crowd))
     return reach, rules.margin
 
 
