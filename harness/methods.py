@@ -133,6 +133,7 @@ LEARNED = {
     "ours-gst-bc": "ours-gst warm-started and annealed as ours-cv-bc (24 DAgger rounds of the MPC, 10 M steps)",
     "ours-cv-anneal": "ours-cv annealed as ours-cv-bc (over its last 3.1 M of 10 M steps), no warm start",
     "ours-gst-bc-20m-anneal": "ours-gst-bc's warm start trained on to 20 M steps, annealed over the last 2.4 M",
+    "ours-gst-bc-26m-anneal": "ours-gst-bc's warm start trained on to 26 M steps, annealed over the last 3.2 M",
 }
 
 
@@ -160,6 +161,7 @@ ANNEALED = {
     "ours-cv-bc": ("ours-cv", [*BC_WARM_START, *ANNEAL_10M]),
     "ours-gst-bc": ("ours-gst", [*BC_WARM_START, *ANNEAL_10M]),
     "ours-gst-bc-20m-anneal": ("ours-gst", [*BC_WARM_START, *ANNEAL_20M]),
+    "ours-gst-bc-26m-anneal": ("ours-gst", [*BC_WARM_START, *ANNEAL_26M]),
 }
 """Preset and settings of the annealed runs: a constant learning rate to ``anneal_from_step`` (where each was
 forked from its constant-rate run; ``ours-cv-anneal`` was trained from scratch on this schedule), then a linear

@@ -69,6 +69,8 @@ SUITES = {
             "ours-cv-anneal",
             "ours-gst-bc-20m-anneal",
             "ours-gst-bc-20m-anneal+fallback",
+            "ours-gst-bc-26m-anneal",
+            "ours-gst-bc-26m-anneal+fallback",
         ),
         scenarios=("default", "rushing", "sf", "groups"),
         episodes=250,

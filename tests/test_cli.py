@@ -611,6 +611,12 @@ def test_an_unshipped_learned_method_is_one_line_with_the_train_command(tmp_path
             "--method rl ",
         ),
         ("ours-cv-anneal", "ours-cv --set total_steps=10000000 anneal_lr=true anneal_from_step=6900480 --out", "rl "),
+        (
+            "ours-gst-bc-26m-anneal+fallback",
+            "ours-gst --set bc.rounds=24 critic_warmup=10 log_std_init=-1.0 total_steps=26000000 "
+            "anneal_lr=true anneal_from_step=22824960 --out",
+            "rl+fallback",
+        ),
     ):
         out = tmp_path / "never"
         code, captured = run_cli(["--method", "orca", method, "--out", out], capsys)
