@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import collections
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -13,7 +14,7 @@ from .base import EpisodeInfo, Planner
 from .mpc import ConformalMPC
 from .mpc.problem import INSIDE_TOLERANCE, clip_speed, disk_violation, held_positions
 
-FALLBACK_SETTINGS = ("check_steps", "stuck_steps", "stuck_progress", "takeover_steps")
+FALLBACK_SETTINGS = ("check_steps", "stuck_steps", "stuck_progress", "takeover_steps", "policy_guide")
 """The fallback's own settings (``evaluate --fallback-option KEY=VALUE``), fields of :class:`SafetyFallback`."""
 
 
@@ -23,6 +24,10 @@ def check_fallback_settings(settings: dict) -> None:
     for key, value in settings.items():
         if key not in FALLBACK_SETTINGS:
             raise ValueError(f"unknown fallback setting {key!r} (known: {', '.join(FALLBACK_SETTINGS)})")
+        if key == "policy_guide":
+            if isinstance(value, bool) or not isinstance(value, int | float) or not 0 <= value <= 1:
+                raise ValueError(f"policy_guide must be a number in [0, 1], got {value!r}")
+            continue
         if key == "stuck_progress":
             if isinstance(value, bool) or not isinstance(value, int | float) or not 0 <= value < float("inf"):
                 raise ValueError(f"stuck_progress must be a finite number >= 0, got {value!r}")
@@ -60,6 +65,9 @@ class SafetyFallback:
     """Metres of progress towards the goal that window must show (a walk at 1 m/s makes 4)."""
     takeover_steps: int = 12
     """Steps (3 s) the MPC drives once the policy is found stuck."""
+    policy_guide: float = 0.0
+    """Where the MPC's reference points when it takes over from an unsafe action: 0 along the route to the
+    goal, 1 along the policy's action held, in between a mix of the two."""
     name: str = ""
 
     def __post_init__(self) -> None:
@@ -92,12 +100,17 @@ class SafetyFallback:
             self.last_intervened = False
             self.mpc.forget_plan()  # the policy drives: an MPC plan from before is no longer where the robot is
             return proposed
-        if self._takeover_left:
+        stuck_takeover = self._takeover_left > 0
+        if stuck_takeover:
             self._takeover_left -= 1
             if self._takeover_left == 0:
                 self._distances.clear()  # the policy gets a fresh window
         self.interventions += 1
         self.last_intervened = True
+        if self.policy_guide > 0 and not stuck_takeover:
+            held = held_positions(data, clip_speed(proposed, data.v_max)[None], data.reference.shape[0])[0]
+            guided = (1.0 - self.policy_guide) * data.reference + self.policy_guide * held
+            data = dataclasses.replace(data, reference=guided)
         return self.mpc.plan(observation, estimate, data).action
 
     def stuck(self) -> bool:

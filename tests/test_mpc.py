@@ -562,6 +562,49 @@ def test_fallback_check_steps_boundary():
         assert fallback.last_intervened == expected, check_steps
 
 
+def test_fallback_policy_guide_points_the_mpc_along_the_policys_action():
+    # a policy heading up and right into a person standing 1 m away: unsafe, so the MPC takes over;
+    # its reference is the route to the goal (8, 0) with policy_guide 0, the policy's action held with 1,
+    # the mix in between; the stuck takeover (the policy froze) keeps the route to the goal
+    from planners.mpc.problem import held_positions
+
+    person, action = np.array([0.45, 0.85]), np.array([0.6, 0.8])
+    references, commands = {}, {}
+    for guide in (0.0, 0.5, 1.0):
+        mpc = ConformalMPC(config=MPCConfig(time_limit=30.0))
+        seen = []
+        plan = mpc.plan
+        mpc.plan = lambda observation, estimate, data, plan=plan, seen=seen: (
+            seen.append(data) or plan(observation, estimate, data)
+        )
+        fallback = SafetyFallback(Straight(action), mpc=mpc, policy_guide=guide)
+        fallback.reset(0, INFO)
+        commands[guide] = fallback.act(one_person([0.0, 0.0], person, 0))
+        assert fallback.last_intervened
+        references[guide] = seen[0].reference
+    data = seen[0]
+    held = held_positions(data, action[None], data.reference.shape[0])[0]
+    goal_route = references[0.0]
+    np.testing.assert_allclose(goal_route[:, 1], 0.0, atol=1e-12)  # straight at the goal
+    np.testing.assert_allclose(references[1.0], held)
+    np.testing.assert_allclose(references[0.5], 0.5 * (goal_route + held))
+    heading = lambda u: np.arctan2(u[1], u[0])  # noqa: E731
+    assert abs(heading(commands[1.0]) - heading(action)) < abs(heading(commands[0.0]) - heading(action))
+    # stuck: the MPC drives to the goal whatever the guide
+    mpc = ConformalMPC(config=MPCConfig(time_limit=30.0))
+    seen = []
+    plan = mpc.plan
+    mpc.plan = lambda observation, estimate, data: seen.append(data) or plan(observation, estimate, data)
+    frozen = SafetyFallback(Straight([0.0, 0.0]), mpc=mpc, policy_guide=1.0, stuck_steps=2, takeover_steps=3)
+    drive(frozen, person=np.array([50.0, 50.0]), steps=6)
+    assert frozen.stuck_takeovers == 1 and len(seen) == 3
+    for data in seen:
+        assert np.all(np.diff(data.reference[:, 0]) > 0)  # towards the goal, not standing with the policy
+    for bad in (-0.1, 1.5, True, "1"):
+        with pytest.raises(ValueError, match="policy_guide"):
+            SafetyFallback(ORCAPlanner(), policy_guide=bad)
+
+
 def test_fallback_mpc_failure_replays_only_a_fresh_plan():
     from planners.mpc.problem import failed_result
 
