@@ -96,7 +96,8 @@ class SafetyFallback:
         if self._takeover_left == 0 and self.stuck():
             self._takeover_left = self.takeover_steps
             self.stuck_takeovers += 1
-        if self._takeover_left == 0 and not self.unsafe(proposed, data):
+        held = held_positions(data, clip_speed(proposed, data.v_max)[None], data.reference.shape[0])[0]
+        if self._takeover_left == 0 and not self.unsafe(held, data):
             self.last_intervened = False
             self.mpc.forget_plan()  # the policy drives: an MPC plan from before is no longer where the robot is
             return proposed
@@ -108,7 +109,6 @@ class SafetyFallback:
         self.interventions += 1
         self.last_intervened = True
         if self.policy_guide > 0 and not stuck_takeover:
-            held = held_positions(data, clip_speed(proposed, data.v_max)[None], data.reference.shape[0])[0]
             guided = (1.0 - self.policy_guide) * data.reference + self.policy_guide * held
             data = dataclasses.replace(data, reference=guided)
         return self.mpc.plan(observation, estimate, data).action
@@ -118,13 +118,10 @@ class SafetyFallback:
         d = self._distances
         return self.stuck_steps > 0 and len(d) == d.maxlen and d[0] - d[-1] < self.stuck_progress
 
-    def unsafe(self, action: np.ndarray, data) -> bool:
-        """Would holding ``action`` for ``check_steps`` steps enter a disk (steps beyond the horizon are
-        not checked)?"""
-        action = clip_speed(action, data.v_max)
-        n = min(self.check_steps, data.reference.shape[0])
-        held = held_positions(data, action[None], data.reference.shape[0])[0]
-        checked = data.steps <= n
+    def unsafe(self, held: np.ndarray, data) -> bool:
+        """Would the robot, holding the policy's action (its positions ``held``, (N, 2), over the horizon),
+        enter a disk within ``check_steps`` steps (steps beyond the horizon are not checked)?"""
+        checked = data.steps <= min(self.check_steps, data.reference.shape[0])
         return bool((disk_violation(held, data)[:, checked] > INSIDE_TOLERANCE).any())
 
     @property

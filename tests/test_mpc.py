@@ -562,6 +562,14 @@ def test_fallback_check_steps_boundary():
         assert fallback.last_intervened == expected, check_steps
 
 
+def planned_data(mpc):
+    """``mpc``, made to record the StepData of every plan it makes, and the list they go into."""
+    seen = []
+    plan = mpc.plan
+    mpc.plan = lambda observation, estimate, data: seen.append(data) or plan(observation, estimate, data)
+    return mpc, seen
+
+
 def test_fallback_policy_guide_points_the_mpc_along_the_policys_action():
     # a policy heading up and right into a person standing 1 m away: unsafe, so the MPC takes over;
     # its reference is the route to the goal (8, 0) with policy_guide 0, the policy's action held with 1,
@@ -571,12 +579,7 @@ def test_fallback_policy_guide_points_the_mpc_along_the_policys_action():
     person, action = np.array([0.45, 0.85]), np.array([0.6, 0.8])
     references, commands = {}, {}
     for guide in (0.0, 0.5, 1.0):
-        mpc = ConformalMPC(config=MPCConfig(time_limit=30.0))
-        seen = []
-        plan = mpc.plan
-        mpc.plan = lambda observation, estimate, data, plan=plan, seen=seen: (
-            seen.append(data) or plan(observation, estimate, data)
-        )
+        mpc, seen = planned_data(ConformalMPC(config=MPCConfig(time_limit=30.0)))
         fallback = SafetyFallback(Straight(action), mpc=mpc, policy_guide=guide)
         fallback.reset(0, INFO)
         commands[guide] = fallback.act(one_person([0.0, 0.0], person, 0))
@@ -591,10 +594,7 @@ def test_fallback_policy_guide_points_the_mpc_along_the_policys_action():
     heading = lambda u: np.arctan2(u[1], u[0])  # noqa: E731
     assert abs(heading(commands[1.0]) - heading(action)) < abs(heading(commands[0.0]) - heading(action))
     # stuck: the MPC drives to the goal whatever the guide
-    mpc = ConformalMPC(config=MPCConfig(time_limit=30.0))
-    seen = []
-    plan = mpc.plan
-    mpc.plan = lambda observation, estimate, data: seen.append(data) or plan(observation, estimate, data)
+    mpc, seen = planned_data(ConformalMPC(config=MPCConfig(time_limit=30.0)))
     frozen = SafetyFallback(Straight([0.0, 0.0]), mpc=mpc, policy_guide=1.0, stuck_steps=2, takeover_steps=3)
     drive(frozen, person=np.array([50.0, 50.0]), steps=6)
     assert frozen.stuck_takeovers == 1 and len(seen) == 3
