@@ -287,6 +287,12 @@ def _resolved_configs(methods: list[str], options: dict) -> dict:
         out["mpc"] = dataclasses.asdict(make_mpc_config(options))
     except ValueError:
         pass
+    try:
+        from planners.fallback import resolved_fallback_settings
+
+        out["fallback"] = resolved_fallback_settings(options.get("fallback", {}))
+    except (ImportError, ValueError):
+        pass
     return out
 
 
@@ -307,13 +313,19 @@ def method_mpc_settings(resolved: dict, method: str, mpc_options: dict) -> dict:
 
 
 def config_changes(
-    previous: dict | None, current: dict, records: list[dict], mpc_options: dict | None = None
+    previous: dict | None,
+    current: dict,
+    records: list[dict],
+    mpc_options: dict | None = None,
+    fallback_options: dict | None = None,
 ) -> list[str]:
-    """``section.key: old -> new`` for each MPC or DtACI setting a resumed run's records were made with that
-    today's code resolves differently. Only records that depend on a section count: DtACI's, every one;
-    the MPC's, those of :func:`_uses_mpc`, each compared on the settings its method's MPC runs with
-    (:func:`method_mpc_settings`; the methods are named). A key the run did not record (an option added
-    since) counts with the value runs had before it (``SETTINGS_ADDED``), else it cannot be compared."""
+    """``section.key: old -> new`` for each MPC, DtACI or fallback setting a resumed run's records were made
+    with that today's code resolves differently. Only records that depend on a section count: DtACI's, every
+    one; the MPC's, those of :func:`_uses_mpc`, each compared on the settings its method's MPC runs with
+    (:func:`method_mpc_settings`; the methods are named); the fallback's, those of ``+fallback`` methods. A
+    key the run did not record (an option added since) counts with the value runs had before it
+    (``SETTINGS_ADDED``), else it cannot be compared; a run that recorded no fallback settings ran with
+    ``SETTINGS_BEFORE_RECORDING`` under its ``--fallback-option`` (``fallback_options``, today's)."""
     current = json.loads(json.dumps(current))  # tuples as lists, as run.json holds them
     previous = previous or {}
     changes = []
@@ -337,14 +349,23 @@ def config_changes(
                 changed.setdefault((key, repr(before[key]), repr(values[key])), []).append(method)
     for (key, old, new), methods in changed.items():
         changes.append(f"mpc.{key}: {old} -> {new} ({', '.join(methods)})")
+    fallback_methods = sorted({r["method"] for r in records if r["method"].endswith(FALLBACK_SUFFIX)})
+    if fallback_methods and "fallback" in current:
+        from planners.fallback import SETTINGS_BEFORE_RECORDING
+
+        before = previous.get("fallback") or {**SETTINGS_BEFORE_RECORDING, **(fallback_options or {})}
+        values = current["fallback"]
+        for key in sorted(set(before) & set(values)):
+            if _canonical(before[key]) != _canonical(values[key]):
+                changes.append(f"fallback.{key}: {before[key]!r} -> {values[key]!r} ({', '.join(fallback_methods)})")
     return changes
 
 
-def _check_resolved_configs(out: Path, current: dict, records: list[dict], mpc_options: dict) -> None:
-    """Refuse a resume whose records were made with other MPC or DtACI settings than the code resolves now
-    (a changed default would mix two configurations in one table); else record today's settings."""
+def _check_resolved_configs(out: Path, current: dict, records: list[dict], options: dict) -> None:
+    """Refuse a resume whose records were made with other MPC, DtACI or fallback settings than the code
+    resolves now (a changed default would mix two configurations in one table); else record today's."""
     meta = json.loads((out / RUN_FILE).read_text())
-    changes = config_changes(meta.get("resolved_configs"), current, records, mpc_options)
+    changes = config_changes(meta.get("resolved_configs"), current, records, options["mpc"], options.get("fallback"))
     if changes:
         raise UsageError(
             f"--resume: the records in {str(out)!r} were made with other settings than this code resolves "
@@ -741,7 +762,7 @@ def _main(argv: list[str] | None) -> int:
     else:
         rerun = args.rerun or []
         kept = [r for r in existing if r["method"] not in rerun and r["scenario"] not in rerun_scenarios]
-        _check_resolved_configs(out, _resolved_configs(methods, options), kept, options["mpc"])  # before any drop
+        _check_resolved_configs(out, _resolved_configs(methods, options), kept, options)  # before any drop
         if rerun or rerun_scenarios:
             _drop_records(out, kept, rerun, rerun_scenarios, description, dropped=len(existing) - len(kept))
             existing = kept

@@ -17,6 +17,16 @@ from .mpc.problem import INSIDE_TOLERANCE, clip_speed, disk_violation, held_posi
 FALLBACK_SETTINGS = ("check_steps", "stuck_steps", "stuck_progress", "takeover_steps", "policy_guide")
 """The fallback's own settings (``evaluate --fallback-option KEY=VALUE``), fields of :class:`SafetyFallback`."""
 
+SETTINGS_BEFORE_RECORDING = {
+    "check_steps": 3,
+    "stuck_steps": 16,
+    "stuck_progress": 0.5,
+    "takeover_steps": 12,
+    "policy_guide": 0.0,
+}
+"""The defaults of every run whose run.json records no fallback settings (runs recorded them from December 21,
+2026): what its ``+fallback`` episodes ran with, where ``--fallback-option`` did not say otherwise."""
+
 
 def check_fallback_settings(settings: dict) -> None:
     """Raise ``ValueError`` naming the first unknown key or bad value of ``settings`` (a subset of
@@ -35,6 +45,14 @@ def check_fallback_settings(settings: dict) -> None:
         lowest = 0 if key == "stuck_steps" else 1
         if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < lowest:
             raise ValueError(f"{key} must be an integer >= {lowest}, got {value!r}")
+
+
+def resolved_fallback_settings(given: dict) -> dict:
+    """Every setting of :data:`FALLBACK_SETTINGS` as a fallback made with ``given`` (``--fallback-option``)
+    runs with: ``given`` over :class:`SafetyFallback`'s defaults."""
+    check_fallback_settings(given)
+    defaults = {f.name: f.default for f in dataclasses.fields(SafetyFallback) if f.name in FALLBACK_SETTINGS}
+    return {**defaults, **given}
 
 
 @dataclass

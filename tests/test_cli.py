@@ -382,6 +382,48 @@ def test_a_setting_added_since_a_run_counts_with_the_value_runs_had_before_it():
     assert config_changes(then, now, records[2:]) == []  # orca reads no MPC setting
 
 
+def test_a_run_that_recorded_no_fallback_settings_counts_with_the_defaults_it_ran_with():
+    """Runs made before run.json recorded the fallback's settings ran with ``SETTINGS_BEFORE_RECORDING`` (under
+    their ``--fallback-option``): today's same defaults resume them, a changed default refuses their
+    ``+fallback`` records (naming the setting) and no other method's, and a recorded section is taken as is."""
+    import copy
+
+    from harness.cli import _resolved_configs, config_changes
+
+    now = json.loads(json.dumps(_resolved_configs(["orca+fallback"], {"predictor": None, "mpc": {}})))
+    assert now["fallback"]["policy_guide"] == 0.0 and now["fallback"]["check_steps"] == 3
+    then = copy.deepcopy(now)
+    del then["fallback"]
+    records = [{"method": "orca+fallback"}, {"method": "orca"}]
+    assert config_changes(then, now, records) == []
+    changed = copy.deepcopy(now)
+    changed["fallback"]["policy_guide"] = 1.0
+    assert config_changes(then, changed, records) == ["fallback.policy_guide: 0.0 -> 1.0 (orca+fallback)"]
+    assert config_changes(then, changed, records[1:]) == []  # orca runs no fallback
+    assert config_changes(then, changed, records, fallback_options={"policy_guide": 1.0}) == []
+    given = json.loads(json.dumps(_resolved_configs(["orca+fallback"], {"mpc": {}, "fallback": {"check_steps": 6}})))
+    assert given["fallback"]["check_steps"] == 6
+    assert config_changes(now, given, records) == ["fallback.check_steps: 3 -> 6 (orca+fallback)"]
+
+
+def test_resuming_a_fallback_run_made_before_a_default_changed_is_refused(tmp_path, capsys, monkeypatch):
+    """End to end: a ``+fallback`` run whose run.json has no fallback settings, resumed by code whose
+    default differs from what such runs ran with, exits 2 naming the setting; --rerun runs it again."""
+    import planners.fallback
+
+    out = tmp_path / "run"
+    base = ["--method", "orca+fallback", "--episodes", "1", "--seeds", "0", "--quiet", "--out", out]
+    assert run_cli(base, capsys)[0] == 0
+    meta = json.loads((out / "run.json").read_text())
+    assert meta["resolved_configs"]["fallback"]["policy_guide"] == 0.0
+    del meta["resolved_configs"]["fallback"]
+    (out / "run.json").write_text(json.dumps(meta))
+    monkeypatch.setitem(planners.fallback.SETTINGS_BEFORE_RECORDING, "policy_guide", 0.5)
+    code, captured = run_cli([*base, "--resume"], capsys)
+    assert code == 2 and "fallback.policy_guide: 0.5 -> 0.0 (orca+fallback)" in captured.err
+    assert run_cli([*base, "--resume", "--rerun", "orca+fallback"], capsys)[0] == 0
+
+
 def test_rerun_drops_one_methods_episodes_and_runs_them_with_todays_settings(tmp_path, capsys):
     """After a change to the MPC's defaults (here: the run says its evasion gap was 0.2), ``--rerun mpc``
     keeps orca's episodes as they were, reruns mpc's, and the run then equals a fresh one."""
