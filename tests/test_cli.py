@@ -389,20 +389,23 @@ def test_a_run_that_recorded_no_fallback_settings_counts_with_the_defaults_it_ra
     import copy
 
     from harness.cli import _resolved_configs, config_changes
+    from planners.fallback import SETTINGS_BEFORE_RECORDING, resolved_fallback_settings
 
     now = json.loads(json.dumps(_resolved_configs(["orca+fallback"], {"predictor": None, "mpc": {}})))
-    assert now["fallback"]["policy_guide"] == 0.0 and now["fallback"]["check_steps"] == 3
+    assert now["fallback"] == resolved_fallback_settings({}) and set(now["fallback"]) == set(SETTINGS_BEFORE_RECORDING)
+    now["fallback"] = dict(SETTINGS_BEFORE_RECORDING)  # today's defaults as the unrecorded runs' ...
     then = copy.deepcopy(now)
     del then["fallback"]
     records = [{"method": "orca+fallback"}, {"method": "orca"}]
     assert config_changes(then, now, records) == []
-    changed = copy.deepcopy(now)
+    changed = copy.deepcopy(now)  # ... and then one of them changed
     changed["fallback"]["policy_guide"] = 1.0
     assert config_changes(then, changed, records) == ["fallback.policy_guide: 0.0 -> 1.0 (orca+fallback)"]
     assert config_changes(then, changed, records[1:]) == []  # orca runs no fallback
     assert config_changes(then, changed, records, fallback_options={"policy_guide": 1.0}) == []
     given = json.loads(json.dumps(_resolved_configs(["orca+fallback"], {"mpc": {}, "fallback": {"check_steps": 6}})))
     assert given["fallback"]["check_steps"] == 6
+    given["fallback"] = {**now["fallback"], "check_steps": 6}
     assert config_changes(now, given, records) == ["fallback.check_steps: 3 -> 6 (orca+fallback)"]
 
 
@@ -415,12 +418,13 @@ def test_resuming_a_fallback_run_made_before_a_default_changed_is_refused(tmp_pa
     base = ["--method", "orca+fallback", "--episodes", "1", "--seeds", "0", "--quiet", "--out", out]
     assert run_cli(base, capsys)[0] == 0
     meta = json.loads((out / "run.json").read_text())
-    assert meta["resolved_configs"]["fallback"]["policy_guide"] == 0.0
+    today = planners.fallback.resolved_fallback_settings({})["policy_guide"]
+    assert meta["resolved_configs"]["fallback"]["policy_guide"] == today
     del meta["resolved_configs"]["fallback"]
     (out / "run.json").write_text(json.dumps(meta))
     monkeypatch.setitem(planners.fallback.SETTINGS_BEFORE_RECORDING, "policy_guide", 0.5)
     code, captured = run_cli([*base, "--resume"], capsys)
-    assert code == 2 and "fallback.policy_guide: 0.5 -> 0.0 (orca+fallback)" in captured.err
+    assert code == 2 and f"fallback.policy_guide: 0.5 -> {today!r} (orca+fallback)" in captured.err
     assert run_cli([*base, "--resume", "--rerun", "orca+fallback"], capsys)[0] == 0
 
 
