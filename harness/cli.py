@@ -41,6 +41,8 @@ from .methods import (
     MPC_DEFAULTS,
     UnknownMethodError,
     check_method,
+    fallback_settings,
+    is_learned,
     required_extras,
     train_command,
 )
@@ -277,7 +279,8 @@ def _provenance() -> dict:
 
 
 def _resolved_configs(methods: list[str], options: dict) -> dict:
-    """The full MPC and DtACI configs the methods run with (not only the options given)."""
+    """The full MPC and DtACI configs the methods run with (not only the options given), and each
+    ``+fallback`` method's fallback settings."""
     import dataclasses
 
     from .predictors import make_dtaci_config, make_mpc_config
@@ -287,12 +290,9 @@ def _resolved_configs(methods: list[str], options: dict) -> dict:
         out["mpc"] = dataclasses.asdict(make_mpc_config(options))
     except ValueError:
         pass
-    try:
-        from planners.fallback import resolved_fallback_settings
-
-        out["fallback"] = resolved_fallback_settings(options.get("fallback", {}))
-    except (ImportError, ValueError):
-        pass
+    fallbacks = [m for m in methods if m.endswith(FALLBACK_SUFFIX)]
+    if fallbacks:
+        out["fallback"] = {m: fallback_settings(m, options.get("fallback")) for m in fallbacks}
     return out
 
 
@@ -324,8 +324,9 @@ def config_changes(
     one; the MPC's, those of :func:`_uses_mpc`, each compared on the settings its method's MPC runs with
     (:func:`method_mpc_settings`; the methods are named); the fallback's, those of ``+fallback`` methods. A
     key the run did not record (an option added since) counts with the value runs had before it
-    (``SETTINGS_ADDED``), else it cannot be compared; a run that recorded no fallback settings ran with
-    ``SETTINGS_BEFORE_RECORDING`` under its ``--fallback-option`` (``fallback_options``, today's)."""
+    (``SETTINGS_ADDED``), else it cannot be compared; a ``+fallback`` method whose settings the run did not
+    record ran with ``SETTINGS_BEFORE_RECORDING`` under its ``--fallback-option`` (``fallback_options``,
+    today's), whatever the method."""
     current = json.loads(json.dumps(current))  # tuples as lists, as run.json holds them
     previous = previous or {}
     changes = []
@@ -350,14 +351,20 @@ def config_changes(
     for (key, old, new), methods in changed.items():
         changes.append(f"mpc.{key}: {old} -> {new} ({', '.join(methods)})")
     fallback_methods = sorted({r["method"] for r in records if r["method"].endswith(FALLBACK_SUFFIX)})
-    if fallback_methods and "fallback" in current:
+    if fallback_methods:
         from planners.fallback import SETTINGS_BEFORE_RECORDING
 
-        before = previous.get("fallback") or {**SETTINGS_BEFORE_RECORDING, **(fallback_options or {})}
-        values = current["fallback"]
-        for key in sorted(set(before) & set(values)):
-            if _canonical(before[key]) != _canonical(values[key]):
-                changes.append(f"fallback.{key}: {before[key]!r} -> {values[key]!r} ({', '.join(fallback_methods)})")
+        unrecorded = {**SETTINGS_BEFORE_RECORDING, **(fallback_options or {})}
+        recorded = previous.get("fallback") or {}
+        differ: dict[tuple, list[str]] = {}
+        for method in fallback_methods:
+            before = recorded.get(method) or unrecorded
+            values = (current.get("fallback") or {}).get(method) or fallback_settings(method, fallback_options)
+            for key in sorted(set(before) & set(values)):
+                if _canonical(before[key]) != _canonical(values[key]):
+                    differ.setdefault((key, repr(before[key]), repr(values[key])), []).append(method)
+        for (key, old, new), methods in differ.items():
+            changes.append(f"fallback.{key}: {old} -> {new} ({', '.join(methods)})")
     return changes
 
 
@@ -569,12 +576,12 @@ def _method_options(args) -> dict:
         options["fallback"] = fallback
     if args.policy_predictor is not None:
         # only when given, as --fallback-option: earlier runs resume with the same description
-        if not any(_learned_method(m) for m in args.method):
+        if not any(is_learned(m) for m in args.method):
             raise UsageError("--policy-predictor is for learned methods (ours-cv, rl, ...); none among --method")
         options["policy_predictor"] = args.policy_predictor
     if args.batch_policies:
         # only when given, as --fallback-option: earlier runs resume with the same description
-        if not any(_learned_method(m) for m in args.method):
+        if not any(is_learned(m) for m in args.method):
             raise UsageError("--batch-policies is for learned methods (ours-cv, rl, ...); none among --method")
         options["batch_policies"] = True
     if args.dtaci_preset != "default":
@@ -595,11 +602,6 @@ def _method_options(args) -> dict:
             except (ImportError, FileNotFoundError) as err:
                 raise UsageError(f"{flag} gst is unavailable: {err}") from None
     return options
-
-
-def _learned_method(name: str) -> bool:
-    base = name.removesuffix(FALLBACK_SUFFIX)
-    return base in LEARNED or base == "rl"
 
 
 def _run_description(

@@ -313,6 +313,27 @@ def make_planner(name: str, options: dict | None = None) -> Planner:
     return METHODS[name].factory(options)
 
 
+def is_learned(name: str) -> bool:
+    """Whether method ``name`` (or the policy under ``NAME+fallback``) is a learned policy."""
+    base = name.removesuffix(FALLBACK_SUFFIX)
+    return base in LEARNED or base == "rl"
+
+
+LEARNED_FALLBACK: dict = {}
+"""The fallback's settings under a learned policy (``ours-cv+fallback``, ``rl+fallback``, ...), over
+:class:`~planners.fallback.SafetyFallback`'s defaults (none yet)."""
+
+
+def fallback_settings(name: str, given: dict | None = None) -> dict:
+    """Every setting of the safety fallback of method ``name`` (``NAME+fallback``): ``given``
+    (``--fallback-option``) over the method's own defaults (:data:`LEARNED_FALLBACK` for a learned policy)
+    over :class:`~planners.fallback.SafetyFallback`'s."""
+    from planners.fallback import resolved_fallback_settings
+
+    own = LEARNED_FALLBACK if is_learned(name) else {}
+    return resolved_fallback_settings({**own, **(given or {})})
+
+
 def _fallback(policy: Planner, name: str, options: dict) -> Planner:
     """``policy`` under the safety fallback of method ``name`` (``NAME+fallback``), with its own MPC."""
     from planners.fallback import SafetyFallback
@@ -325,7 +346,7 @@ def _fallback(policy: Planner, name: str, options: dict) -> Planner:
         config=make_mpc_config(options),
         dtaci=make_dtaci_config(options),
     )
-    return SafetyFallback(policy=policy, mpc=mpc, name=name, **options.get("fallback", {}))
+    return SafetyFallback(policy=policy, mpc=mpc, name=name, **fallback_settings(name, options.get("fallback")))
 
 
 def make_planners(name: str, num_envs: int, options: dict | None = None) -> tuple[list[Planner], bool]:

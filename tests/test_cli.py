@@ -246,6 +246,28 @@ def test_fallback_options_reach_the_fallback_and_a_resume_must_repeat_them(tmp_p
     assert code == 2 and "method_options" in captured.err
 
 
+def test_a_learned_policys_fallback_has_its_own_defaults_and_options_override_them(monkeypatch):
+    """``NAME+fallback`` runs with ``fallback_settings``: ``LEARNED_FALLBACK`` over the fallback's defaults
+    for learned policies (``ours-cv``, ``rl``), the plain defaults under any other planner, and
+    ``--fallback-option`` over both; the planner made is the one described."""
+    import harness.methods
+    from harness.methods import fallback_settings, make_planner
+    from planners.fallback import resolved_fallback_settings
+
+    monkeypatch.setattr(harness.methods, "LEARNED_FALLBACK", {"policy_guide": 0.25, "check_steps": 4})
+    plain = resolved_fallback_settings({})
+    assert fallback_settings("orca+fallback") == plain
+    assert fallback_settings("ours-cv+fallback") == {**plain, "policy_guide": 0.25, "check_steps": 4}
+    assert fallback_settings("rl+fallback")["policy_guide"] == 0.25
+    assert fallback_settings("ours-cv+fallback", {"check_steps": 6})["check_steps"] == 6
+    learned, orca = (
+        make_planner("ours-cv+fallback", {}),
+        make_planner("orca+fallback", {"fallback": {"check_steps": 2}}),
+    )
+    assert (learned.policy_guide, learned.check_steps) == (0.25, 4)
+    assert (orca.policy_guide, orca.check_steps) == (plain["policy_guide"], 2)
+
+
 def test_a_policy_predictor_replaces_the_one_a_learned_policy_was_trained_with(tmp_path, capsys):
     """``ours-cv --policy-predictor gst`` drives the CV-trained policy on GST's predictions: the planners
     it makes carry GST (the fallback's MPC keeps its own), the episodes differ from the policy's own, and
@@ -383,30 +405,35 @@ def test_a_setting_added_since_a_run_counts_with_the_value_runs_had_before_it():
 
 
 def test_a_run_that_recorded_no_fallback_settings_counts_with_the_defaults_it_ran_with():
-    """Runs made before run.json recorded the fallback's settings ran with ``SETTINGS_BEFORE_RECORDING`` (under
-    their ``--fallback-option``): today's same defaults resume them, a changed default refuses their
-    ``+fallback`` records (naming the setting) and no other method's, and a recorded section is taken as is."""
+    """run.json records each ``+fallback`` method's settings; a run made before it did ran with
+    ``SETTINGS_BEFORE_RECORDING`` (under its ``--fallback-option``), whatever the method: the same settings
+    today resume it, a changed one refuses the records of the methods it changed (naming the setting and
+    them) and no other method's, and a recorded method's settings are taken as they are."""
     import copy
 
     from harness.cli import _resolved_configs, config_changes
-    from planners.fallback import SETTINGS_BEFORE_RECORDING, resolved_fallback_settings
+    from harness.methods import fallback_settings
+    from planners.fallback import SETTINGS_BEFORE_RECORDING
 
-    now = json.loads(json.dumps(_resolved_configs(["orca+fallback"], {"predictor": None, "mpc": {}})))
-    assert now["fallback"] == resolved_fallback_settings({}) and set(now["fallback"]) == set(SETTINGS_BEFORE_RECORDING)
-    now["fallback"] = dict(SETTINGS_BEFORE_RECORDING)  # today's defaults as the unrecorded runs' ...
+    methods = ["orca+fallback", "ours-cv+fallback", "orca"]
+    now = json.loads(json.dumps(_resolved_configs(methods, {"predictor": None, "mpc": {}})))
+    assert set(now["fallback"]) == {"orca+fallback", "ours-cv+fallback"}
+    assert now["fallback"]["ours-cv+fallback"] == fallback_settings("ours-cv+fallback")
+    assert set(now["fallback"]["orca+fallback"]) == set(SETTINGS_BEFORE_RECORDING)
+    now["fallback"] = {m: dict(SETTINGS_BEFORE_RECORDING) for m in now["fallback"]}  # today as the unrecorded ...
     then = copy.deepcopy(now)
     del then["fallback"]
-    records = [{"method": "orca+fallback"}, {"method": "orca"}]
+    records = [{"method": m} for m in methods]
     assert config_changes(then, now, records) == []
-    changed = copy.deepcopy(now)  # ... and then one of them changed
-    changed["fallback"]["policy_guide"] = 1.0
-    assert config_changes(then, changed, records) == ["fallback.policy_guide: 0.0 -> 1.0 (orca+fallback)"]
-    assert config_changes(then, changed, records[1:]) == []  # orca runs no fallback
-    assert config_changes(then, changed, records, fallback_options={"policy_guide": 1.0}) == []
-    given = json.loads(json.dumps(_resolved_configs(["orca+fallback"], {"mpc": {}, "fallback": {"check_steps": 6}})))
-    assert given["fallback"]["check_steps"] == 6
-    given["fallback"] = {**now["fallback"], "check_steps": 6}
-    assert config_changes(now, given, records) == ["fallback.check_steps: 3 -> 6 (orca+fallback)"]
+    changed = copy.deepcopy(now)  # ... and then the learned policy's guide changed
+    changed["fallback"]["ours-cv+fallback"]["policy_guide"] = 1.0
+    assert config_changes(then, changed, records) == ["fallback.policy_guide: 0.0 -> 1.0 (ours-cv+fallback)"]
+    assert config_changes(then, changed, records[:1] + records[2:]) == []  # orca's fallback and orca: unchanged
+    assert config_changes(then, changed, records[1:2], fallback_options={"policy_guide": 1.0}) == []
+    given = json.loads(json.dumps(_resolved_configs(methods, {"mpc": {}, "fallback": {"check_steps": 6}})))
+    assert all(settings["check_steps"] == 6 for settings in given["fallback"].values())
+    given["fallback"] = {m: {**settings, "check_steps": 6} for m, settings in now["fallback"].items()}
+    assert config_changes(now, given, records) == ["fallback.check_steps: 3 -> 6 (orca+fallback, ours-cv+fallback)"]
 
 
 def test_resuming_a_fallback_run_made_before_a_default_changed_is_refused(tmp_path, capsys, monkeypatch):
@@ -419,7 +446,7 @@ def test_resuming_a_fallback_run_made_before_a_default_changed_is_refused(tmp_pa
     assert run_cli(base, capsys)[0] == 0
     meta = json.loads((out / "run.json").read_text())
     today = planners.fallback.resolved_fallback_settings({})["policy_guide"]
-    assert meta["resolved_configs"]["fallback"]["policy_guide"] == today
+    assert meta["resolved_configs"]["fallback"]["orca+fallback"]["policy_guide"] == today
     del meta["resolved_configs"]["fallback"]
     (out / "run.json").write_text(json.dumps(meta))
     monkeypatch.setitem(planners.fallback.SETTINGS_BEFORE_RECORDING, "policy_guide", 0.5)
