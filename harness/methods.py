@@ -319,9 +319,12 @@ def is_learned(name: str) -> bool:
     return base in LEARNED or base == "rl"
 
 
-LEARNED_FALLBACK: dict = {}
+LEARNED_FALLBACK = {"policy_guide": 1.0}
 """The fallback's settings under a learned policy (``ours-cv+fallback``, ``rl+fallback``, ...), over
-:class:`~planners.fallback.SafetyFallback`'s defaults (none yet)."""
+:class:`~planners.fallback.SafetyFallback`'s defaults: its MPC, taking over from an unsafe action, plans
+along the policy's action held (since December 21, 2026: fewer collisions under every learned policy
+measured; under ORCA more, so other planners keep the route to the goal: docs/mpc.md, "The MPC guided by
+the policy")."""
 
 
 def fallback_settings(name: str, given: dict | None = None) -> dict:
