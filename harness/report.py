@@ -54,7 +54,8 @@ DIFFERENCES = (
     "baselines; `orca` and `sf` plan on what the robot observes.",
     "**MPC.** The paper's MPC is unreleased: `mpc-cost` is one of its kind (uncertainty only as a cost); "
     "`mpc` is this toolkit's design (disk constraints, personal space, route round standing people, the "
-    "evasion check); every `+fallback` method drives with it.",
+    "evasion check); every `+fallback` method drives with it, under a learned policy along the policy's "
+    "action when it takes over (`policy_guide` 1).",
     "**Scenarios.** The authors released no code for rushing, sf or groups; ours are described in the README "
     "and `groups` is calibrated so that `orca-paper` loses what the paper's ORCA loses.",
     "**Learned methods.** Trained here on a 2-core CPU with the CPU network preset (32 wide, 2 heads); 10 M "

@@ -85,7 +85,8 @@ class SafetyFallback:
     """Steps (3 s) the MPC drives once the policy is found stuck."""
     policy_guide: float = 0.0
     """Where the MPC's reference points when it takes over from an unsafe action: 0 along the route to the
-    goal, 1 along the policy's action held, in between a mix of the two."""
+    goal, 1 along the policy's action held, in between a mix of the two. ``evaluate`` sets 1 under a learned
+    policy (``harness.methods.LEARNED_FALLBACK``), where it collides less; under ORCA it collides more."""
     name: str = ""
 
     def __post_init__(self) -> None:
