@@ -335,37 +335,43 @@ def config_changes(
         for key in sorted(set(before) & set(values)):
             if _canonical(before[key]) != _canonical(values[key]):
                 changes.append(f"dtaci.{key}: {before[key]!r} -> {values[key]!r}")
-    changed: dict[tuple, list[str]] = {}
     mpc_methods = sorted({r["method"] for r in records if _uses_mpc(r["method"])})
     if mpc_methods:
         from planners.mpc.problem import SETTINGS_ADDED
 
         recorded = previous.get("mpc") or {}
         previous_mpc = {**SETTINGS_ADDED, **recorded} if recorded else {}
-    for method in mpc_methods:
-        before = method_mpc_settings(previous_mpc, method, mpc_options or {})
-        values = method_mpc_settings(current.get("mpc") or {}, method, mpc_options or {})
-        for key in sorted(set(before) & set(values)):
-            if _canonical(before[key]) != _canonical(values[key]):
-                changed.setdefault((key, repr(before[key]), repr(values[key])), []).append(method)
-    for (key, old, new), methods in changed.items():
-        changes.append(f"mpc.{key}: {old} -> {new} ({', '.join(methods)})")
+        compared = {
+            m: (
+                method_mpc_settings(previous_mpc, m, mpc_options or {}),
+                method_mpc_settings(current.get("mpc") or {}, m, mpc_options or {}),
+            )
+            for m in mpc_methods
+        }
+        changes += _settings_changes("mpc", compared)
     fallback_methods = sorted({r["method"] for r in records if r["method"].endswith(FALLBACK_SUFFIX)})
     if fallback_methods:
         from planners.fallback import SETTINGS_BEFORE_RECORDING
 
         unrecorded = {**SETTINGS_BEFORE_RECORDING, **(fallback_options or {})}
-        recorded = previous.get("fallback") or {}
-        differ: dict[tuple, list[str]] = {}
-        for method in fallback_methods:
-            before = recorded.get(method) or unrecorded
-            values = (current.get("fallback") or {}).get(method) or fallback_settings(method, fallback_options)
-            for key in sorted(set(before) & set(values)):
-                if _canonical(before[key]) != _canonical(values[key]):
-                    differ.setdefault((key, repr(before[key]), repr(values[key])), []).append(method)
-        for (key, old, new), methods in differ.items():
-            changes.append(f"fallback.{key}: {old} -> {new} ({', '.join(methods)})")
+        recorded, today = previous.get("fallback") or {}, current.get("fallback") or {}
+        compared = {
+            m: (recorded.get(m) or unrecorded, today.get(m) or fallback_settings(m, fallback_options))
+            for m in fallback_methods
+        }
+        changes += _settings_changes("fallback", compared)
     return changes
+
+
+def _settings_changes(section: str, compared: dict[str, tuple[dict, dict]]) -> list[str]:
+    """``section.key: old -> new (methods)`` for each setting whose value differs between the two dicts
+    (before, now) of ``compared`` (method -> the two), the methods sharing one change named together."""
+    changed: dict[tuple, list[str]] = {}
+    for method, (before, values) in compared.items():
+        for key in sorted(set(before) & set(values)):
+            if _canonical(before[key]) != _canonical(values[key]):
+                changed.setdefault((key, repr(before[key]), repr(values[key])), []).append(method)
+    return [f"{section}.{key}: {old} -> {new} ({', '.join(methods)})" for (key, old, new), methods in changed.items()]
 
 
 def _check_resolved_configs(out: Path, current: dict, records: list[dict], options: dict) -> None:
