@@ -246,6 +246,18 @@ def test_fallback_options_reach_the_fallback_and_a_resume_must_repeat_them(tmp_p
     assert code == 2 and "method_options" in captured.err
 
 
+def test_the_fallback_follows_a_learned_policys_action_and_not_orcas():
+    """The shipped defaults behind the results page: under a learned policy the MPC plans along the
+    policy's action when it takes over (it collides less there), under ORCA along the route to the goal
+    (ORCA's action guided it into more collisions; docs/mpc.md, "The MPC guided by the policy")."""
+    from harness.methods import fallback_settings
+
+    for learned in ("ours-gst+fallback", "ours-gst-bc-26m-anneal+fallback", "crowdnavpp+fallback", "rl+fallback"):
+        assert fallback_settings(learned)["policy_guide"] == 1.0, learned
+    for planner in ("orca+fallback", "sf+fallback", "orca-paper+fallback"):
+        assert fallback_settings(planner)["policy_guide"] == 0.0, planner
+
+
 def test_a_learned_policys_fallback_has_its_own_defaults_and_options_override_them(monkeypatch):
     """``NAME+fallback`` runs with ``fallback_settings``: ``LEARNED_FALLBACK`` over the fallback's defaults
     for learned policies (``ours-cv``, ``rl``), the plain defaults under any other planner, and
