@@ -188,7 +188,8 @@ def build_parser() -> argparse.ArgumentParser:
         default=[],
         metavar="KEY=VALUE",
         help="safety-fallback settings of every NAME+fallback method (planners.fallback.SafetyFallback "
-        "fields: check_steps, stuck_steps, stuck_progress, takeover_steps, policy_guide), e.g. check_steps=6",
+        "fields: check_steps, stuck_steps, stuck_progress, takeover_steps, policy_guide), e.g. check_steps=6; "
+        "under a learned policy the MPC follows its action (policy_guide=1) unless told otherwise",
     )
     p.add_argument("--save-trajectories", action="store_true", help="write one .npz per episode")
     p.add_argument(
