@@ -333,9 +333,7 @@ def config_changes(
     changes = []
     if records:
         before, values = previous.get("dtaci") or {}, current.get("dtaci") or {}
-        for key in sorted(set(before) & set(values)):
-            if _canonical(before[key]) != _canonical(values[key]):
-                changes.append(f"dtaci.{key}: {before[key]!r} -> {values[key]!r}")
+        changes += [f"dtaci.{key}: {old!r} -> {new!r}" for key, old, new in _differing(before, values)]
     mpc_methods = sorted({r["method"] for r in records if _uses_mpc(r["method"])})
     if mpc_methods:
         from planners.mpc.problem import SETTINGS_ADDED
@@ -364,14 +362,22 @@ def config_changes(
     return changes
 
 
+def _differing(before: dict, values: dict) -> list[tuple[str, object, object]]:
+    """(key, before, now) for each key both dicts hold with values that differ (compared canonically)."""
+    return [
+        (k, before[k], values[k])
+        for k in sorted(set(before) & set(values))
+        if _canonical(before[k]) != _canonical(values[k])
+    ]
+
+
 def _settings_changes(section: str, compared: dict[str, tuple[dict, dict]]) -> list[str]:
     """``section.key: old -> new (methods)`` for each setting whose value differs between the two dicts
     (before, now) of ``compared`` (method -> the two), the methods sharing one change named together."""
     changed: dict[tuple, list[str]] = {}
     for method, (before, values) in compared.items():
-        for key in sorted(set(before) & set(values)):
-            if _canonical(before[key]) != _canonical(values[key]):
-                changed.setdefault((key, repr(before[key]), repr(values[key])), []).append(method)
+        for key, old, new in _differing(before, values):
+            changed.setdefault((key, repr(old), repr(new)), []).append(method)
     return [f"{section}.{key}: {old} -> {new} ({', '.join(methods)})" for (key, old, new), methods in changed.items()]
 
 

@@ -399,6 +399,22 @@ def test_only_settings_a_methods_mpc_reads_refuse_its_records():
     assert changes == ["mpc.evasion_rule: 'worst-gap' -> 'latest-breach' (mpc-cost)"]
 
 
+def test_a_changed_dtaci_setting_refuses_every_record_and_a_list_equal_to_a_tuple_does_not():
+    """DtACI's settings shape every method's observation or disks, so a change refuses any record; values
+    are compared as run.json holds them (a tuple today equals the list a run wrote)."""
+    from harness.cli import _resolved_configs, config_changes
+
+    now = _resolved_configs(["orca"], {"predictor": None, "mpc": {}})
+    then = json.loads(json.dumps(now))
+    assert config_changes(then, now, [{"method": "orca"}]) == []
+    then["dtaci"].update(alpha=0.2, gammas=[0.05, 0.1])
+    assert config_changes(then, now, [{"method": "orca"}]) == [
+        "dtaci.alpha: 0.2 -> 0.1",
+        "dtaci.gammas: [0.05, 0.1] -> [0.05, 0.1, 0.2]",
+    ]
+    assert config_changes(then, now, []) == []  # no records, nothing made with the old settings
+
+
 def test_a_setting_added_since_a_run_counts_with_the_value_runs_had_before_it():
     """A run recorded before ``evasion_top_speed`` existed ran with it off: today's default (off) resumes it;
     a default turned on would not, though the run never named the setting."""
