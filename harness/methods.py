@@ -134,6 +134,7 @@ LEARNED = {
     "ours-cv-anneal": "ours-cv annealed as ours-cv-bc (over its last 3.1 M of 10 M steps), no warm start",
     "ours-gst-bc-20m-anneal": "ours-gst-bc's warm start trained on to 20 M steps, annealed over the last 2.4 M",
     "ours-gst-bc-26m-anneal": "ours-gst-bc's warm start trained on to 26 M steps, annealed over the last 3.2 M",
+    "ours-gst-bc-28m-anneal": "ours-gst-bc-26m-anneal trained 2 M steps on, its rates re-raised to 1/4 and annealed",
 }
 
 
@@ -144,6 +145,10 @@ ANNEAL_26M = ["total_steps=26000000", "anneal_lr=true", "anneal_from_step=228249
 
 ANNEAL_10M = ["total_steps=10000000", "anneal_lr=true", "anneal_from_step=6900480"]
 """The 10 M recipe: the constant rate to 6,900,480 steps (where ``ours-cv-bc`` was resumed), then the decay."""
+
+ANNEAL_FROM_20M = ["anneal_lr=true", "anneal_from_step=20000000"]
+"""A finished run's rates re-raised by a resume: the decay as if begun at 20 M steps (a quarter of the constant
+rate at 26 M, 0 at 28 M)."""
 
 BC_WARM_START = ["bc.rounds=24", "critic_warmup=10", "log_std_init=-1.0"]
 """The DAgger warm start of ``ours-cv-bc``: 24 rounds of cloning the MPC, then 10 critic-only iterations, the
@@ -168,10 +173,20 @@ forked from its constant-rate run; ``ours-cv-anneal`` was trained from scratch o
 decay to 0 at ``total_steps``; the ``-bc`` runs begin with the warm start :data:`BC_WARM_START`."""
 
 
+FINE_TUNED = {"ours-gst-bc-28m-anneal": ("ours-gst-bc-26m-anneal", ["total_steps=28000000", *ANNEAL_FROM_20M])}
+"""Policies trained on from another's finished run: (that run, the ``--set`` of the resume of its copy)."""
+
+
 def train_command(method: str) -> str:
     """The ``train`` command that makes the shipped policy of a learned method (10 M steps, as shipped,
-    unless the name says otherwise)."""
+    unless the name says otherwise); for one of :data:`FINE_TUNED`, its parent's, then the resume of a copy."""
     base = method.removesuffix(FALLBACK_SUFFIX)
+    if base in FINE_TUNED:
+        parent, sets = FINE_TUNED[base]
+        return (
+            f"{train_command(parent)}, then cp -r runs/train/{parent} runs/train/{base} and "
+            f"train --resume runs/train/{base} --set {' '.join(sets)}"
+        )
     preset, sets = base, ["total_steps=10000000"]
     if base.startswith("ours-cv-limit"):
         preset, sets = "ours-cv", [f"cost_limit={base.removeprefix('ours-cv-limit')}", *sets]

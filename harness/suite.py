@@ -71,6 +71,8 @@ SUITES = {
             "ours-gst-bc-20m-anneal+fallback",
             "ours-gst-bc-26m-anneal",
             "ours-gst-bc-26m-anneal+fallback",
+            "ours-gst-bc-28m-anneal",
+            "ours-gst-bc-28m-anneal+fallback",
         ),
         scenarios=("default", "rushing", "sf", "groups"),
         episodes=250,

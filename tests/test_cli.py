@@ -718,6 +718,14 @@ def test_an_unshipped_learned_method_is_one_line_with_the_train_command(tmp_path
             "anneal_lr=true anneal_from_step=22824960 --out",
             "rl+fallback",
         ),
+        (
+            "ours-gst-bc-28m-anneal",
+            "anneal_from_step=22824960 --out runs/train/ours-gst-bc-26m-anneal, then cp -r "
+            "runs/train/ours-gst-bc-26m-anneal runs/train/ours-gst-bc-28m-anneal and "
+            "train --resume runs/train/ours-gst-bc-28m-anneal --set "
+            "total_steps=28000000 anneal_lr=true anneal_from_step=20000000",
+            "--method rl ",
+        ),
     ):
         out = tmp_path / "never"
         code, captured = run_cli(["--method", "orca", method, "--out", out], capsys)
