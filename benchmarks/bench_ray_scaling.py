@@ -4,7 +4,7 @@ Each point is a fresh local Ray instance with that many CPUs (local processes st
 the local back end runs the same episodes with the same number of worker processes in the same run, so the
 ratio shows what Ray's scheduling costs. Writes the JSON and figure the results page shows.
 
-    python benchmarks/bench_ray_scaling.py [--workers 1 2] [--episodes 96] [--out docs/img]
+    python benchmarks/bench_ray_scaling.py [--workers 1 2] [--episodes 96] [--rounds 3] [--out docs/img]
 """
 
 from __future__ import annotations
@@ -37,16 +37,22 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--workers", type=int, nargs="+", default=[1, 2], help="worker counts (default 1 2)")
     p.add_argument("--episodes", type=int, default=96, help="timed episodes per point (default 96)")
+    p.add_argument("--rounds", type=int, default=3, help="Ray timings per point, their median kept (default 3)")
     p.add_argument("--method", default="mpc", help="method evaluated (default mpc)")
     p.add_argument("--scenario", default="default", help="scenario (default default)")
     p.add_argument("--out", type=Path, default=None, help="write ray_scaling.json and ray_scaling.png here")
     add_check_flag(p)
     args = p.parse_args()
-    scaling = measure_scaling(args.workers, args.method, args.scenario, args.episodes)
+    if args.rounds < 1:
+        p.error(f"--rounds must be >= 1, got {args.rounds}")
+    scaling = measure_scaling(args.workers, args.method, args.scenario, args.episodes, rounds=args.rounds)
     rates = {int(w): r for w, r in scaling["episodes_per_s"].items()}
     first = min(rates)
     targets = Targets()
-    print(f"{args.method} on {args.scenario}, {args.episodes} episodes per point, {scaling['cpus']} CPUs")
+    print(
+        f"{args.method} on {args.scenario}, {args.episodes} episodes per point, median of {args.rounds} Ray "
+        f"timings, {scaling['cpus']} CPUs"
+    )
     print(f"{'workers':>7} {'ray eps/s':>10} {'local eps/s':>12} {'ray/local':>10} {'ideal':>7} {'efficiency':>10}")
     for w in sorted(rates):
         local = local_rate(w, args.method, args.scenario, args.episodes)

@@ -15,6 +15,7 @@ Without ``--address`` a local Ray instance is started with ``--workers`` CPUs (a
 from __future__ import annotations
 
 import os
+import statistics
 from collections.abc import Callable
 
 from common.stopping import init_ray_keeping_signals
@@ -99,10 +100,14 @@ def measure_scaling(
     scenario: str = "default",
     episodes: int = 96,
     seed: int = 0,
+    rounds: int = 3,
 ) -> dict:
-    """Episodes per second of ``method`` on a local Ray instance with each number of workers.
+    """Episodes per second of ``method`` on a local Ray instance with each number of workers: the median of
+    ``rounds`` timings per point, the worker counts taken in turn, forwards then backwards, so that a slow
+    spell of a shared machine falls on several points rather than all of one (one round on this project's
+    2-core machine moved the efficiency between 55 and 122 % from one run to the next).
 
-    Each point starts its own instance (not timed) and warms every worker with one episode (numba's
+    Each timing starts its own instance (not timed) and warms every worker with one episode (numba's
     cached kernels load, solvers build) before the timed run of ``episodes`` episodes.
     """
     import time
@@ -111,23 +116,28 @@ def measure_scaling(
 
     from sim.scenario import get_scenario
 
+    if rounds < 1:
+        raise ValueError(f"rounds must be >= 1, got {rounds!r}")
     world = get_scenario(scenario)
-    rates: dict[str, float] = {}
-    for workers in worker_counts:
-        init_ray_keeping_signals(num_cpus=workers, include_dashboard=False)
-        try:
-            warm = Job(method, world, tuple((seed + 1, e) for e in range(workers)))
-            run_jobs_ray([warm], Outputs(), workers=workers, chunk=1)
-            job = Job(method, world, tuple((seed, e) for e in range(episodes)))
-            start = time.perf_counter()
-            run_jobs_ray([job], Outputs(), workers=workers, chunk=max(1, episodes // (4 * workers)))
-            rates[str(workers)] = episodes / (time.perf_counter() - start)
-        finally:
-            ray.shutdown()
+    timings: dict[str, list[float]] = {str(w): [] for w in worker_counts}
+    for round_index in range(rounds):
+        for workers in worker_counts if round_index % 2 == 0 else worker_counts[::-1]:
+            init_ray_keeping_signals(num_cpus=workers, include_dashboard=False)
+            try:
+                warm = Job(method, world, tuple((seed + 1, e) for e in range(workers)))
+                run_jobs_ray([warm], Outputs(), workers=workers, chunk=1)
+                job = Job(method, world, tuple((seed, e) for e in range(episodes)))
+                start = time.perf_counter()
+                run_jobs_ray([job], Outputs(), workers=workers, chunk=max(1, episodes // (4 * workers)))
+                timings[str(workers)].append(episodes / (time.perf_counter() - start))
+            finally:
+                ray.shutdown()
     return {
         "method": method,
         "scenario": scenario,
         "episodes": episodes,
         "cpus": os.cpu_count() or 1,
-        "episodes_per_s": rates,
+        "episodes_per_s": {w: statistics.median(r) for w, r in timings.items()},
+        "rounds": rounds,
+        "episodes_per_s_rounds": timings,
     }

@@ -225,17 +225,26 @@ def scaling_section(scaling: dict | None, episodes_total: int) -> str:
         )
     rate = {int(w): r for w, r in scaling["episodes_per_s"].items()}
     one = rate[min(rate)]
+    rounds = {int(w): r for w, r in scaling.get("episodes_per_s_rounds", {}).items()}
+    timed = (
+        f"the median of {scaling['rounds']} timings of {scaling['episodes']} episodes per point, the worker "
+        "counts taken in turn"
+        if rounds
+        else f"{scaling['episodes']} episodes per point"
+    )
     lines = [
-        f"Episodes per second against Ray workers (`{scaling['method']}` on `{scaling['scenario']}`, "
-        f"{scaling['episodes']} episodes per point, local processes standing in for machines on a "
-        f"{scaling['cpus']}-CPU machine):",
+        f"Episodes per second against Ray workers (`{scaling['method']}` on `{scaling['scenario']}`, {timed}, "
+        f"local processes standing in for machines on a {scaling['cpus']}-CPU machine):",
         "",
-        "| workers | episodes/s | ideal | efficiency |",
-        "|---:|---:|---:|---:|",
+        "| workers | episodes/s | each timing | ideal | efficiency |"
+        if rounds
+        else "| workers | episodes/s | ideal | efficiency |",
+        "|---:|---:|---:|---:|---:|" if rounds else "|---:|---:|---:|---:|",
     ]
     for w in sorted(rate):
         ideal = one * w / min(rate)
-        lines.append(f"| {w} | {rate[w]:.2f} | {ideal:.2f} | {100 * rate[w] / ideal:.0f} % |")
+        each = f" {', '.join(f'{r:.2f}' for r in rounds[w])} |" if rounds else ""
+        lines.append(f"| {w} | {rate[w]:.2f} |{each} {ideal:.2f} | {100 * rate[w] / ideal:.0f} % |")
     per_worker = one / min(rate)
     lines += [
         "",

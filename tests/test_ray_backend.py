@@ -128,3 +128,33 @@ def test_every_ray_start_keeps_the_callers_signal_handlers(monkeypatch):
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+
+
+def test_scaling_is_the_median_of_rounds_taken_forwards_then_backwards(monkeypatch):
+    """Each point's rate is the median of its timings, and the worker counts alternate in order between
+    rounds, so that a slow spell of the machine does not fall on one point alone."""
+    import time
+
+    import ray
+
+    from harness import ray_backend
+
+    clock = [0.0]
+    order = []
+    seconds = iter([1.0, 4.0, 8.0, 2.0, 1.0, 1.0])  # timed runs in order: 1, 2 | 2, 1 | 1, 2 workers
+
+    def run(jobs, outputs, workers, chunk):
+        if len(jobs[0].tasks) > workers:  # the timed run, not the warm-up
+            order.append(workers)
+            clock[0] += next(seconds)
+
+    monkeypatch.setattr(ray_backend, "init_ray_keeping_signals", lambda **kwargs: None)
+    monkeypatch.setattr(ray, "shutdown", lambda: None)
+    monkeypatch.setattr(ray_backend, "run_jobs_ray", run)
+    monkeypatch.setattr(time, "perf_counter", lambda: clock[0])
+    scaling = ray_backend.measure_scaling([1, 2], episodes=8, rounds=3)
+    assert order == [1, 2, 2, 1, 1, 2]
+    assert scaling["episodes_per_s_rounds"] == {"1": [8.0, 4.0, 8.0], "2": [2.0, 1.0, 8.0]}
+    assert scaling["episodes_per_s"] == {"1": 8.0, "2": 2.0}
+    with pytest.raises(ValueError, match="rounds must be >= 1, got 0"):
+        ray_backend.measure_scaling([1], rounds=0)

@@ -42,6 +42,23 @@ def test_scaling_section_against_the_ideal_line():
     assert "1 machine x 2 CPUs 5.0 min" in text  # 1200 episodes at 2 per s per CPU on 2 CPUs
 
 
+def test_scaling_section_shows_each_timing_beside_the_median():
+    text = scaling_section(
+        {
+            "method": "mpc",
+            "scenario": "default",
+            "episodes": 8,
+            "cpus": 2,
+            "episodes_per_s": {"1": 2.0, "2": 3.0},
+            "rounds": 3,
+            "episodes_per_s_rounds": {"1": [1.0, 2.0, 2.5], "2": [3.0, 4.0, 2.0]},
+        },
+        episodes_total=1200,
+    )
+    assert "the median of 3 timings of 8 episodes per point" in text
+    assert "| 2 | 3.00 | 3.00, 4.00, 2.00 | 4.00 | 75 % |" in text
+
+
 def test_sweep_section_orders_the_cost_limits_and_shows_each_scenario():
     policies = {
         "ours-cv": {"cost_limit": 0.4, "final_cost": 0.9, "final_lambda": 2.8},
