@@ -119,25 +119,28 @@ def measure_scaling(
     if rounds < 1:
         raise ValueError(f"rounds must be >= 1, got {rounds!r}")
     world = get_scenario(scenario)
+
+    def timed_rate(workers: int) -> float:
+        init_ray_keeping_signals(num_cpus=workers, include_dashboard=False)
+        try:
+            warm = Job(method, world, tuple((seed + 1, e) for e in range(workers)))
+            run_jobs_ray([warm], Outputs(), workers=workers, chunk=1)
+            job = Job(method, world, tuple((seed, e) for e in range(episodes)))
+            start = time.perf_counter()
+            run_jobs_ray([job], Outputs(), workers=workers, chunk=max(1, episodes // (4 * workers)))
+            return episodes / (time.perf_counter() - start)
+        finally:
+            ray.shutdown()
+
     timings: dict[str, list[float]] = {str(w): [] for w in worker_counts}
     for round_index in range(rounds):
         for workers in worker_counts if round_index % 2 == 0 else worker_counts[::-1]:
-            init_ray_keeping_signals(num_cpus=workers, include_dashboard=False)
-            try:
-                warm = Job(method, world, tuple((seed + 1, e) for e in range(workers)))
-                run_jobs_ray([warm], Outputs(), workers=workers, chunk=1)
-                job = Job(method, world, tuple((seed, e) for e in range(episodes)))
-                start = time.perf_counter()
-                run_jobs_ray([job], Outputs(), workers=workers, chunk=max(1, episodes // (4 * workers)))
-                timings[str(workers)].append(episodes / (time.perf_counter() - start))
-            finally:
-                ray.shutdown()
+            timings[str(workers)].append(timed_rate(workers))
     return {
         "method": method,
         "scenario": scenario,
         "episodes": episodes,
         "cpus": os.cpu_count() or 1,
         "episodes_per_s": {w: statistics.median(r) for w, r in timings.items()},
-        "rounds": rounds,
         "episodes_per_s_rounds": timings,
     }

@@ -227,24 +227,24 @@ def scaling_section(scaling: dict | None, episodes_total: int) -> str:
     one = rate[min(rate)]
     rounds = {int(w): r for w, r in scaling.get("episodes_per_s_rounds", {}).items()}
     timed = (
-        f"the median of {scaling['rounds']} timings of {scaling['episodes']} episodes per point, the worker "
+        f"the median of {len(rounds[min(rate)])} timings of {scaling['episodes']} episodes per point, the worker "
         "counts taken in turn"
         if rounds
         else f"{scaling['episodes']} episodes per point"
     )
+    columns = ["workers", "episodes/s", *(["each timing"] if rounds else []), "ideal", "efficiency"]
     lines = [
         f"Episodes per second against Ray workers (`{scaling['method']}` on `{scaling['scenario']}`, {timed}, "
         f"local processes standing in for machines on a {scaling['cpus']}-CPU machine):",
         "",
-        "| workers | episodes/s | each timing | ideal | efficiency |"
-        if rounds
-        else "| workers | episodes/s | ideal | efficiency |",
-        "|---:|---:|---:|---:|---:|" if rounds else "|---:|---:|---:|---:|",
+        "| " + " | ".join(columns) + " |",
+        "|" + "---:|" * len(columns),
     ]
     for w in sorted(rate):
         ideal = one * w / min(rate)
-        each = f" {', '.join(f'{r:.2f}' for r in rounds[w])} |" if rounds else ""
-        lines.append(f"| {w} | {rate[w]:.2f} |{each} {ideal:.2f} | {100 * rate[w] / ideal:.0f} % |")
+        each = [", ".join(f"{r:.2f}" for r in rounds[w])] if rounds else []
+        cells = [str(w), f"{rate[w]:.2f}", *each, f"{ideal:.2f}", f"{100 * rate[w] / ideal:.0f} %"]
+        lines.append("| " + " | ".join(cells) + " |")
     per_worker = one / min(rate)
     lines += [
         "",

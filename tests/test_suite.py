@@ -50,7 +50,6 @@ def test_scaling_section_shows_each_timing_beside_the_median():
             "episodes": 8,
             "cpus": 2,
             "episodes_per_s": {"1": 2.0, "2": 3.0},
-            "rounds": 3,
             "episodes_per_s_rounds": {"1": [1.0, 2.0, 2.5], "2": [3.0, 4.0, 2.0]},
         },
         episodes_total=1200,
