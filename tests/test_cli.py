@@ -188,10 +188,11 @@ def test_existing_run_needs_resume_and_resume_must_match(tmp_path, capsys):
 
 
 def test_a_resume_of_a_run_recorded_before_a_scenario_field_existed_compares_its_old_value(tmp_path, capsys):
-    """``groups.spawn_clearance`` came after runs (the results page's among them) recorded their groups
-    scenario without it: such a run resumes as the value it ran with, "centre", and only as that."""
+    """``groups.spawn_clearance`` came after runs recorded their groups scenarios without it: such a run
+    resumes as the value it ran with, "centre", and only as that (``groups-loose`` keeps it; the built-in
+    ``groups`` has moved on to "formation", so its old runs are refused)."""
     out = tmp_path / "run"
-    args = ["--method", "orca", "--scenario", "groups", "--episodes", "1", "--quiet", "--out", out]
+    args = ["--method", "orca", "--scenario", "groups-loose", "--episodes", "1", "--quiet", "--out", out]
     assert run_cli(args, capsys)[0] == 0
     meta = json.loads((out / "run.json").read_text())
     assert meta["scenarios"][0]["config"]["humans"]["groups"].pop("spawn_clearance") == "centre"
@@ -200,6 +201,14 @@ def test_a_resume_of_a_run_recorded_before_a_scenario_field_existed_compares_its
     meta["scenarios"][0]["config"]["humans"]["groups"]["spawn_clearance"] = "formation"
     (out / "run.json").write_text(json.dumps(meta))
     code, captured = run_cli([*args, "--resume"], capsys)
+    assert code == 2 and "scenarios" in captured.err
+
+    groups = ["--method", "orca", "--scenario", "groups", "--episodes", "1", "--quiet", "--out", tmp_path / "g"]
+    assert run_cli(groups, capsys)[0] == 0
+    meta = json.loads((tmp_path / "g" / "run.json").read_text())
+    assert meta["scenarios"][0]["config"]["humans"]["groups"].pop("spawn_clearance") == "formation"
+    (tmp_path / "g" / "run.json").write_text(json.dumps(meta))
+    code, captured = run_cli([*groups, "--resume"], capsys)
     assert code == 2 and "scenarios" in captured.err
 
 

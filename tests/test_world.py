@@ -326,35 +326,36 @@ def _spawn_gaps(config, seed, episodes):
 
 def test_abreast_groups_spawn_clear_of_the_robot_and_of_each_other():
     """Lines of 4 or 5 outgrew the old clearance round their centre and could start on the robot; the
-    ``formation`` rule keeps every member ``spawn_margin`` clear, and the built-in ``groups`` keeps the old
-    rule (its results were made with it) until they are rerun: these are its overlapping episodes."""
-    builtin = get_scenario("groups").config
-    assert builtin.humans.groups.spawn_clearance == "centre"
-    formation = dataclasses.replace(
-        builtin,
+    ``formation`` rule, the built-in ``groups``'s since its results were rerun, keeps every member
+    ``spawn_margin`` clear: these are the old rule's overlapping episodes."""
+    formation = get_scenario("groups").config
+    assert formation.humans.groups.spawn_clearance == "formation"
+    centre = dataclasses.replace(
+        formation,
         humans=dataclasses.replace(
-            builtin.humans, groups=dataclasses.replace(builtin.humans.groups, spawn_clearance="formation")
+            formation.humans, groups=dataclasses.replace(formation.humans.groups, spawn_clearance="centre")
         ),
     )
     for seed, episode in ((0, 194), (2, 86), (4, 66)):
-        robot, _ = _spawn_gaps(builtin, seed, [episode])
+        robot, _ = _spawn_gaps(centre, seed, [episode])
         assert robot[0] < 0  # the old rule: someone starts on the robot (every method collides in 2 of 3)
         robot, _ = _spawn_gaps(formation, seed, [episode])
-        assert robot[0] >= builtin.humans.spawn_margin
+        assert robot[0] >= formation.humans.spawn_margin
     robot, strangers = _spawn_gaps(formation, 0, range(64))
-    assert (robot >= builtin.humans.spawn_margin).all()
+    assert (robot >= formation.humans.spawn_margin).all()
     assert (strangers >= 0).mean() > 0.95  # the old rule: strangers overlap at the start of 1 episode in 6
-    _, strangers_before = _spawn_gaps(builtin, 0, range(64))
+    _, strangers_before = _spawn_gaps(centre, 0, range(64))
     assert (strangers_before < 0).sum() > 5
 
 
-@pytest.mark.parametrize("name", ["default", "rushing", "sf", "static", "groups-loose"])
+@pytest.mark.parametrize("name", ["default", "rushing", "sf", "static", "groups", "groups-loose"])
 def test_nobody_starts_on_the_robot(name):
-    """Every built-in scenario but ``groups`` (whose old spawn rule is kept for its results: the test
-    above) starts everyone clear of the robot, and those who walk alone ``spawn_margin`` clear."""
+    """Every built-in scenario starts everyone clear of the robot, and those who walk alone (and, in
+    ``groups``, whole lines) ``spawn_margin`` clear; ``groups-loose`` keeps the old rule for its results."""
     config = get_scenario(name).config
     robot, _ = _spawn_gaps(config, 0, range(128))
-    assert (robot >= (0.0 if config.humans.groups is not None else config.humans.spawn_margin)).all()
+    loose = config.humans.groups is not None and config.humans.groups.spawn_clearance == "centre"
+    assert (robot >= (0.0 if loose else config.humans.spawn_margin)).all()
 
 
 def test_group_members_keep_apart():

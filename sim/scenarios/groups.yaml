@@ -16,8 +16,8 @@ humans:
     member_gap: 0.1
     cohesion_gain: 1.5
     member_safety_space: 0.0
-    # The spawn rule every result of docs/results.md was made with: a line of 4 or 5 can outgrow it and
-    # start on the robot (4 of the 1,250 episodes of seeds 0-4; 2 of them collide at the first step,
-    # whatever the robot does). "formation", the default for other files, keeps every member clear; this
-    # file moves to it when the results page's groups cells are rerun.
-    spawn_clearance: centre
+    # Every member kept spawn_margin clear of the robot and of other groups, as for people who walk
+    # alone. Until December 21, 2026 the built-in spawned with "centre", which a line of 4 or 5 can
+    # outgrow (4 of the 1,250 episodes of seeds 0-4 started with someone on the robot); the results
+    # page's groups cells were rerun with this rule.
+    spawn_clearance: formation
