@@ -5,7 +5,7 @@ description: >-
   sharing speed, goal and goal changes, each group at its own preferred speed (0.5-1.5 m/s); ORCA keeps
   strangers apart, members walk shoulder to shoulder. The paper describes its groups scenario in one
   sentence and ships no code: this design is calibrated so that the authors' ORCA baseline (orca-paper)
-  loses about what it loses in the paper (5 seeds x 250 episodes: SR 71.92 -> 53.20, CR 20.08 -> 36.56;
+  loses about what it loses in the paper (5 seeds x 250 episodes: SR 71.92 -> 52.88, CR 20.08 -> 34.24;
   paper 67.84 -> 49.44, 27.52 -> 46.72).
 humans:
   num: 28
