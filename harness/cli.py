@@ -659,8 +659,8 @@ def _prepare_out(out: Path, description: dict, resume: bool, rerun_scenarios: li
         previous = json.loads(run_file.read_text())
     except json.JSONDecodeError:
         raise UsageError(f"{str(run_file)!r} is not valid JSON; cannot resume") from None
-    previous_description = _with_scenario_settings_added({k: previous.get(k) for k in description})
-    wanted = json.loads(json.dumps(description))
+    previous_description = _without_prose(_with_scenario_settings_added({k: previous.get(k) for k in description}))
+    wanted = _without_prose(description)
     if rerun_scenarios:
         for entry in (previous_description, wanted):
             entry["scenarios"] = [
@@ -681,6 +681,29 @@ def _prepare_out(out: Path, description: dict, resume: bool, rerun_scenarios: li
         return EpisodeLog.read(episodes_file)
     except ValueError as err:
         raise UsageError(str(err)) from None
+
+
+def _without_prose(description: dict) -> dict:
+    """A run description as a resume compares it: without its scenarios' descriptions, which are prose (a
+    corrected figure or typo in a scenario file changes no episode); everything else must match."""
+    entry = json.loads(json.dumps(description))  # a copy, tuples as lists, as run.json holds them
+    for scenario in [*(entry.get("scenarios") or []), *(s for _, s in entry.get("cross_cells") or [])]:
+        if isinstance(scenario, dict):
+            scenario.pop("description", None)
+    return entry
+
+
+def _record_descriptions(out: Path, description: dict) -> None:
+    """A resumed run's scenarios described as their files describe them now."""
+    now = {s["name"]: s["description"] for s in description["scenarios"]}
+    now |= {s["name"]: s["description"] for _, s in description["cross_cells"]}
+
+    def change(meta: dict) -> None:
+        for scenario in [*meta["scenarios"], *(s for _, s in meta.get("cross_cells") or [])]:
+            if scenario["name"] in now:
+                scenario["description"] = now[scenario["name"]]
+
+    _update_run_file(out, change)
 
 
 def _update_run_file(out: Path, change) -> None:
@@ -782,6 +805,7 @@ def _main(argv: list[str] | None) -> int:
             _drop_records(out, kept, rerun, rerun_scenarios, description, dropped=len(existing) - len(kept))
             existing = kept
         _record_added_methods(out, description)
+        _record_descriptions(out, description)
 
     grid = [(m, s) for m in methods for s in scenarios]
     cells = list({(m, s.name): (m, s) for m, s in grid + cross}.values())  # a cross cell may repeat one of the grid

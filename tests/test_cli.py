@@ -541,6 +541,23 @@ def test_rerun_scenario_runs_a_changed_scenario_again_and_keeps_the_others(tmp_p
     assert code == 2 and "--rerun-scenario is for --resume" in captured.err
 
 
+def test_a_resume_takes_a_scenarios_new_description_and_refuses_its_new_settings(tmp_path, capsys):
+    """A scenario's description is prose: rewording it (a corrected figure) changes no episode, so a resume
+    accepts it and run.json then holds the new text; a changed setting is still refused."""
+    text = "name: walk\ndescription: 'DESCRIPTION'\nhumans: {num: NUM}\n"
+    scenario = tmp_path / "walk.yaml"
+    scenario.write_text(text.replace("DESCRIPTION", "calibrated: SR 53.20").replace("NUM", "4"))
+    out = tmp_path / "run"
+    args = ["--method", "orca", "--scenario", scenario, "--episodes", "1", "--quiet", "--out", out]
+    assert run_cli(args, capsys)[0] == 0
+    scenario.write_text(text.replace("DESCRIPTION", "calibrated: SR 52.88").replace("NUM", "4"))
+    assert run_cli([*args, "--resume"], capsys)[0] == 0
+    assert json.loads((out / "run.json").read_text())["scenarios"][0]["description"] == "calibrated: SR 52.88"
+    scenario.write_text(text.replace("DESCRIPTION", "calibrated: SR 52.88").replace("NUM", "5"))
+    code, captured = run_cli([*args, "--resume"], capsys)
+    assert code == 2 and "scenarios" in captured.err
+
+
 def test_resume_after_a_torn_write_gives_the_uninterrupted_result(tmp_path):
     full, cut = tmp_path / "full", tmp_path / "cut"
     args = ["--method", "orca", "sf", "--episodes", "5", "--seeds", "0", "1", "--quiet"]
