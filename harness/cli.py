@@ -683,23 +683,26 @@ def _prepare_out(out: Path, description: dict, resume: bool, rerun_scenarios: li
         raise UsageError(str(err)) from None
 
 
+def _scenario_entries(description: dict) -> list[dict]:
+    """The scenario entries of a run description: the grid's, then the cross cells'."""
+    return [*(description.get("scenarios") or []), *(s for _, s in description.get("cross_cells") or [])]
+
+
 def _without_prose(description: dict) -> dict:
     """A run description as a resume compares it: without its scenarios' descriptions, which are prose (a
     corrected figure or typo in a scenario file changes no episode); everything else must match."""
     entry = json.loads(json.dumps(description))  # a copy, tuples as lists, as run.json holds them
-    for scenario in [*(entry.get("scenarios") or []), *(s for _, s in entry.get("cross_cells") or [])]:
-        if isinstance(scenario, dict):
-            scenario.pop("description", None)
+    for scenario in _scenario_entries(entry):
+        scenario.pop("description", None)
     return entry
 
 
 def _record_descriptions(out: Path, description: dict) -> None:
     """A resumed run's scenarios described as their files describe them now."""
-    now = {s["name"]: s["description"] for s in description["scenarios"]}
-    now |= {s["name"]: s["description"] for _, s in description["cross_cells"]}
+    now = {s["name"]: s["description"] for s in _scenario_entries(description)}
 
     def change(meta: dict) -> None:
-        for scenario in [*meta["scenarios"], *(s for _, s in meta.get("cross_cells") or [])]:
+        for scenario in _scenario_entries(meta):
             if scenario["name"] in now:
                 scenario["description"] = now[scenario["name"]]
 
