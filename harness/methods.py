@@ -135,6 +135,7 @@ LEARNED = {
     "ours-gst-bc-20m-anneal": "ours-gst-bc's warm start trained on to 20 M steps, annealed over the last 2.4 M",
     "ours-gst-bc-26m-anneal": "ours-gst-bc's warm start trained on to 26 M steps, annealed over the last 3.2 M",
     "ours-gst-bc-28m-anneal": "ours-gst-bc-26m-anneal trained 2 M steps on, its rates re-raised to 1/4 and annealed",
+    "ours-gst-bc-30m-anneal": "ours-gst-bc-28m-anneal trained 2 M steps on, re-raised and annealed the same way",
 }
 
 
@@ -149,6 +150,9 @@ ANNEAL_10M = ["total_steps=10000000", "anneal_lr=true", "anneal_from_step=690048
 ANNEAL_FROM_20M = ["anneal_lr=true", "anneal_from_step=20000000"]
 """A finished run's rates re-raised by a resume: the decay as if begun at 20 M steps (a quarter of the constant
 rate at 26 M, 0 at 28 M)."""
+
+ANNEAL_FROM_22M = ["anneal_lr=true", "anneal_from_step=22000000"]
+"""The same 2 M steps later: a quarter of the constant rate at 28 M, 0 at 30 M."""
 
 BC_WARM_START = ["bc.rounds=24", "critic_warmup=10", "log_std_init=-1.0"]
 """The DAgger warm start of ``ours-cv-bc``: 24 rounds of cloning the MPC, then 10 critic-only iterations, the
@@ -173,7 +177,10 @@ forked from its constant-rate run; ``ours-cv-anneal`` was trained from scratch o
 decay to 0 at ``total_steps``; the ``-bc`` runs begin with the warm start :data:`BC_WARM_START`."""
 
 
-FINE_TUNED = {"ours-gst-bc-28m-anneal": ("ours-gst-bc-26m-anneal", ["total_steps=28000000", *ANNEAL_FROM_20M])}
+FINE_TUNED = {
+    "ours-gst-bc-28m-anneal": ("ours-gst-bc-26m-anneal", ["total_steps=28000000", *ANNEAL_FROM_20M]),
+    "ours-gst-bc-30m-anneal": ("ours-gst-bc-28m-anneal", ["total_steps=30000000", *ANNEAL_FROM_22M]),
+}
 """Policies trained on from another's finished run: (that run, the ``--set`` of the resume of its copy)."""
 
 

@@ -73,6 +73,8 @@ SUITES = {
             "ours-gst-bc-26m-anneal+fallback",
             "ours-gst-bc-28m-anneal",
             "ours-gst-bc-28m-anneal+fallback",
+            "ours-gst-bc-30m-anneal",
+            "ours-gst-bc-30m-anneal+fallback",
         ),
         scenarios=("default", "rushing", "sf", "groups"),
         episodes=250,

@@ -752,6 +752,13 @@ def test_an_unshipped_learned_method_is_one_line_with_the_train_command(tmp_path
             "total_steps=28000000 anneal_lr=true anneal_from_step=20000000",
             "--method rl ",
         ),
+        (
+            "ours-gst-bc-30m-anneal+fallback",
+            "anneal_from_step=20000000, then cp -r runs/train/ours-gst-bc-28m-anneal "
+            "runs/train/ours-gst-bc-30m-anneal and train --resume runs/train/ours-gst-bc-30m-anneal --set "
+            "total_steps=30000000 anneal_lr=true anneal_from_step=22000000",
+            "rl+fallback",
+        ),
     ):
         out = tmp_path / "never"
         code, captured = run_cli(["--method", "orca", method, "--out", out], capsys)
