@@ -59,8 +59,9 @@ DIFFERENCES = (
     "**Scenarios.** The authors released no code for rushing, sf or groups; ours are described in the README "
     "and `groups` is calibrated so that `orca-paper` loses what the paper's ORCA loses.",
     "**Learned methods.** Trained here on a 2-core CPU with the CPU network preset (32 wide, 2 heads); 10 M "
-    "steps (the paper's: 20 M) unless the name gives the budget (`-20m`, `-26m`, `-28m`); a constant learning rate "
-    "unless named `-anneal` or `-bc` (warm-started from the MPC, then annealed); CV predictions unless named `-gst`.",
+    "steps (the paper's: 20 M) unless the name gives the budget (`-20m`, `-26m`, `-28m`, `-30m`); a constant "
+    "learning rate unless named `-anneal` or `-bc` (warm-started from the MPC, then annealed); CV predictions unless "
+    "named `-gst`.",
     "**PL.** The paper's PL adds a jump between episodes to the last step; ours is the path driven.",
     "**Intervals.** ± is the standard deviation across seeds (the paper's convention); [lo, hi] is a "
     "bootstrap 95 % interval over the pooled episodes.",
