@@ -136,6 +136,7 @@ LEARNED = {
     "ours-gst-bc-26m-anneal": "ours-gst-bc's warm start trained on to 26 M steps, annealed over the last 3.2 M",
     "ours-gst-bc-28m-anneal": "ours-gst-bc-26m-anneal trained 2 M steps on, its rates re-raised to 1/4 and annealed",
     "ours-gst-bc-30m-anneal": "ours-gst-bc-28m-anneal trained 2 M steps on, re-raised and annealed the same way",
+    "ours-gst-bc-30m-swa": "the mean of the weights of ours-gst-bc-26m-anneal, -28m-anneal and -30m-anneal (SWA)",
 }
 
 
@@ -183,11 +184,20 @@ FINE_TUNED = {
 }
 """Policies trained on from another's finished run: (that run, the ``--set`` of the resume of its copy)."""
 
+AVERAGED = {"ours-gst-bc-30m-swa": ("ours-gst-bc-26m-anneal", "ours-gst-bc-28m-anneal", "ours-gst-bc-30m-anneal")}
+"""Policies whose weights are the mean of other policies' (``python -m rl.average``): the members, in the order
+they were trained. Each member ends one learning-rate cycle of the same run, as in stochastic weight averaging."""
+
 
 def train_command(method: str) -> str:
     """The ``train`` command that makes the shipped policy of a learned method (10 M steps, as shipped,
-    unless the name says otherwise); for one of :data:`FINE_TUNED`, its parent's, then the resume of a copy."""
+    unless the name says otherwise); for one of :data:`FINE_TUNED`, its parent's, then the resume of a copy;
+    for one of :data:`AVERAGED`, its last member's (whose chain makes the others), then the averaging."""
     base = method.removesuffix(FALLBACK_SUFFIX)
+    if base in AVERAGED:
+        members = AVERAGED[base]
+        runs = " ".join(f"runs/train/{member}" for member in members)
+        return f"{train_command(members[-1])}, then python -m rl.average {base} {runs} --dest runs/train"
     if base in FINE_TUNED:
         parent, sets = FINE_TUNED[base]
         return (

@@ -759,6 +759,13 @@ def test_an_unshipped_learned_method_is_one_line_with_the_train_command(tmp_path
             "total_steps=30000000 anneal_lr=true anneal_from_step=22000000",
             "rl+fallback",
         ),
+        (
+            "ours-gst-bc-30m-swa",
+            "total_steps=30000000 anneal_lr=true anneal_from_step=22000000, then python -m rl.average "
+            "ours-gst-bc-30m-swa runs/train/ours-gst-bc-26m-anneal runs/train/ours-gst-bc-28m-anneal "
+            "runs/train/ours-gst-bc-30m-anneal --dest runs/train`",
+            "--method rl ",
+        ),
     ):
         out = tmp_path / "never"
         code, captured = run_cli(["--method", "orca", method, "--out", out], capsys)

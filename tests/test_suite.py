@@ -106,8 +106,9 @@ def test_a_resume_may_add_cross_cells_but_not_drop_them():
 
 def test_every_learned_method_is_shipped_and_on_the_paper_page():
     """A policy registered in LEARNED but left out of the suite, or shipped without its weights, config,
-    command and log, or shipped but never registered, fails here rather than going missing from the page."""
-    from harness.methods import LEARNED
+    command and log, or shipped but never registered, fails here rather than going missing from the page. An
+    averaged policy's log is its last member's, which must be shipped."""
+    from harness.methods import AVERAGED, LEARNED
     from harness.suite import SUITES
     from rl.policy import POLICY_DIR
 
@@ -115,8 +116,11 @@ def test_every_learned_method_is_shipped_and_on_the_paper_page():
     assert set(LEARNED) - on_page == set()
     assert on_page - set(LEARNED) == set()
     for name in LEARNED:
-        for part in ("policy.pt", "config.json", "COMMAND.md", "history.jsonl"):
+        logged = AVERAGED[name][-1] if name in AVERAGED else name
+        assert logged in LEARNED, name
+        for part in ("policy.pt", "config.json", "COMMAND.md"):
             assert (POLICY_DIR / name / part).is_file(), f"{name}: {part} is not shipped"
+        assert (POLICY_DIR / logged / "history.jsonl").is_file(), f"{name}: no training log is shipped"
     assert {d.name for d in POLICY_DIR.iterdir() if d.is_dir() and not d.name.startswith("_")} == set(LEARNED)
 
 
