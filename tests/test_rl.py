@@ -763,6 +763,42 @@ def test_ship_writes_the_policy_and_its_provenance_from_the_run(tmp_path, capsys
     assert (folder / "COMMAND.md").read_text() == text  # the shipped policy is untouched
 
 
+def test_average_writes_the_mean_of_one_runs_policies_and_refuses_policies_of_different_runs(tmp_path, capsys):
+    from rl.average import main as average_main
+    from rl.policy import POLICY_DIR, LoadedPolicy
+
+    members = ["ours-gst-bc-28m-anneal", "ours-gst-bc-30m-anneal"]  # the same run, 2 M steps apart
+    dest = tmp_path / "policies"
+    assert average_main(["mean", *members, "--dest", str(dest)]) == 0
+    folder = dest / "mean"
+    assert sorted(p.name for p in folder.iterdir()) == ["COMMAND.md", "config.json", "policy.pt"]
+    mean = torch.load(folder / "policy.pt", map_location="cpu", weights_only=False)
+    a, b = (torch.load(POLICY_DIR / m / "policy.pt", map_location="cpu", weights_only=False) for m in members)
+    for key, value in mean["state_dict"].items():
+        assert value.dtype == a["state_dict"][key].dtype, key
+        torch.testing.assert_close(value, (a["state_dict"][key] + b["state_dict"][key]) / 2, rtol=0, atol=1e-7)
+    assert not torch.equal(mean["state_dict"]["mean.weight"], b["state_dict"]["mean.weight"])
+    assert mean["config"] == b["config"] and mean["steps"] == b["steps"] and mean["averaged_from"] == members
+    assert json.loads((folder / "config.json").read_text()) == json.loads(
+        (POLICY_DIR / members[-1] / "config.json").read_text()
+    )
+    text = (folder / "COMMAND.md").read_text()
+    assert f"`python -m rl.average mean {' '.join(members)}`" in text and "29,998,080 environment steps" in text
+    assert LoadedPolicy.load(folder / "policy.pt").steps == b["steps"]
+
+    for args, message in (
+        (["other", "ours-gst-bc-30m-anneal", "ours-cv-bc"], "differ in env"),  # CV predictions, not GST
+        (["other", "ours-gst-bc-30m-anneal"], "at least two policies"),
+        (["other", "ours-gst-bc-30m-anneal", str(tmp_path / "nowhere")], "neither a folder with a policy.pt"),
+        (["Bad Name", *members], "policy name 'Bad Name'"),
+    ):
+        capsys.readouterr()
+        assert average_main([*args, "--dest", str(dest)]) == 2, args
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and message in err[0], err
+        assert not (dest / "other").exists()
+
+
 def test_a_resume_before_the_first_iteration_is_read_as_a_resume_not_as_the_start(tmp_path):
     """A run stopped right after its warm start resumes at step 0; train logs that "resumed", and logs
     written before it did ("started ... (command: train --resume ...)") are read the same way."""
