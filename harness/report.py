@@ -61,7 +61,7 @@ DIFFERENCES = (
     "**Learned methods.** Trained here on a 2-core CPU with the CPU network preset (32 wide, 2 heads); 10 M "
     "steps (the paper's: 20 M) unless the name gives the budget (`-20m`, `-26m`, `-28m`, `-30m`); a constant "
     "learning rate unless named `-anneal` or `-bc` (warm-started from the MPC, then annealed); CV predictions unless "
-    "named `-gst`.",
+    "named `-gst`; `-swa` is the mean of the weights of the 26 M, 28 M and 30 M policies of one run.",
     "**PL.** The paper's PL adds a jump between episodes to the last step; ours is the path driven.",
     "**Intervals.** ± is the standard deviation across seeds (the paper's convention); [lo, hi] is a "
     "bootstrap 95 % interval over the pooled episodes.",
