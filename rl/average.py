@@ -15,20 +15,20 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
 import sys
 from pathlib import Path
 
 from common import atomic_output, write_atomic
 
 from .policy import POLICY_DIR
+from .ship import ShipError, check_policy_name
 
 EXIT_BAD_INPUT = 2
 SCHEDULE_KEYS = ("total_steps", "anneal_lr", "anneal_from_step")
 """Configuration keys the members may differ in: how long each trained and when its rates fell."""
 
 
-class AverageError(ValueError):
+class AverageError(ShipError):
     """Members that cannot be averaged (missing, different networks or observations, too few)."""
 
 
@@ -96,8 +96,7 @@ def average(
     naming the members); returns its folder."""
     import torch
 
-    if not re.fullmatch(r"[a-z0-9][a-z0-9.+_-]*", name):
-        raise AverageError(f"policy name {name!r}: use lower-case letters, digits and . + _ -")
+    check_policy_name(name)
     folders = [member_folder(member, policies) for member in members]
     payloads = [torch.load(folder / "policy.pt", map_location="cpu", weights_only=False) for folder in folders]
     payload = average_payloads(payloads, list(members))
@@ -124,7 +123,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         folder = average(args.name, args.members, args.title, Path(args.dest))
-    except AverageError as err:
+    except ShipError as err:
         print(f"average: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
     print(f"averaged {', '.join(args.members)} into {folder}")

@@ -71,6 +71,12 @@ def read_run_log(path: Path) -> RunLog:
     return RunLog(command=command, resumes=resumes, finished_step=finished)
 
 
+def check_policy_name(name: str) -> None:
+    """Raise :class:`ShipError` unless ``name`` can name a policy (its folder and its method)."""
+    if not re.fullmatch(r"[a-z0-9][a-z0-9.+_-]*", name):
+        raise ShipError(f"policy name {name!r}: use lower-case letters, digits and . + _ -")
+
+
 def ship(
     run: Path, name: str, title: str, about: str = "", command: str | None = None, dest: Path = POLICY_DIR
 ) -> Path:
@@ -78,8 +84,7 @@ def ship(
     import torch
 
     run = Path(run)
-    if not re.fullmatch(r"[a-z0-9][a-z0-9.+_-]*", name):
-        raise ShipError(f"policy name {name!r}: use lower-case letters, digits and . + _ -")
+    check_policy_name(name)
     for required in ("policy.pt", "config.json", "history.jsonl", "train.log"):
         if not (run / required).is_file():
             raise ShipError(f"{str(run)!r} has no {required}; is it a train run directory?")
