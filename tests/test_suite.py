@@ -121,6 +121,11 @@ def test_every_learned_method_is_shipped_and_on_the_paper_page():
         for part in ("policy.pt", "config.json", "COMMAND.md"):
             assert (POLICY_DIR / name / part).is_file(), f"{name}: {part} is not shipped"
         assert (POLICY_DIR / logged / "history.jsonl").is_file(), f"{name}: no training log is shipped"
+        if name in AVERAGED:  # the members named in harness.methods are the ones averaged
+            import torch
+
+            payload = torch.load(POLICY_DIR / name / "policy.pt", map_location="cpu", weights_only=False)
+            assert payload["averaged_from"] == list(AVERAGED[name]), name
     assert {d.name for d in POLICY_DIR.iterdir() if d.is_dir() and not d.name.startswith("_")} == set(LEARNED)
 
 
