@@ -106,8 +106,7 @@ def average(
     folder.mkdir(parents=True, exist_ok=True)
     with atomic_output(folder / "policy.pt") as tmp:
         torch.save(payload, tmp)
-    with atomic_output(folder / "config.json") as tmp:
-        tmp.write_text(json.dumps(payload["config"], indent=2) + "\n")
+    write_atomic(folder / "config.json", json.dumps(payload["config"], indent=2) + "\n")
     write_atomic(folder / "COMMAND.md", command_markdown(name, title, command, list(members), payloads))
     return folder
 
