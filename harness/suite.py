@@ -76,6 +76,7 @@ SUITES = {
             "ours-gst-bc-30m-anneal",
             "ours-gst-bc-30m-anneal+fallback",
             "ours-gst-bc-30m-swa",
+            "ours-gst-bc-30m-swa+fallback",
         ),
         scenarios=("default", "rushing", "sf", "groups"),
         episodes=250,
