@@ -16,8 +16,10 @@ or with the ``swept`` check, are refused (their answer would not mean this).
     collision-hindsight runs/r
 
 prints one row per collision (steps back at which an escape existed: ``y``, or not: ``.``; the widest
-margin a held velocity keeps; the speeds of the person hit and of the robot at the contact) and a summary
-per method and scenario, and writes ``RUN/hindsight.json``.
+margin a held velocity keeps; the speeds of the person hit and of the robot at the contact; who closed the
+gap, the robot or the person; how many people were within 0.3 m) and a summary per method and scenario, and
+writes ``RUN/hindsight.json``. A robot that closed the gap itself, at speed, drove into someone it could have
+missed; a robot closed in on by several people was squeezed.
 """
 
 from __future__ import annotations
@@ -58,15 +60,26 @@ def escape_margins(trajectory: Trajectory, v_max: float, steps_back: int) -> np.
     return margins
 
 
-def contact(trajectory: Trajectory) -> dict:
-    """The speeds (m/s) at the last step of the person nearest the robot (the one hit) and of the robot."""
+def contact(trajectory: Trajectory, crowd_gap: float = 0.3) -> dict:
+    """How the last step came about, for the person nearest the robot (the one hit): their speed and the
+    robot's (m/s); who closed the gap, as each one's velocity over the last step along the line between them
+    the step before (m/s, > 0 towards the other: a robot driving into someone, or someone walking into it);
+    and ``crowd``, how many people's bodies are within ``crowd_gap`` m of the robot's at the contact (more
+    than one: a squeeze)."""
     last = trajectory.steps
-    gaps = np.linalg.norm(trajectory.human_pos[last] - trajectory.robot_pos[last], axis=-1)
-    hit = int(np.argmin(gaps - trajectory.human_radius[last]))
-    moved = trajectory.human_pos[last, hit] - trajectory.human_pos[last - 1, hit]
+    robot, people, reach = trajectory.robot_pos, trajectory.human_pos, trajectory.human_radius + trajectory.robot_radius
+    gaps = np.linalg.norm(people[last] - robot[last], axis=-1) - reach[last]
+    hit = int(np.argmin(gaps))
+    person_velocity = (people[last, hit] - people[last - 1, hit]) / trajectory.dt
+    robot_velocity = trajectory.robot_vel[last]
+    towards_person = people[last - 1, hit] - robot[last - 1]
+    towards_person = towards_person / max(float(np.linalg.norm(towards_person)), 1e-12)
     return {
-        "person_speed": float(np.linalg.norm(moved) / trajectory.dt),
-        "robot_speed": float(np.linalg.norm(trajectory.robot_vel[last])),
+        "person_speed": float(np.linalg.norm(person_velocity)),
+        "robot_speed": float(np.linalg.norm(robot_velocity)),
+        "robot_closing": float(robot_velocity @ towards_person),
+        "person_closing": float(-person_velocity @ towards_person),
+        "crowd": int((gaps < crowd_gap).sum()),
     }
 
 
@@ -109,16 +122,23 @@ def analyse(run: Path, steps_back: int) -> list[dict]:
 
 
 def summary(rows: list[dict], steps_back: int) -> list[dict]:
-    """Per (method, scenario): collisions, and how many had an escape 1, 2, ... steps back."""
+    """Per (method, scenario): collisions, how many had an escape 1, 2, ... steps back, and who closed the
+    gap (:func:`contact`): the median robot speed, the mean closing speeds, and the contacts in which the
+    robot closed faster than the person and those in a squeeze."""
     cells = collections.defaultdict(list)
     for row in rows:
-        cells[(row["method"], row["scenario"])].append(row["escapes"])
+        cells[(row["method"], row["scenario"])].append(row)
     return [
         {
             "method": method,
             "scenario": scenario,
             "collisions": len(found),
-            "escape_steps_back": {k + 1: sum(f[k] == "y" for f in found) for k in range(steps_back)},
+            "escape_steps_back": {k + 1: sum(r["escapes"][k] == "y" for r in found) for k in range(steps_back)},
+            "robot_speed_median": round(float(np.median([r["robot_speed"] for r in found])), 4),
+            "robot_closing_mean": round(float(np.mean([r["robot_closing"] for r in found])), 4),
+            "person_closing_mean": round(float(np.mean([r["person_closing"] for r in found])), 4),
+            "robot_closed_faster": sum(r["robot_closing"] > r["person_closing"] for r in found),
+            "squeezes": sum(r["crowd"] > 1 for r in found),
         }
         for (method, scenario), found in cells.items()
     ]
@@ -140,12 +160,16 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as err:
         print(f"collision-hindsight: {err}", file=sys.stderr)
         return 2
-    print("method | scenario | seed | episode | escape 1..N steps back | best margin m | person m/s | robot m/s")
+    print(
+        "method | scenario | seed | episode | escape 1..N steps back | best margin m | person m/s | robot m/s | "
+        "closing m/s: robot, person | people within 0.3 m"
+    )
     for r in rows:
         best = max((m for m in r["margins"] if m is not None), default=float("nan"))
         print(
             f"{r['method']} | {r['scenario']} | {r['seed']} | {r['episode']} | {r['escapes']} | {best:.3f} | "
-            f"{r['person_speed']:.2f} | {r['robot_speed']:.2f}"
+            f"{r['person_speed']:.2f} | {r['robot_speed']:.2f} | {r['robot_closing']:.2f}, {r['person_closing']:.2f} | "
+            f"{r['crowd']}"
         )
     cells = summary(rows, args.steps_back)
     print()
@@ -153,7 +177,9 @@ def main(argv: list[str] | None = None) -> int:
         counts = ", ".join(f"{k}: {n}" for k, n in cell["escape_steps_back"].items())
         print(
             f"{cell['method']} on {cell['scenario']}: {cell['collisions']} collisions; "
-            f"avoidable from k steps back: {counts}"
+            f"avoidable from k steps back: {counts}; robot speed median {cell['robot_speed_median']:.2f} m/s, "
+            f"closing robot {cell['robot_closing_mean']:.2f} / person {cell['person_closing_mean']:.2f} m/s, "
+            f"the robot closing faster in {cell['robot_closed_faster']}, squeezes {cell['squeezes']}"
         )
     write_atomic(args.run / "hindsight.json", json.dumps({"collisions": rows, "summary": cells}, indent=1))
     return 0

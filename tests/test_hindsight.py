@@ -15,11 +15,12 @@ DT = 0.25
 
 
 def trajectory(robot: np.ndarray, people: np.ndarray, outcome: str = "collision") -> Trajectory:
-    """Robot positions (T+1, 2), people's (T+1, H, 2), all radii 0.3 m."""
+    """Robot positions (T+1, 2), people's (T+1, H, 2), all radii 0.3 m; row t of the robot's velocity is the
+    move that led to row t, as the simulator records it."""
     steps, count = people.shape[:2]
     return Trajectory(
         robot_pos=robot,
-        robot_vel=np.zeros_like(robot),
+        robot_vel=np.concatenate([np.zeros((1, 2)), np.diff(robot, axis=0) / DT]),
         human_pos=people,
         human_radius=np.full((steps, count), 0.3),
         human_id=np.tile(np.arange(count), (steps, 1)),
@@ -36,6 +37,14 @@ def walked_into() -> Trajectory:
     t = np.arange(11)
     people = np.stack([3.0 - DT * t, np.zeros(11)], axis=1)[:, None]
     return trajectory(np.zeros((11, 2)), people)
+
+
+def drove_into() -> Trajectory:
+    """The mirror of :func:`walked_into`: a person stands at (3, 0); the robot drives at them at 1 m/s. Two
+    bystanders stand beside its last position, 0.2 and 0.4 m clear of it."""
+    t = np.arange(11)
+    robot = np.stack([DT * t, np.zeros(11)], axis=1)
+    return trajectory(robot, np.tile([[[3.0, 0.0], [2.5, 0.8], [2.5, -1.0]]], (11, 1, 1)))
 
 
 def closed_in() -> Trajectory:
@@ -64,7 +73,12 @@ def write_run(path, visible=False, trajectories=True):
     """An evaluate run directory: one collision of each kind above and a success."""
     config = {"robot": {"visible": visible, "v_max": 1.0}, "collision_check": "discrete"}
     (path / "run.json").write_text(json.dumps({"scenarios": [{"name": "default", "config": config}]}))
-    episodes = [(0, "collision", walked_into()), (1, "collision", closed_in()), (2, "success", None)]
+    episodes = [
+        (0, "collision", walked_into()),
+        (1, "collision", closed_in()),
+        (2, "success", None),
+        (3, "collision", drove_into()),
+    ]
     (path / "trajectories").mkdir()
     with open(path / "episodes.jsonl", "w") as log:
         for episode, outcome, recorded in episodes:
@@ -78,11 +92,18 @@ def test_the_command_tells_an_avoidable_collision_from_a_trapped_robot(tmp_path,
     write_run(tmp_path)
     assert main([str(tmp_path), "--steps-back", "3"]) == 0
     out = capsys.readouterr().out
-    assert "mpc | default | 0 | 0 | yyy | 0.650 | 1.00 | 0.00" in out  # widest: backing away from 3 steps back
-    assert "mpc | default | 0 | 1 | ... |" in out
-    assert "2 collisions; avoidable from k steps back: 1: 1, 2: 1, 3: 1" in out
+    # widest: backing away from 3 steps back; the person walked into a standing robot, alone
+    assert "mpc | default | 0 | 0 | yyy | 0.650 | 1.00 | 0.00 | 0.00, 1.00 | 1" in out
+    # four people closed in at 2 m/s: a squeeze
+    assert "mpc | default | 0 | 1 | ... |" in out and "| 2.00 | 0.00 | 0.00, 2.00 | 4" in out
+    # the robot drove at 1 m/s into someone standing still, one bystander within 0.3 m, one beyond
+    assert "mpc | default | 0 | 3 | yyy |" in out and "| 0.00 | 1.00 | 1.00, 0.00 | 2" in out
+    assert "3 collisions; avoidable from k steps back: 1: 2, 2: 2, 3: 2" in out
+    assert "robot speed median 0.00 m/s, closing robot 0.33 / person 1.00 m/s" in out
+    assert "the robot closing faster in 1, squeezes 2" in out
     written = json.loads((tmp_path / "hindsight.json").read_text())
-    assert [row["escapes"] for row in written["collisions"]] == ["yyy", "..."]
+    assert [row["escapes"] for row in written["collisions"]] == ["yyy", "...", "yyy"]
+    assert [row["crowd"] for row in written["collisions"]] == [1, 4, 2]
 
 
 @pytest.mark.parametrize(
