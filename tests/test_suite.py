@@ -108,6 +108,8 @@ def test_every_learned_method_is_shipped_and_on_the_paper_page():
     """A policy registered in LEARNED but left out of the suite, or shipped without its weights, config,
     command and log, or shipped but never registered, fails here rather than going missing from the page. An
     averaged policy's log is its last member's, which must be shipped."""
+    import torch
+
     from harness.methods import AVERAGED, LEARNED
     from harness.suite import SUITES
     from rl.policy import POLICY_DIR
@@ -122,8 +124,6 @@ def test_every_learned_method_is_shipped_and_on_the_paper_page():
             assert (POLICY_DIR / name / part).is_file(), f"{name}: {part} is not shipped"
         assert (POLICY_DIR / logged / "history.jsonl").is_file(), f"{name}: no training log is shipped"
         if name in AVERAGED:  # the members named in harness.methods are the ones averaged
-            import torch
-
             payload = torch.load(POLICY_DIR / name / "policy.pt", map_location="cpu", weights_only=False)
             assert payload["averaged_from"] == list(AVERAGED[name]), name
     assert {d.name for d in POLICY_DIR.iterdir() if d.is_dir() and not d.name.startswith("_")} == set(LEARNED)
