@@ -21,7 +21,7 @@ from pathlib import Path
 from common import atomic_output, write_atomic
 
 from .policy import POLICY_DIR
-from .ship import ShipError, check_policy_name
+from .ship import ShipError, check_policy_name, read_policy_file
 
 EXIT_BAD_INPUT = 2
 SCHEDULE_KEYS = ("total_steps", "anneal_lr", "anneal_from_step")
@@ -98,7 +98,7 @@ def average(
 
     check_policy_name(name)
     folders = [member_folder(member, policies) for member in members]
-    payloads = [torch.load(folder / "policy.pt", map_location="cpu", weights_only=False) for folder in folders]
+    payloads = [read_policy_file(folder / "policy.pt") for folder in folders]
     payload = average_payloads(payloads, list(members))
     command = f"python -m rl.average {name} {' '.join(members)}" + (f" --title {json.dumps(title)}" if title else "")
     title = title or f"the mean of the weights of {', '.join(members[:-1])} and {members[-1]}"

@@ -333,7 +333,11 @@ def _train(
             print(f"train: error: --resume: {err}", file=sys.stderr)
             return EXIT_BAD_INPUT
     else:
-        trainer = Trainer(config, out, log=log)
+        try:
+            trainer = Trainer(config, out, log=log)
+        except TrainFileError as err:
+            print(f"train: error: {err}", file=sys.stderr)
+            return EXIT_BAD_INPUT
     resumed = config is None  # a resume at step 0 too (a run stopped after its warm start)
     config = trainer.config
     if not (out / "config.json").exists() or changes:

@@ -120,6 +120,11 @@ class TrainConfig:
     """Learn the policy's standard deviation (None: the preset's; the authors' code keeps it fixed)."""
     bc: CloneConfig = field(default_factory=CloneConfig)
     """Behaviour-cloning warm start from the conformal MPC (``bc.rounds`` 0: train from scratch)."""
+    init_from: str | None = None
+    """Start from a trained policy instead of fresh weights: a shipped method's name or a policy.pt /
+    checkpoint.pt path (its network and observation must be this run's). Its actor and reward critic come
+    along; the cost critic, the optimisers and λ (``lambda_init``) start afresh, so pair it with
+    ``critic_warmup``. The run's budget counts only its own steps."""
     critic_warmup: int = 0
     """First PPO iterations that train only the critics: the cost critic and the value's own head (its MLP
     and output layer), not the trunk the value shares with the actor, so the actor keeps its warm start
@@ -182,6 +187,12 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.network not in PRESETS:
             raise RLConfigError(f"network must be one of {sorted(PRESETS)}, got {self.network!r}")
+        if self.init_from is not None and (not isinstance(self.init_from, str) or not self.init_from):
+            raise RLConfigError(f"init_from must be a policy name or file, or null, got {self.init_from!r}")
+        if self.init_from is not None and self.bc.rounds:
+            raise RLConfigError(
+                f"init_from ({self.init_from!r}) and bc.rounds ({self.bc.rounds}) are two warm starts; choose one"
+            )
         if not isinstance(self.critic_warmup, int) or self.critic_warmup < 0:
             raise RLConfigError(f"critic_warmup must be an integer >= 0, got {self.critic_warmup!r}")
         if self.learn_std is not None and not isinstance(self.learn_std, bool):

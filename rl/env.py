@@ -84,6 +84,9 @@ class EnvConfig:
     """Cost per metre of intrusion (the authors' 10 x dt)."""
     radius_clip: float = 1.0
     """DtACI radii are clipped to this (m) in the tokens and the cost, as in the authors' code."""
+    cost_robot_forecast: bool = False
+    """Compare each predicted disk with where the robot will be at that step if it holds its velocity,
+    not where it is now (the authors' cost, False): the cost then prices heading into a disk at speed."""
     dtaci: DtACIConfig = field(default_factory=DtACIConfig)
 
     def __post_init__(self) -> None:
@@ -95,6 +98,8 @@ class EnvConfig:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and 0 <= value < float("inf")):
                 raise RLConfigError(f"env.{name} must be a finite number >= 0, got {value!r}")
+        if not isinstance(self.cost_robot_forecast, bool):
+            raise RLConfigError(f"env.cost_robot_forecast must be true or false, got {self.cost_robot_forecast!r}")
         if not isinstance(self.cost_prediction_steps, int) or not 0 <= self.cost_prediction_steps <= 5:
             raise RLConfigError(
                 f"env.cost_prediction_steps must be an integer in [0, 5], got {self.cost_prediction_steps!r}"
@@ -232,6 +237,8 @@ class SafeCrowdVectorEnv(VectorEnv):
             cfg.cost_prediction_steps,
             cfg.cost_factor,
             cfg.radius_clip,
+            view.robot_vel if cfg.cost_robot_forecast else None,
+            w.config.dt,
         )
         self.episode_return += reward
         self.episode_cost += cost

@@ -134,7 +134,15 @@ class EpisodeStats:
 class Trainer:
     """One training run: :meth:`run` trains to ``total_steps``, checkpointing into ``out_dir``."""
 
-    def __init__(self, config: TrainConfig, out_dir: str | Path, predictor=None, log: Callable[[str], None] = print):
+    def __init__(
+        self,
+        config: TrainConfig,
+        out_dir: str | Path,
+        predictor=None,
+        log: Callable[[str], None] = print,
+        start_weights: bool = True,
+    ):
+        """``start_weights`` False: leave the weights fresh even with ``init_from`` (a resume loads its own)."""
         self.config = c = config
         self.out = Path(out_dir)
         self.out.mkdir(parents=True, exist_ok=True)
@@ -144,6 +152,8 @@ class Trainer:
         torch.manual_seed(c.seed)
         self.env = SafeCrowdVectorEnv(c.env, c.num_envs, predictor=predictor)
         self.policy, self.cost_critic = make_networks(c, self.env)
+        if c.init_from is not None and start_weights:
+            load_start_weights(self.policy, c.init_from)
         self.optimizer = torch.optim.Adam(self.policy.parameters(), lr=c.lr, eps=1e-5)
         self.cost_optimizer = torch.optim.Adam(self.cost_critic.parameters(), lr=c.cost_lr, eps=1e-5)
         self.multiplier = c.lambda_init if c.lagrangian else 0.0
@@ -494,9 +504,38 @@ class Trainer:
             config = dataclasses.replace(config, torch_threads=threads)
         if changes:
             config = dataclasses.replace(config, **changes)
-        trainer = cls(config, out_dir, predictor=predictor, log=log)
+        trainer = cls(config, out_dir, predictor=predictor, log=log, start_weights=False)
         trainer.load_state_dict(state)
         return trainer
+
+
+def load_start_weights(policy: CrowdNavNet, source: str) -> None:
+    """Copy into ``policy`` the weights of ``source`` (:attr:`TrainConfig.init_from`): a shipped method's
+    name or a policy / checkpoint file. Raises :class:`TrainFileError` naming what does not fit."""
+    from .policy import LoadedPolicy, shipped_policy
+
+    path = Path(source)
+    if path.suffix != ".pt":
+        try:
+            path = shipped_policy(source)
+        except FileNotFoundError as err:
+            raise TrainFileError(f"init_from: {err} (give a shipped method's name or a .pt file)") from None
+    try:
+        start = LoadedPolicy.load(path)
+    except FileNotFoundError as err:
+        raise TrainFileError(f"init_from: {err}") from None
+    mine, theirs = dataclasses.asdict(policy.config), dataclasses.asdict(start.net.config)
+    differing = [key for key in mine if mine[key] != theirs.get(key)]
+    if differing:
+        key = differing[0]
+        raise TrainFileError(
+            f"init_from {str(path)!r}: its network has {key} = {theirs.get(key)!r}, this run's {mine[key]!r}"
+        )
+    try:
+        policy.load_state_dict(start.net.state_dict())
+    except RuntimeError as err:  # the same widths, other inputs: radii in the tokens or not, another horizon
+        first = str(err).split("\n")[1].strip() if "\n" in str(err) else str(err)
+        raise TrainFileError(f"init_from {str(path)!r} does not fit this run's observation: {first}") from None
 
 
 def _finite(row: dict) -> dict:

@@ -38,6 +38,17 @@ class ShipError(ValueError):
     """A run that cannot be shipped (not finished, files missing, no command known)."""
 
 
+def read_policy_file(path: Path) -> dict:
+    """The payload of a policy.pt written by train; :class:`ShipError` naming the file if it is damaged or
+    of another kind (a truncated copy, a Git LFS pointer), not a traceback from torch."""
+    from .ppo_lag import TrainFileError, load_train_file
+
+    try:
+        return load_train_file(path, keys=("state_dict",))
+    except TrainFileError as err:
+        raise ShipError(str(err)) from None
+
+
 @dataclass(frozen=True)
 class RunLog:
     """What ``train.log`` says about a run's invocations."""
@@ -81,7 +92,6 @@ def ship(
     run: Path, name: str, title: str, about: str = "", command: str | None = None, dest: Path = POLICY_DIR
 ) -> Path:
     """Copy the finished run ``run`` to ``dest/name`` with its COMMAND.md; returns the policy folder."""
-    import torch
 
     run = Path(run)
     check_policy_name(name)
@@ -89,7 +99,7 @@ def ship(
         if not (run / required).is_file():
             raise ShipError(f"{str(run)!r} has no {required}; is it a train run directory?")
     log = read_run_log(run / "train.log")
-    payload = torch.load(run / "policy.pt", map_location="cpu", weights_only=False)
+    payload = read_policy_file(run / "policy.pt")
     config = json.loads((run / "config.json").read_text())
     if log.finished_step is None or payload["steps"] < config["total_steps"] - config["num_envs"] * config["num_steps"]:
         raise ShipError(

@@ -9,6 +9,9 @@ predicted centre lies within ``r_robot + 0.3`` m of the robot's centre.
 Cost: ``2.5 x`` the largest intrusion (m) of the robot centre into any disk of radius
 ``r_robot + r_h + 0.25`` around an observed human's current position, or ``r_robot + r_h + delta_{h,k}``
 around its first K' = 2 predicted positions (DtACI radii ``delta``, clipped to 1 m as the authors do).
+Optionally (``robot_vel`` given) each predicted disk k is compared with where the robot will be k steps on
+if it holds its velocity, ``p + k dt v``, rather than where it is now: the same disks, but a robot heading
+into one at speed pays for it before it gets there, and one moving away pays less.
 """
 
 from __future__ import annotations
@@ -33,11 +36,14 @@ def intrusion_cost(
     prediction_steps: int = 2,
     factor: float = 2.5,
     radius_clip: float = 1.0,
+    robot_vel: np.ndarray | None = None,
+    dt: float = 0.25,
 ) -> np.ndarray:
     """(B,) cost of each environment's step: ``factor`` x the largest intrusion into a conformal disk.
 
     Shapes: robot_pos (B, 2); human_pos (B, H, 2); human_radius, mask (B, H); predictions (B, H, K, 2);
-    radii (B, H, K).
+    radii (B, H, K); robot_vel (B, 2) or None (the robot where it is now for every disk); ``dt`` the
+    predictions' step (s).
     """
     K = prediction_steps
     centres = np.concatenate([human_pos[:, :, None], predictions[:, :, :K]], axis=2)  # (B, H, 1 + K, 2)
@@ -45,7 +51,10 @@ def intrusion_cost(
         [np.full(radii.shape[:2] + (1,), personal_space), np.clip(radii[:, :, :K], 0.0, radius_clip)], axis=2
     )
     reach = robot_radius + human_radius[..., None] + buffers
-    distance = np.linalg.norm(centres - robot_pos[:, None, None, :], axis=-1)
+    robot_at = robot_pos[:, None, :]  # (B, 1, 2): now, for every disk
+    if robot_vel is not None:  # (B, 1 + K, 2): now, then k steps on at its velocity
+        robot_at = robot_at + dt * np.arange(K + 1)[None, :, None] * robot_vel[:, None, :]
+    distance = np.linalg.norm(centres - robot_at[:, None], axis=-1)
     intrusion = np.where(mask[..., None], np.maximum(reach - distance, 0.0), 0.0)
     return factor * intrusion.reshape(intrusion.shape[0], -1).max(axis=1, initial=0.0)
 

@@ -46,6 +46,31 @@ def test_intrusion_cost_against_hand_computed_disks():
     np.testing.assert_allclose(cost2, [2.5 * 0.2])
 
 
+def test_intrusion_cost_with_the_robot_forecast_prices_heading_into_a_disk():
+    # a human 9 m off (its personal space is never reached) predicted at 1.0 m, then 1.2 m ahead on x, each
+    # disk 0.3 + 0.4 + 0.3 = 1.0: the robot, standing at the origin, touches neither (0 and -0.2 m)
+    pos, radius, mask = np.array([[[9.0, 0.0]]]), np.array([[0.4]]), np.array([[True]])
+    pred = np.full((1, 1, 5, 2), 50.0)
+    pred[0, 0, 0], pred[0, 0, 1] = [1.0, 0.0], [1.2, 0.0]
+    radii = np.full((1, 1, 5), 0.3)
+    robot = np.zeros((1, 2))
+    assert intrusion_cost(robot, 0.3, pos, radius, mask, pred, radii)[0] == 0.0
+
+    def forecast(vel):
+        return intrusion_cost(robot, 0.3, pos, radius, mask, pred, radii, robot_vel=np.array([vel]), dt=0.25)[0]
+
+    # at 1 m/s towards them: 0.25 m on at step 1 (distance 0.75: 0.25 in), 0.5 m on at step 2 (0.7: 0.3 in)
+    np.testing.assert_allclose(forecast([1.0, 0.0]), 2.5 * 0.3)
+    assert forecast([-1.0, 0.0]) == 0.0  # moving away: further from both disks
+    assert forecast([0.0, 0.0]) == 0.0  # standing: the authors' cost
+    # the disk around where the human is now is compared with where the robot is now, whatever its speed
+    near = np.array([[[0.8, 0.0]]])
+    np.testing.assert_allclose(
+        intrusion_cost(robot, 0.3, near, radius, mask, pred * 0 + 50.0, radii, robot_vel=np.array([[-1.0, 0.0]])),
+        [2.5 * 0.15],
+    )
+
+
 def test_crowdnavpp_reward_discomfort_and_prediction_penalty():
     result = StepResult(
         outcome=np.array([RUNNING, RUNNING, SUCCESS]),
@@ -412,6 +437,35 @@ def test_checkpoint_and_resume_continue_the_same_run(tmp_path):
     ]
 
 
+def test_init_from_starts_a_run_from_a_policy_file_and_its_resume_no_longer_needs_it(tmp_path, capsys):
+    from rl.cli import main
+
+    first = Trainer(_tiny_config(), tmp_path / "first")
+    first.run()
+    source = tmp_path / "start.pt"
+    source.write_bytes((tmp_path / "first" / "policy.pt").read_bytes())
+    config = _tiny_config(init_from=str(source), seed=4, total_steps=8 * 16 * 2)
+    tuned = Trainer(config, tmp_path / "tuned")
+    for (name, p), q in zip(first.policy.state_dict().items(), tuned.policy.state_dict().values()):
+        torch.testing.assert_close(p, q, msg=name)  # every policy weight, the learned std included
+    fresh = Trainer(_tiny_config(seed=4), tmp_path / "fresh")
+    assert not torch.equal(fresh.policy.mean.weight, tuned.policy.mean.weight)
+    tuned.run()
+    moved = {k: v.clone() for k, v in tuned.policy.state_dict().items()}
+    source.unlink()  # a resume takes the weights from its checkpoint, not from the file it started from
+    resumed = Trainer.resume(tmp_path / "tuned")
+    for (name, p), q in zip(moved.items(), resumed.policy.state_dict().values()):
+        torch.testing.assert_close(p, q, msg=name)
+    # a policy whose tokens differ from the run's (no radii: 12 numbers a person, not 17) is one line, exit 2
+    capsys.readouterr()
+    args = ["--method", "ours-cv", "--out", str(tmp_path / "bad"), "--set", "init_from=rl-noaci", "total_steps=128"]
+    assert main(args) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and "does not fit this run's observation" in lines[0], lines
+    with pytest.raises(RLConfigError, match="two warm starts"):
+        _tiny_config(init_from="ours-cv", bc=dataclasses.replace(config.bc, rounds=1))
+
+
 def test_rl_planner_sees_what_the_policy_saw_in_training(tmp_path):
     """Evaluating a policy through the Planner protocol reproduces its training environment's actions."""
     from planners import EpisodeInfo
@@ -761,6 +815,10 @@ def test_ship_writes_the_policy_and_its_provenance_from_the_run(tmp_path, capsys
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "has not finished" in err[0], err
     assert (folder / "COMMAND.md").read_text() == text  # the shipped policy is untouched
+    (run / "policy.pt").write_bytes((run / "policy.pt").read_bytes()[:100])  # a copy cut short
+    assert ship_main([str(run), "tiny-noaci", "--title", "again", "--dest", str(dest)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "is not a file written by train" in err[0], err
 
 
 def test_average_writes_the_mean_of_one_runs_policies_and_refuses_policies_of_different_runs(tmp_path, capsys):
@@ -786,7 +844,11 @@ def test_average_writes_the_mean_of_one_runs_policies_and_refuses_policies_of_di
     assert f"`python -m rl.average mean {' '.join(members)}`" in text and "29,998,080 environment steps" in text
     assert LoadedPolicy.load(folder / "policy.pt").steps == b["steps"]
 
+    damaged = tmp_path / "damaged"
+    damaged.mkdir()
+    (damaged / "policy.pt").write_text("version https://git-lfs.github.com/spec/v1\n")  # an LFS pointer
     for args, message in (
+        (["other", "ours-gst-bc-30m-anneal", str(damaged)], "is not a file written by train"),
         (["other", "ours-gst-bc-30m-anneal", "ours-cv-bc"], "differ in env"),  # CV predictions, not GST
         (["other", "ours-gst-bc-30m-anneal"], "at least two policies"),
         (["other", "ours-gst-bc-30m-anneal", str(tmp_path / "nowhere")], "neither a folder with a policy.pt"),
