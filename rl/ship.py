@@ -92,7 +92,6 @@ def ship(
     run: Path, name: str, title: str, about: str = "", command: str | None = None, dest: Path = POLICY_DIR
 ) -> Path:
     """Copy the finished run ``run`` to ``dest/name`` with its COMMAND.md; returns the policy folder."""
-
     run = Path(run)
     check_policy_name(name)
     for required in ("policy.pt", "config.json", "history.jsonl", "train.log"):
