@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
 import numpy as np
 
@@ -51,14 +50,14 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--episodes must be >= 1, got {args.episodes}")
     import torch
 
-    from .policy import LoadedPolicy, shipped_policy
+    from .policy import LoadedPolicy, policy_file
     from .ppo_lag import TrainFileError, policy_episodes
 
     torch.set_num_threads(1)
     loaded = {}
     for name in args.policies:
         try:
-            loaded[name] = LoadedPolicy.load(Path(name) if Path(name).suffix == ".pt" else shipped_policy(name))
+            loaded[name] = LoadedPolicy.load(policy_file(name))
         except (FileNotFoundError, TrainFileError) as err:
             print(f"rl.costs: {err}", file=sys.stderr)
             return 2

@@ -37,6 +37,12 @@ def shipped_policy(method: str) -> Path:
     return path
 
 
+def policy_file(source: str) -> Path:
+    """A policy given on a command line: a ``.pt`` file as it is, any other word as a shipped method's name
+    (:func:`shipped_policy`)."""
+    return Path(source) if Path(source).suffix == ".pt" else shipped_policy(source)
+
+
 @dataclass
 class LoadedPolicy:
     """Network weights and the training configuration they came with."""

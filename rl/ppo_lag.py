@@ -512,18 +512,13 @@ class Trainer:
 def load_start_weights(policy: CrowdNavNet, source: str) -> None:
     """Copy into ``policy`` the weights of ``source`` (:attr:`TrainConfig.init_from`): a shipped method's
     name or a policy / checkpoint file. Raises :class:`TrainFileError` naming what does not fit."""
-    from .policy import LoadedPolicy, shipped_policy
+    from .policy import LoadedPolicy, policy_file
 
-    path = Path(source)
-    if path.suffix != ".pt":
-        try:
-            path = shipped_policy(source)
-        except FileNotFoundError as err:
-            raise TrainFileError(f"init_from: {err} (give a shipped method's name or a .pt file)") from None
     try:
+        path = policy_file(source)
         start = LoadedPolicy.load(path)
     except FileNotFoundError as err:
-        raise TrainFileError(f"init_from: {err}") from None
+        raise TrainFileError(f"init_from: {err} (give a shipped method's name or a .pt file)") from None
     mine, theirs = dataclasses.asdict(policy.config), dataclasses.asdict(start.net.config)
     differing = [key for key in mine if mine[key] != theirs.get(key)]
     if differing:
