@@ -156,6 +156,12 @@ class TrainConfig:
     cost_gae_lambda: float = 0.95
     value_coef: float = 0.5
     entropy_coef: float = 0.0
+    speed_bound_coef: float = 0.0
+    """Weight of a penalty on the Gaussian mean's speed beyond the robot's top speed, mean(max(0, |mu| -
+    v_max)^2) (rl_games' bounds loss, on the disk the world clips commands to). Every sample of a mean far
+    outside that disk is driven at top speed, so its samples carry no signal on speed and braking is never
+    tried (the shipped policies' means sit at a median 2.6 m/s against a std of 0.5). 0: off, as every
+    policy shipped before it was trained."""
     max_grad_norm: float = 0.5
     target_kl: float | None = None
     """Stop an update's epochs early once the approximate KL exceeds this (None: never)."""
@@ -228,7 +234,7 @@ class TrainConfig:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and 0 <= value <= 1):
                 raise RLConfigError(f"{name} must lie in [0, 1], got {value!r}")
-        for name in ("value_coef", "entropy_coef", "cost_limit", "lambda_init", "lambda_lr"):
+        for name in ("value_coef", "entropy_coef", "speed_bound_coef", "cost_limit", "lambda_init", "lambda_lr"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and 0 <= value < math.inf):
                 raise RLConfigError(f"{name} must be a finite number >= 0, got {value!r}")

@@ -87,6 +87,12 @@ def scale_cost_advantage(adv_cost: torch.Tensor, scaling: str) -> torch.Tensor:
     raise ValueError(f"unknown cost advantage scaling {scaling!r}")
 
 
+def speed_beyond_bound(mean: torch.Tensor, v_max: float) -> torch.Tensor:
+    """mean(max(0, |mu| - v_max)^2) over the means ``mean`` (..., 2): how far they lie outside the disk of
+    commands the world drives (:attr:`TrainConfig.speed_bound_coef`)."""
+    return (torch.linalg.vector_norm(mean, dim=-1) - v_max).clamp(min=0).square().mean()
+
+
 def lagrange_step(multiplier: float, mean_episode_cost: float | None, limit: float, lr: float) -> float:
     """Projected gradient ascent on lambda: up when the cost is over the limit, down (to 0) when under.
     ``mean_episode_cost`` None (no finished episode) leaves lambda unchanged."""
@@ -151,6 +157,7 @@ class Trainer:
         numba.set_num_threads(min(c.torch_threads, numba.config.NUMBA_NUM_THREADS))  # the env's kernels too
         torch.manual_seed(c.seed)
         self.env = SafeCrowdVectorEnv(c.env, c.num_envs, predictor=predictor)
+        self.v_max = float(self.env.single_action_space.high[0])
         self.policy, self.cost_critic = make_networks(c, self.env)
         if c.init_from is not None and start_weights:
             load_start_weights(self.policy, c.init_from)
@@ -290,13 +297,17 @@ class Trainer:
                 clipped = old_value + (value - old_value).clamp(-c.clip, c.clip)
                 value_loss = 0.5 * torch.max((value - ret_r[:, envs]) ** 2, (clipped - ret_r[:, envs]) ** 2).mean()
                 entropy = dist.entropy().sum(-1).mean()
+                speed_bound_loss = speed_beyond_bound(mean, self.v_max)
                 self.optimizer.zero_grad()
                 if self.iteration < c.critic_warmup:
                     # the critic learns the warm-started actor's values first; the trunk it shares with the
                     # actor is left out, so the actor keeps its warm start to the bit
                     (c.value_coef * value_loss).backward(inputs=self.policy.critic_head_parameters())
                 else:
-                    (policy_loss + c.value_coef * value_loss - c.entropy_coef * entropy).backward()
+                    loss = policy_loss + c.value_coef * value_loss - c.entropy_coef * entropy
+                    if c.speed_bound_coef:
+                        loss = loss + c.speed_bound_coef * speed_bound_loss
+                    loss.backward()
                 torch.nn.utils.clip_grad_norm_(self.policy.parameters(), c.max_grad_norm)
                 self.optimizer.step()
                 with torch.no_grad():
@@ -305,6 +316,8 @@ class Trainer:
                 sums["policy_loss"] += policy_loss.item()
                 sums["value_loss"] += value_loss.item()
                 sums["entropy"] += entropy.item()
+                sums["speed_bound_loss"] += speed_bound_loss.item()
+                sums["mean_speed"] += torch.linalg.vector_norm(mean.detach(), dim=-1).mean().item()
                 sums["approx_kl"] += approx_kl
                 count += 1
             if cost_losses is not None:

@@ -16,7 +16,14 @@ from rl.config import PRESETS, PRESETS_TRAIN, TrainConfig
 from rl.env import EnvConfig, RLConfigError, SafeCrowdVectorEnv
 from rl.features import FAR, human_tokens, robot_token
 from rl.network import CrowdNavNet, observation_tensors
-from rl.ppo_lag import Trainer, combined_advantage, gae, lagrange_step, scale_cost_advantage
+from rl.ppo_lag import (
+    Trainer,
+    combined_advantage,
+    gae,
+    lagrange_step,
+    scale_cost_advantage,
+    speed_beyond_bound,
+)
 from rl.signals import crowdnavpp_reward, intrusion_cost
 from sim.world import RUNNING, SUCCESS, StepResult
 
@@ -265,6 +272,35 @@ def _tiny_config(**changes) -> TrainConfig:
         seed=3,
     )
     return dataclasses.replace(base, **changes)
+
+
+def test_speed_beyond_bound_against_hand_worked_means():
+    means = torch.tensor([[0.6, 0.8], [3.0, 4.0], [0.0, -0.5], [-1.2, -1.6]], requires_grad=True)
+    # speeds 1, 5, 0.5, 2 against v_max 1: excesses 0, 4, 0, 1
+    loss = speed_beyond_bound(means, 1.0)
+    assert float(loss) == pytest.approx((0 + 16 + 0 + 1) / 4)
+    loss.backward()
+    # only the means outside the disk are pulled, straight towards its centre: d/dmu = 2 * excess * mu / |mu| / n
+    expected = torch.tensor([[0.0, 0.0], [2 * 4 * 0.6 / 4, 2 * 4 * 0.8 / 4], [0.0, 0.0], [-2 * 0.6 / 4, -2 * 0.8 / 4]])
+    torch.testing.assert_close(means.grad, expected)
+    assert float(speed_beyond_bound(means.detach(), 5.0)) == 0.0
+    with pytest.raises(RLConfigError, match="speed_bound_coef must be a finite number >= 0, got -1"):
+        TrainConfig(speed_bound_coef=-1)
+
+
+def test_the_speed_bound_pulls_means_beyond_the_top_speed_back_into_its_disk(tmp_path):
+    """A policy whose means start far outside the disk of commands the world drives (3 m/s, every sample at
+    top speed) is pulled back towards it with ``speed_bound_coef``; without it nothing pulls and its means stay
+    out there. The log reports the mean speed and the bound's loss either way."""
+    final = {}
+    for coef in (0.0, 1.0):
+        trainer = Trainer(_tiny_config(speed_bound_coef=coef, lr=3e-3, total_steps=8 * 16 * 6), tmp_path / str(coef))
+        with torch.no_grad():
+            trainer.policy.mean.bias.copy_(torch.tensor([3.0, 0.0]))
+        history = trainer.run()
+        assert history[0]["mean_speed"] > 2.5 and history[0]["speed_bound_loss"] > 2.0
+        final[coef] = history[-1]["mean_speed"]
+    assert final[0.0] > 2.5 and final[1.0] < final[0.0] - 0.5, final
 
 
 def test_truncated_episodes_are_bootstrapped_with_the_critics(tmp_path, monkeypatch):
