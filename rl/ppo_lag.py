@@ -87,10 +87,10 @@ def scale_cost_advantage(adv_cost: torch.Tensor, scaling: str) -> torch.Tensor:
     raise ValueError(f"unknown cost advantage scaling {scaling!r}")
 
 
-def speed_beyond_bound(mean: torch.Tensor, v_max: float) -> torch.Tensor:
-    """mean(max(0, |mu| - v_max)^2) over the means ``mean`` (..., 2): how far they lie outside the disk of
-    commands the world drives (:attr:`TrainConfig.speed_bound_coef`)."""
-    return (torch.linalg.vector_norm(mean, dim=-1) - v_max).clamp(min=0).square().mean()
+def speed_beyond_bound(speed: torch.Tensor, v_max: float) -> torch.Tensor:
+    """mean(max(0, |mu| - v_max)^2) over the means' speeds ``speed`` (|mu|): how far the means lie outside the
+    disk of commands the world drives (:attr:`TrainConfig.speed_bound_coef`)."""
+    return (speed - v_max).clamp(min=0).square().mean()
 
 
 def lagrange_step(multiplier: float, mean_episode_cost: float | None, limit: float, lr: float) -> float:
@@ -297,7 +297,8 @@ class Trainer:
                 clipped = old_value + (value - old_value).clamp(-c.clip, c.clip)
                 value_loss = 0.5 * torch.max((value - ret_r[:, envs]) ** 2, (clipped - ret_r[:, envs]) ** 2).mean()
                 entropy = dist.entropy().sum(-1).mean()
-                speed_bound_loss = speed_beyond_bound(mean, self.v_max)
+                speed = torch.linalg.vector_norm(mean, dim=-1)
+                speed_bound_loss = speed_beyond_bound(speed, self.v_max)
                 self.optimizer.zero_grad()
                 if self.iteration < c.critic_warmup:
                     # the critic learns the warm-started actor's values first; the trunk it shares with the
@@ -317,7 +318,7 @@ class Trainer:
                 sums["value_loss"] += value_loss.item()
                 sums["entropy"] += entropy.item()
                 sums["speed_bound_loss"] += speed_bound_loss.item()
-                sums["mean_speed"] += torch.linalg.vector_norm(mean.detach(), dim=-1).mean().item()
+                sums["mean_speed"] += speed.mean().item()
                 sums["approx_kl"] += approx_kl
                 count += 1
             if cost_losses is not None:
