@@ -1,5 +1,5 @@
 """Learning curves of training runs: episode reward, episode cost against its limit, lambda, and the
-success rate, per million environment steps, from each run's ``history.jsonl``.
+success rate, per million environment steps, from each run's ``history.jsonl`` (or its ``train.log``).
 
     python -m rl.curves runs/train/ours-cv runs/train/rl-aci --out docs/learning_curves.png
 """
@@ -24,10 +24,33 @@ PANELS = (
 
 
 def read_history(run: Path) -> list[dict]:
+    """A run's per-iteration rows: its ``history.jsonl``, or, where a folder keeps only the text log (a probe
+    committed without it), the iteration lines of its ``train.log``."""
     path = Path(run) / "history.jsonl"
-    if not path.is_file():
-        raise FileNotFoundError(f"{str(path)!r} not found (a run directory written by train)")
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    if path.is_file():
+        return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    log = Path(run) / "train.log"
+    if log.is_file():
+        return history_from_log(log)
+    raise FileNotFoundError(f"neither {str(path)!r} nor {str(log)!r} found (a run directory written by train)")
+
+
+def history_from_log(log: Path) -> list[dict]:
+    """The iteration rows of a ``train.log``, one per iteration in order. A resume goes back to the last
+    checkpoint and logs the iterations after it again; the later line is the one the run continued from. A line
+    cut short by a kill is skipped (the resume logs that iteration again)."""
+    rows: dict[int, dict] = {}
+    for line in Path(log).read_text().splitlines():
+        if line.startswith("{"):
+            try:
+                row = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            if "iteration" in row:
+                rows[row["iteration"]] = row
+    if not rows:
+        raise ValueError(f"{str(log)!r} holds no iteration lines (a log written by train)")
+    return [rows[i] for i in sorted(rows)]
 
 
 def smooth(values: np.ndarray, window: int) -> np.ndarray:
@@ -79,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         runs = {run.name: read_history(run) for run in args.runs}
-    except FileNotFoundError as err:
+    except (FileNotFoundError, ValueError) as err:
         print(f"curves: error: {err}", file=sys.stderr)
         return 2
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -810,6 +810,39 @@ def test_a_resumed_run_may_anneal_its_learning_rate_from_where_it_stopped(tmp_pa
     assert trainer.cost_optimizer.param_groups[0]["lr"] == pytest.approx(trainer.config.cost_lr / 2)
 
 
+def test_curves_read_a_run_from_its_train_log_where_it_has_no_history(tmp_path, capsys):
+    from rl.cli import main
+    from rl.curves import main as curves_main
+    from rl.curves import read_history
+
+    run = tmp_path / "run"
+    first = ["--method", "rl-noaci", "--threads", "1", "--out", str(run), "--set", f"env.scenario={TINY}"]
+    small = ["num_envs=4", "num_steps=8", "minibatches=2", "epochs=1", "total_steps=64", "eval_every=0"]
+    assert main([*first, *small]) == 0
+    history = read_history(run)
+    (run / "history.jsonl").unlink()  # a probe committed with its log only
+    from_log = read_history(run)
+    assert [r["iteration"] for r in from_log] == [r["iteration"] for r in history] == [1, 2]
+    for row, logged in zip(history, from_log):
+        assert logged == pytest.approx({k: v for k, v in row.items() if k in logged}, abs=1e-5, nan_ok=True)
+    # a resume logs again the iterations after its checkpoint: the later line is the curve; a cut line is skipped
+    lines = (run / "train.log").read_text().splitlines()
+    rows = [json.loads(line) for line in lines if line.startswith("{")]
+    again = {**rows[1], "value_loss": 123.0}
+    log = [lines[0], *map(json.dumps, rows), "resumed rl-noaci at step 32", json.dumps(again), '{"iteration": 3, "st']
+    (run / "train.log").write_text("\n".join(log) + "\n")
+    assert [(r["iteration"], r["value_loss"]) for r in read_history(run)] == [
+        (1, rows[0]["value_loss"]),
+        (2, 123.0),
+    ]
+    (run / "train.log").write_text("started rl-noaci at step 0\n")
+    assert curves_main([str(run), "--out", str(tmp_path / "c.png")]) == 2
+    assert "holds no iteration lines" in capsys.readouterr().err
+    (run / "train.log").unlink()
+    assert curves_main([str(run), "--out", str(tmp_path / "c.png")]) == 2
+    assert "neither" in capsys.readouterr().err and not (tmp_path / "c.png").exists()
+
+
 def test_an_unknown_training_scenario_is_one_line_before_anything_is_written(tmp_path, capsys):
     from rl.cli import main
 
