@@ -7,7 +7,6 @@ policies' training logs, and (with ``--backend ray``) the worker-scaling measure
 
 from __future__ import annotations
 
-import json
 from collections import defaultdict
 from pathlib import Path
 
@@ -453,7 +452,7 @@ def shipped_policies(methods: list[str], img: Path) -> dict:
     """Budget, wall time, cost limit and command of each shipped learned policy run; their curves as PNG."""
     import torch
 
-    from rl.curves import plot_curves
+    from rl.curves import plot_curves, read_history
     from rl.policy import POLICY_DIR
 
     policies, histories = {}, {}
@@ -471,7 +470,7 @@ def shipped_policies(methods: list[str], img: Path) -> dict:
             "command": next((line.strip("` ") for line in command if line.strip().startswith("`train")), "—"),
         }
         if (folder / "history.jsonl").is_file():
-            history = [json.loads(x) for x in (folder / "history.jsonl").read_text().splitlines() if x]
+            history = read_history(folder)
             histories[method] = history
             last = history[-20:]
             costs = [h["episode_cost"] for h in last if h.get("episode_cost") is not None]

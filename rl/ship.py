@@ -24,6 +24,7 @@ import numpy as np
 
 from common import atomic_output, write_atomic
 
+from .curves import read_history
 from .policy import POLICY_DIR
 
 EXIT_BAD_INPUT = 2
@@ -108,7 +109,7 @@ def ship(
     command = command or log.command
     if command is None:
         raise ShipError(f"{str(run)!r}: train.log does not record the starting command; give it with --command")
-    history = [json.loads(line) for line in (run / "history.jsonl").read_text().splitlines() if line.strip()]
+    history = read_history(run)
     text = command_markdown(name, title, about, command, log, payload, config, history)
     folder = Path(dest) / name
     folder.mkdir(parents=True, exist_ok=True)
