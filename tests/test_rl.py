@@ -824,7 +824,8 @@ def test_curves_read_a_run_from_its_train_log_where_it_has_no_history(tmp_path, 
     from_log = read_history(run)
     assert [r["iteration"] for r in from_log] == [r["iteration"] for r in history] == [1, 2]
     for row, logged in zip(history, from_log):
-        assert logged == pytest.approx({k: v for k, v in row.items() if k in logged}, abs=1e-5, nan_ok=True)
+        assert logged.keys() == row.keys()  # a key the log dropped would be a curve the log cannot draw
+        assert logged == pytest.approx(row, abs=1e-5, nan_ok=True)
     # a resume logs again the iterations after its checkpoint: the later line is the curve; a cut line is skipped
     lines = (run / "train.log").read_text().splitlines()
     rows = [json.loads(line) for line in lines if line.startswith("{")]
