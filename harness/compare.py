@@ -216,7 +216,8 @@ def table(result: dict):
 
     a, b = result["a"], result["b"]
     table = Table(
-        title=f"A = {a['method']} ({a['source']})\nB = {b['method']} ({b['source']})\npaired outcome: {result['outcome']}",
+        title=f"A = {a['method']} ({a['source']})\nB = {b['method']} ({b['source']})\n"
+        f"paired outcome: {result['outcome']}",
         title_justify="left",
         box=box.SIMPLE_HEAD,
         pad_edge=False,
