@@ -139,11 +139,13 @@ def compare(a: Side, b: Side, outcome: str = "collision", scenarios: list[str] |
     """Paired counts per scenario (and pooled over the scenarios, as ``all``), with rates over the pairs."""
     if outcome not in OUTCOMES:
         raise ValueError(f"outcome must be one of {', '.join(OUTCOMES)}, got {outcome!r}")
-    present = sorted({k[0] for k in a.episodes} | {k[0] for k in b.episodes})
+    held = {k[0] for k in a.episodes} | {k[0] for k in b.episodes}
+    listed = [s for side in (a, b) for s in (side.scenario_configs or {}) if s in held]  # run.json's order
+    present = list(dict.fromkeys(listed + sorted(held)))
     if scenarios:
         unknown = [s for s in scenarios if s not in present]
         if unknown:
-            raise ValueError(f"scenario(s) {', '.join(unknown)} in neither side; they hold: {', '.join(present)}")
+            raise ValueError(f"scenario(s) {', '.join(unknown)} in neither side; they hold: {', '.join(sorted(held))}")
     chosen = scenarios or present
     differing = [
         s

@@ -115,6 +115,16 @@ def test_a_scenario_whose_configurations_differ_is_refused(tmp_path):
     assert [r["scenario"] for r in result["scenarios"]] == ["default"]
 
 
+def test_scenarios_come_in_the_order_of_the_runs_run_json(tmp_path):
+    scenarios = ("default", "rushing", "sf", "groups")
+    a = [record("x", s, 0, 0, "collision") for s in scenarios]
+    b = [record("y", s, 0, 0, "success") for s in scenarios]
+    run_a = write_run(tmp_path / "a", a, {s: {} for s in scenarios})
+    run_b = write_run(tmp_path / "b", b)  # no run.json: the other side's order holds
+    result = compare(load_side(str(run_a)), load_side(str(run_b)))
+    assert [r["scenario"] for r in result["scenarios"]] == [*scenarios, "all"]
+
+
 def test_the_command_prints_the_table_and_writes_json(two_runs, tmp_path, capsys):
     out = tmp_path / "cmp.json"
     assert main([str(two_runs[0]), str(two_runs[1]), "--json", str(out)]) == 0
