@@ -30,7 +30,7 @@ from pathlib import Path
 
 from common.cli import plain
 
-from .records import EPISODES_FILE, RUN_FILE, json_safe, write_atomic
+from .records import EPISODES_FILE, RUN_FILE, json_safe, parse_records, write_atomic
 from .suite import ARCHIVED_EPISODES
 
 OUTCOMES = ("collision", "success", "timeout")
@@ -59,34 +59,19 @@ def episodes_path(path: Path) -> Path:
 
 
 def read_records(path: Path) -> list[dict]:
-    """Every record of an episodes file (``.xz``-compressed or not); a partial last line is skipped. Both
-    sides of a comparison often read one file (two methods of the suite archive): it is parsed once."""
+    """Every record of an episodes file (``.xz``-compressed or not), read as :class:`EpisodeLog` reads a run's.
+    Both sides of a comparison often read one file (two methods of the suite archive): it is parsed once."""
     stat = path.stat()
     return _read_records(path.resolve(), stat.st_mtime_ns, stat.st_size)
 
 
 @functools.lru_cache(maxsize=2)
 def _read_records(path: Path, mtime_ns: int, size: int) -> list[dict]:
-    opener = lzma.open if path.suffix == ".xz" else open
     try:
-        with opener(path, "rt", encoding="utf-8") as f:
-            lines = f.read().splitlines()
-    except (OSError, lzma.LZMAError, UnicodeDecodeError) as err:
+        data = lzma.decompress(path.read_bytes()) if path.suffix == ".xz" else path.read_bytes()
+    except (OSError, lzma.LZMAError) as err:
         raise ValueError(f"{path}: cannot be read as an episodes file ({err})") from None
-    records = []
-    for number, line in enumerate(lines, start=1):
-        if not line.strip():
-            continue
-        try:
-            record = json.loads(line)
-        except json.JSONDecodeError as err:
-            if number == len(lines):  # a run killed mid-write leaves a partial last line
-                continue
-            raise ValueError(f"{path}: line {number} is not valid JSON ({err.msg})") from None
-        if not isinstance(record, dict) or not {"method", "scenario", "seed", "episode", "outcome"} <= record.keys():
-            raise ValueError(f"{path}: line {number} is not an episode record of evaluate")
-        records.append(record)
-    return records
+    return parse_records(data, path)  # read only: a run's partial last line is skipped, not cut off
 
 
 def scenario_configs(run_file: Path) -> dict[str, dict] | None:
@@ -118,10 +103,7 @@ def load_side(spec: str) -> Side:
         method = methods[0]
     elif method not in methods:
         raise ValueError(f"{file}: no episodes of method {method!r}; it holds: {', '.join(methods)}")
-    episodes = {}
-    for r in records:
-        if r["method"] == method:
-            episodes[(r["scenario"], int(r["seed"]), int(r["episode"]))] = r  # a rewritten episode counts once
+    episodes = {(r["scenario"], int(r["seed"]), int(r["episode"])): r for r in records if r["method"] == method}
     return Side(spec, method, episodes, scenario_configs(file.parent / RUN_FILE))
 
 

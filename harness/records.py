@@ -40,6 +40,30 @@ def json_safe(value: Any) -> Any:
     return value
 
 
+RECORD_KEYS = ("method", "scenario", "seed", "episode", "outcome")
+"""Fields every episode record has: its identity (:func:`episode_key`) and how it ended."""
+
+
+def parse_records(data: bytes, source: Path | str) -> list[dict]:
+    """The records of the complete lines of an ``episodes.jsonl``'s contents (what follows the last newline, a
+    line a killed run left half-written, is not read); an episode written more than once counts once, as first
+    written. ``source`` names the file in errors."""
+    records, seen = [], set()
+    for number, line in enumerate(data[: data.rfind(b"\n") + 1].splitlines(), start=1):
+        if line.strip():
+            try:
+                record = json.loads(line)
+            except json.JSONDecodeError as err:
+                raise ValueError(f"{source}: line {number} is not valid JSON ({err.msg})") from None
+            if not isinstance(record, dict) or not set(RECORD_KEYS) <= record.keys():
+                raise ValueError(f"{source}: line {number} is not an episode record of evaluate")
+            key = episode_key(record)
+            if key not in seen:  # an episode is counted once, however often it was written
+                seen.add(key)
+                records.append(record)
+    return records
+
+
 class RunLock:
     """An exclusive lock on a run directory (``.lock``, ``flock``): two ``evaluate`` processes writing one
     run would interleave their episode logs. Released when the process ends, however it ends."""
@@ -86,18 +110,7 @@ class EpisodeLog:
         if end < len(data):
             with open(path, "r+b") as f:
                 f.truncate(end)
-        records, seen = [], set()
-        for number, line in enumerate(data[:end].splitlines(), start=1):
-            if line.strip():
-                try:
-                    record = json.loads(line)
-                except json.JSONDecodeError as err:
-                    raise ValueError(f"{path}: line {number} is not valid JSON ({err.msg})") from None
-                key = episode_key(record)
-                if key not in seen:  # an episode is counted once, however often it was written
-                    seen.add(key)
-                    records.append(record)
-        return records
+        return parse_records(data, path)
 
     def append(self, records: Iterable[dict]) -> None:
         if self._fd is None:

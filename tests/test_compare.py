@@ -148,3 +148,12 @@ def test_bad_input_gets_a_clear_error(two_runs, tmp_path, capsys, argv, message)
     args = [s.format(a=two_runs[0], tmp=tmp_path) for s in argv]
     assert main(args) == 2
     assert message in capsys.readouterr().err
+
+
+def test_an_episode_written_twice_counts_as_first_written_as_in_evaluate(tmp_path):
+    first = record("x", "default", 0, 0, "collision")
+    rewritten = record("x", "default", 0, 0, "success")  # the same episode, written again (two writers)
+    run_a = write_run(tmp_path / "a", [first, rewritten])
+    run_b = write_run(tmp_path / "b", [record("y", "default", 0, 0, "success")])
+    (row,) = compare(load_side(str(run_a)), load_side(str(run_b)))["scenarios"]
+    assert (row["paired"], row["only_a"]) == (1, 1)
