@@ -1,17 +1,17 @@
 """End-to-end training throughput of the learner, beside the time of its parts.
 
-For the CPU preset with the CV predictor (with and without the Lagrangian: plain PPO skips the cost
-critic's update), the CPU preset with GST, and the paper preset (128 envs x 30 steps,
-5 epochs), it runs a few PPO-Lagrangian iterations and prints environment steps per second including the
-updates, and the seconds per iteration spent in the world's step, the uncertainty pipeline (predictor +
+For the CPU preset with the CV predictor (with and without the Lagrangian: plain PPO skips the cost critic's
+update), the CPU preset with GST, the wide preset (the CPU one twice as wide) and the paper preset (128 envs x
+30 steps, 5 epochs), it runs a few PPO-Lagrangian iterations and prints environment steps per second including
+the updates, and the seconds per iteration spent in the world's step, the uncertainty pipeline (predictor +
 DtACI + tokens), the rollout's network forwards and the update. The reference is CrowdNav++'s reported
 training speed (about 204 env-steps/s on a desktop with a GPU, its shipped progress logs). ``cv-in-turn`` and
-``gst-in-turn`` are the same runs with everything in turn (on one torch thread training runs the cost
-critic's update beside the policy's, and GST's scene groups side by side: the same numbers); the ratio to
+``gst-in-turn`` are the same runs with everything in turn (on one torch thread training runs the cost critic's
+update beside the policy's, and GST's scene groups side by side: the same numbers); the ratio to
 them is what that gains.
 
     python benchmarks/bench_train.py [--iterations 3] [--threads 1] [--check]
-        [--presets cv cv-in-turn plain gst gst-in-turn paper]
+        [--presets cv cv-in-turn plain gst gst-in-turn wide paper]
 """
 
 from __future__ import annotations
@@ -90,8 +90,8 @@ def main() -> int:
     parser.add_argument(
         "--presets",
         nargs="+",
-        choices=("cv", "cv-in-turn", "plain", "gst", "gst-in-turn", "paper"),
-        default=["cv", "cv-in-turn", "plain", "gst", "gst-in-turn", "paper"],
+        choices=("cv", "cv-in-turn", "plain", "gst", "gst-in-turn", "wide", "paper"),
+        default=["cv", "cv-in-turn", "plain", "gst", "gst-in-turn", "wide", "paper"],
         help="which to measure (default all; the paper preset takes minutes)",
     )
     add_check_flag(parser)
@@ -106,6 +106,7 @@ def main() -> int:
         "plain": ("cpu preset, no λ", (dataclasses.replace(base, lagrangian=False), False)),  # the ablations
         "gst": ("cpu preset, GST", (gst, False)),
         "gst-in-turn": ("  GST in turn", (gst, True)),
+        "wide": ("wide preset, CV", (dataclasses.replace(base, network="wide"), False)),
         "paper": (
             "paper preset, CV",
             (dataclasses.replace(base, network="paper", minibatches=32, clip=0.08, lr=3e-5, cost_lr=1.5e-5), False),

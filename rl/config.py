@@ -15,7 +15,8 @@ from .env import EnvConfig, RLConfigError
 @dataclass(frozen=True)
 class NetworkConfig:
     """Widths of the network. ``PRESETS["paper"]`` holds the authors' sizes, ``"cpu"`` (default) a
-    narrower version that trains several times faster on a CPU."""
+    narrower version that trains several times faster on a CPU, ``"wide"`` the CPU preset twice as wide in
+    every layer (about four times its parameters)."""
 
     human_embed: tuple[int, int] = (32, 32)
     """Widths of the per-human MLP before self-attention (paper: 128, 512)."""
@@ -78,6 +79,15 @@ PRESETS = {
         head=256,
         learn_std=False,
     ),
+    "wide": NetworkConfig(
+        human_embed=(64, 64),
+        human_feature=64,
+        robot_feature=128,
+        hr_attention=64,
+        gru_input=128,
+        gru_hidden=128,
+        head=128,
+    ),
 }
 
 
@@ -113,7 +123,7 @@ class TrainConfig:
     """Name of the policy (recorded with the run)."""
     env: EnvConfig = field(default_factory=EnvConfig)
     network: str = "cpu"
-    """Network preset (``rl.network.PRESETS``): ``"cpu"`` or ``"paper"``."""
+    """Network preset (``rl.config.PRESETS``): ``"cpu"``, ``"wide"`` or ``"paper"``."""
     log_std_init: float | None = None
     """Initial log standard deviation of the policy (None: the preset's, 0)."""
     learn_std: bool | None = None

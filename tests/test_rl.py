@@ -231,9 +231,10 @@ def test_gae_against_a_hand_computation():
     torch.testing.assert_close(ret, adv + values)
 
 
-def test_gru_restart_inside_a_sequence_equals_a_fresh_start():
+@pytest.mark.parametrize("preset", sorted(PRESETS))
+def test_gru_restart_inside_a_sequence_equals_a_fresh_start(preset):
     torch.manual_seed(0)
-    net = CrowdNavNet(17, 9, PRESETS["cpu"])
+    net = CrowdNavNet(17, 9, PRESETS[preset])
     T, B, H = 8, 3, 5
     humans, robot = torch.randn(T, B, H, 17), torch.randn(T, B, 9)
     mask = torch.rand(T, B, H) > 0.3
@@ -257,6 +258,18 @@ def test_gru_restart_inside_a_sequence_equals_a_fresh_start():
     humans2[~mask] = 123.0
     mean2, *_ = net(humans2, mask, robot, state, starts)
     torch.testing.assert_close(mean, mean2)
+
+
+def test_the_wide_preset_doubles_every_width_of_the_cpu_preset():
+    cpu, wide = PRESETS["cpu"], PRESETS["wide"]
+    for name in ("human_feature", "robot_feature", "hr_attention", "gru_input", "gru_hidden", "head"):
+        assert getattr(wide, name) == 2 * getattr(cpu, name), name
+    assert wide.human_embed == tuple(2 * w for w in cpu.human_embed)
+    assert (wide.attention_heads, wide.qkv_projection, wide.learn_std) == (
+        cpu.attention_heads,
+        cpu.qkv_projection,
+        cpu.learn_std,
+    )
 
 
 def _tiny_config(**changes) -> TrainConfig:
@@ -502,14 +515,16 @@ def test_init_from_starts_a_run_from_a_policy_file_and_its_resume_no_longer_need
         _tiny_config(init_from="ours-cv", bc=dataclasses.replace(config.bc, rounds=1))
 
 
-def test_rl_planner_sees_what_the_policy_saw_in_training(tmp_path):
-    """Evaluating a policy through the Planner protocol reproduces its training environment's actions."""
+@pytest.mark.parametrize("network", ["cpu", "wide"])
+def test_rl_planner_sees_what_the_policy_saw_in_training(tmp_path, network):
+    """Evaluating a policy through the Planner protocol reproduces its training environment's actions (the
+    policy file carries its network's widths)."""
     from planners import EpisodeInfo
     from rl.policy import RLPlanner
     from rl.ppo_lag import export_policy, make_networks
     from sim.world import CrowdWorld
 
-    config = _tiny_config(num_envs=1, minibatches=1)
+    config = _tiny_config(num_envs=1, minibatches=1, network=network)
     env = SafeCrowdVectorEnv(config.env, num_envs=1)
     torch.manual_seed(1)
     policy, _ = make_networks(config, env)
