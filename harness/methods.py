@@ -137,6 +137,7 @@ LEARNED = {
     "ours-gst-bc-28m-anneal": "ours-gst-bc-26m-anneal trained 2 M steps on, its rates re-raised to 1/4 and annealed",
     "ours-gst-bc-30m-anneal": "ours-gst-bc-28m-anneal trained 2 M steps on, re-raised and annealed the same way",
     "ours-gst-bc-30m-swa": "the mean of the weights of ours-gst-bc-26m-anneal, -28m-anneal and -30m-anneal (SWA)",
+    "ours-cv-bc-wide": "ours-cv-bc with the wide network (the CPU preset twice as wide in every layer, 10 M steps)",
 }
 
 
@@ -172,6 +173,7 @@ ANNEALED = {
     "ours-gst-bc": ("ours-gst", [*BC_WARM_START, *ANNEAL_10M]),
     "ours-gst-bc-20m-anneal": ("ours-gst", [*BC_WARM_START, *ANNEAL_20M]),
     "ours-gst-bc-26m-anneal": ("ours-gst", [*BC_WARM_START, *ANNEAL_26M]),
+    "ours-cv-bc-wide": ("ours-cv", ["network=wide", *BC_WARM_START, *ANNEAL_10M]),
 }
 """Preset and settings of the annealed runs: a constant learning rate to ``anneal_from_step`` (where each was
 forked from its constant-rate run; ``ours-cv-anneal`` was trained from scratch on this schedule), then a linear

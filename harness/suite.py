@@ -77,6 +77,8 @@ SUITES = {
             "ours-gst-bc-30m-anneal+fallback",
             "ours-gst-bc-30m-swa",
             "ours-gst-bc-30m-swa+fallback",
+            "ours-cv-bc-wide",
+            "ours-cv-bc-wide+fallback",
         ),
         scenarios=("default", "rushing", "sf", "groups"),
         episodes=250,
