@@ -176,8 +176,9 @@ ANNEALED = {
     "ours-cv-bc-wide": ("ours-cv", ["network=wide", *BC_WARM_START, *ANNEAL_10M]),
 }
 """Preset and settings of the annealed runs: a constant learning rate to ``anneal_from_step`` (where each was
-forked from its constant-rate run; ``ours-cv-anneal`` was trained from scratch on this schedule), then a linear
-decay to 0 at ``total_steps``; the ``-bc`` runs begin with the warm start :data:`BC_WARM_START`."""
+forked from its constant-rate run; ``ours-cv-anneal`` and ``ours-cv-bc-wide`` were trained on this schedule from
+their start), then a linear decay to 0 at ``total_steps``; the ``-bc`` runs begin with the warm start
+:data:`BC_WARM_START`."""
 
 
 FINE_TUNED = {
