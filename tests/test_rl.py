@@ -291,7 +291,7 @@ def test_speed_beyond_bound_against_hand_worked_means():
     means = torch.tensor([[0.6, 0.8], [3.0, 4.0], [0.0, -0.5], [-1.2, -1.6]], requires_grad=True)
     # speeds 1, 5, 0.5, 2 against v_max 1: excesses 0, 4, 0, 1
     loss = speed_beyond_bound(torch.linalg.vector_norm(means, dim=-1), 1.0)
-    assert float(loss) == pytest.approx((0 + 16 + 0 + 1) / 4)
+    assert float(loss.detach()) == pytest.approx((0 + 16 + 0 + 1) / 4)
     loss.backward()
     # only the means outside the disk are pulled, straight towards its centre: d/dmu = 2 * excess * mu / |mu| / n
     expected = torch.tensor([[0.0, 0.0], [2 * 4 * 0.6 / 4, 2 * 4 * 0.8 / 4], [0.0, 0.0], [-2 * 0.6 / 4, -2 * 0.8 / 4]])
