@@ -79,6 +79,8 @@ SUITES = {
             "ours-gst-bc-30m-swa+fallback",
             "ours-cv-bc-wide",
             "ours-cv-bc-wide+fallback",
+            "ours-gst-bc-wide",
+            "ours-gst-bc-wide+fallback",
         ),
         scenarios=("default", "rushing", "sf", "groups"),
         episodes=250,
