@@ -6,13 +6,34 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import types
 import typing
 from typing import Any
 
+import yaml
+
 
 class ConfigError(ValueError):
     """A configuration value or key is invalid; the message names it."""
+
+
+class _Loader(yaml.SafeLoader):
+    """PyYAML's safe loader, also reading YAML 1.2's exponent floats: PyYAML follows YAML 1.1, whose floats need a
+    dot, so ``3e-5`` (a learning rate as everyone writes it) would load as the string ``"3e-5"``."""
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$"),
+    list("-+0123456789."),
+)
+
+
+def load_yaml(text: str) -> Any:
+    """``text`` as YAML (a config file, a ``--set`` or ``--mpc-option`` value), with ``1e-4`` and ``2E3``
+    read as floats. Raises ``yaml.YAMLError`` on bad YAML."""
+    return yaml.load(text, Loader=_Loader)  # noqa: S506 (a SafeLoader subclass)
 
 
 def check_finite(config, prefix: str = "") -> None:

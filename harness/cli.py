@@ -560,6 +560,8 @@ def _method_options(args) -> dict:
     receives (validated)."""
     import yaml
 
+    from common.config import load_yaml
+
     from .predictors import make_mpc_config
 
     def key_values(flag: str, items: list[str]) -> dict:
@@ -569,7 +571,7 @@ def _method_options(args) -> dict:
             if not sep or not key:
                 raise UsageError(f"{flag} expects KEY=VALUE, got {item!r}")
             try:
-                out[key] = yaml.safe_load(value)
+                out[key] = load_yaml(value)
             except yaml.YAMLError:
                 raise UsageError(f"{flag} {key}: cannot read value {value!r}") from None
         return out

@@ -25,6 +25,7 @@ from pathlib import Path
 import yaml
 
 from common import MissingExtraError, require, version
+from common.config import load_yaml
 from common.stopping import init_ray_keeping_signals, stop_requests
 
 from .config import PRESETS_TRAIN, RESUME_SETTINGS, TrainConfig
@@ -37,9 +38,9 @@ EXIT_STOPPED = 130
 
 
 def parse_value(text: str):
-    """A ``--set`` value: YAML scalars (numbers, true/false, null, lists) or a plain string."""
+    """A ``--set`` value: YAML scalars (numbers, ``3e-5`` included, true/false, null, lists) or a plain string."""
     try:
-        return yaml.safe_load(text)
+        return load_yaml(text)
     except yaml.YAMLError:
         return text
 
@@ -76,7 +77,7 @@ def build_config(method: str | None, preset: str, config_file: str | None, assig
         if not path.is_file():
             raise RLConfigError(f"config file {str(path)!r} does not exist")
         try:
-            data = yaml.safe_load(path.read_text())
+            data = load_yaml(path.read_text())
         except yaml.YAMLError as err:
             raise RLConfigError(f"config file {str(path)!r} is not valid YAML: {err}") from None
         if not isinstance(data, dict) or not data:

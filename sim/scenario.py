@@ -25,7 +25,7 @@ from typing import Any
 
 import yaml
 
-from common.config import apply_overrides
+from common.config import apply_overrides, load_yaml
 
 from .config import ConfigError, WorldConfig
 
@@ -108,7 +108,7 @@ def load_scenario_file(path: str | Path) -> Scenario:
         raise ScenarioError(f"scenario file {str(path)!r} does not exist")
     try:
         text = path.read_text()
-        data = tomllib.loads(text) if path.suffix.lower() == ".toml" else yaml.safe_load(text)
+        data = tomllib.loads(text) if path.suffix.lower() == ".toml" else load_yaml(text)
     except (yaml.YAMLError, tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
         raise ScenarioError(
             f"scenario file {str(path)!r} is not valid {path.suffix[1:].upper()}: {_parse_error(err)}"

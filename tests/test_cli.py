@@ -104,6 +104,7 @@ def test_summary_is_identical_for_any_worker_count(tmp_path):
         (["--method", "mpc", "--mpc-option", "foo=1"], "unknown key 'mpc.foo'"),
         (["--method", "mpc", "--mpc-option", "solver=clarabl"], "not an installed QP solver"),
         (["--method", "mpc", "--mpc-option", "time_limit=.inf"], "time_limit must be finite"),
+        (["--method", "mpc", "--mpc-option", "time_limit=1e400"], "time_limit must be finite"),  # read as a number
         (["--method", "orca+fallback", "--fallback-option", "check_steps=0"], "check_steps must be an integer >= 1"),
         (["--method", "orca+fallback", "--fallback-option", "check_steps=1.5"], "got 1.5"),
         (["--method", "orca+fallback", "--fallback-option", "stuck_progress=-1"], "stuck_progress must be"),

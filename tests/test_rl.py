@@ -859,6 +859,18 @@ def test_curves_read_a_run_from_its_train_log_where_it_has_no_history(tmp_path, 
     assert "neither" in capsys.readouterr().err and not (tmp_path / "c.png").exists()
 
 
+def test_numbers_in_exponent_form_are_numbers_in_set_and_in_config_files(tmp_path):
+    """PyYAML reads ``3e-5`` as a string (YAML 1.1 floats need a dot); a learning rate is written that way."""
+    from rl.cli import build_config
+
+    config = build_config("ours-cv", "cpu", None, ["lr=2e-4", "cost_lr=1E-4", "lambda_lr=1.5e-3", "seed=7"])
+    assert (config.lr, config.cost_lr, config.lambda_lr, config.seed) == (2e-4, 1e-4, 1.5e-3, 7)
+    path = tmp_path / "run.yaml"
+    path.write_text("lr: 3e-5\ncost_lr: 1.5e-5\nenv: {predictor: gst}\n")
+    config = build_config(None, "cpu", str(path), [])
+    assert (config.lr, config.cost_lr, config.env.predictor) == (3e-5, 1.5e-5, "gst")
+
+
 def test_an_unknown_training_scenario_is_one_line_before_anything_is_written(tmp_path, capsys):
     from rl.cli import main
 

@@ -27,6 +27,11 @@ def test_visible_flag_on_any_scenario():
     assert not get_scenario("default").config.robot.visible
 
 
+def _written(path, text: str):
+    path.write_text(text)
+    return path
+
+
 def test_user_yaml_and_toml(tmp_path):
     yaml_file = tmp_path / "dense.yaml"
     yaml_file.write_text(
@@ -35,6 +40,7 @@ def test_user_yaml_and_toml(tmp_path):
     s = get_scenario(str(yaml_file))
     assert s.name == "dense" and s.config.humans.num == 30 and s.config.robot.visible
     assert s.config.humans.rushing_fraction == 0.2  # from the base
+    assert get_scenario(str(_written(tmp_path / "fine.yaml", "dt: 1e-1\n"))).config.dt == 0.1
     toml_file = tmp_path / "slow.toml"
     toml_file.write_text('name = "slow"\ndt = 0.1\n[humans]\nv_pref_range = [0.2, 0.4]\n')
     t = get_scenario(str(toml_file))
