@@ -70,7 +70,8 @@ def apply_overrides(config: Any, overrides: dict[str, Any], prefix: str = "", fi
 
 
 def _coerce(hint: Any, current: Any, value: Any, dotted: str) -> Any:
-    """Check ``value`` against the field's type ``hint`` and convert lists to tuples, ints to floats."""
+    """Check ``value`` against the field's type ``hint`` and convert lists to tuples, ints to floats and whole
+    floats (``1e7``) to ints."""
     is_union = isinstance(hint, types.UnionType) or typing.get_origin(hint) is typing.Union
     options = typing.get_args(hint) if is_union else (hint,)
     if value is None:
@@ -92,6 +93,8 @@ def _coerce(hint: Any, current: Any, value: Any, dotted: str) -> Any:
         if option is int:
             if isinstance(value, int) and not isinstance(value, bool):
                 return value
+            if isinstance(value, float) and value.is_integer() and abs(value) <= 2**53:
+                return int(value)  # total_steps=1e7
             continue
         if option is float:
             if isinstance(value, (int, float)) and not isinstance(value, bool):

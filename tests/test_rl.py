@@ -865,6 +865,11 @@ def test_numbers_in_exponent_form_are_numbers_in_set_and_in_config_files(tmp_pat
 
     config = build_config("ours-cv", "cpu", None, ["lr=2e-4", "cost_lr=1E-4", "lambda_lr=1.5e-3", "seed=7"])
     assert (config.lr, config.cost_lr, config.lambda_lr, config.seed) == (2e-4, 1e-4, 1.5e-3, 7)
+    config = build_config("ours-cv", "cpu", None, ["total_steps=1e7", "anneal_from_step=6.9e6"])
+    assert (config.total_steps, config.anneal_from_step) == (10_000_000, 6_900_000)
+    assert type(config.total_steps) is int
+    with pytest.raises(RLConfigError, match="total_steps must be an integer, got 1000.5"):
+        build_config("ours-cv", "cpu", None, ["total_steps=1.0005e3"])
     path = tmp_path / "run.yaml"
     path.write_text("lr: 3e-5\ncost_lr: 1.5e-5\nenv: {predictor: gst}\n")
     config = build_config(None, "cpu", str(path), [])
