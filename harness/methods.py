@@ -139,6 +139,7 @@ LEARNED = {
     "ours-gst-bc-30m-swa": "the mean of the weights of ours-gst-bc-26m-anneal, -28m-anneal and -30m-anneal (SWA)",
     "ours-cv-bc-wide": "ours-cv-bc with the wide network (the CPU preset twice as wide in every layer, 10 M steps)",
     "ours-gst-bc-wide": "ours-gst-bc with the wide network (the GST counterpart of ours-cv-bc-wide, 10 M steps)",
+    "ours-cv-bc-wide-fixedstd": "ours-cv-bc-wide with the action std held at e^-1 (10 M steps, 3.9 h)",
 }
 
 
@@ -176,9 +177,10 @@ ANNEALED = {
     "ours-gst-bc-26m-anneal": ("ours-gst", [*BC_WARM_START, *ANNEAL_26M]),
     "ours-cv-bc-wide": ("ours-cv", ["network=wide", *BC_WARM_START, *ANNEAL_10M]),
     "ours-gst-bc-wide": ("ours-gst", ["network=wide", *BC_WARM_START, *ANNEAL_10M]),
+    "ours-cv-bc-wide-fixedstd": ("ours-cv", ["network=wide", "learn_std=false", *BC_WARM_START, *ANNEAL_10M]),
 }
 """Preset and settings of the annealed runs: a constant learning rate to ``anneal_from_step`` (where each was
-forked from its constant-rate run; ``ours-cv-anneal`` and the two ``-bc-wide`` runs were trained on this schedule
+forked from its constant-rate run; ``ours-cv-anneal`` and the ``-bc-wide`` runs were trained on this schedule
 from their start), then a linear decay to 0 at ``total_steps``; the ``-bc`` runs begin with the warm start
 :data:`BC_WARM_START`."""
 

@@ -81,6 +81,8 @@ SUITES = {
             "ours-cv-bc-wide+fallback",
             "ours-gst-bc-wide",
             "ours-gst-bc-wide+fallback",
+            "ours-cv-bc-wide-fixedstd",
+            "ours-cv-bc-wide-fixedstd+fallback",
         ),
         scenarios=("default", "rushing", "sf", "groups"),
         episodes=250,

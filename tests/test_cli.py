@@ -779,6 +779,13 @@ def test_an_unshipped_learned_method_is_one_line_with_the_train_command(tmp_path
             "total_steps=10000000 anneal_lr=true anneal_from_step=6900480 --out runs/train/ours-gst-bc-wide`",
             "--method rl ",
         ),
+        (
+            "ours-cv-bc-wide-fixedstd+fallback",
+            "train --method ours-cv --set network=wide learn_std=false bc.rounds=24 critic_warmup=10 "
+            "log_std_init=-1.0 total_steps=10000000 anneal_lr=true anneal_from_step=6900480 "
+            "--out runs/train/ours-cv-bc-wide-fixedstd`",
+            "rl+fallback",
+        ),
     ):
         out = tmp_path / "never"
         code, captured = run_cli(["--method", "orca", method, "--out", out], capsys)

@@ -603,7 +603,9 @@ def test_the_batched_planner_gives_each_environment_the_actions_of_its_own_plann
         world.step(actions)
 
 
-@pytest.mark.parametrize("method", ["ours-gst-bc", "ours-cv-bc", "ours-cv-bc-wide", "ours-gst-bc-wide"])
+@pytest.mark.parametrize(
+    "method", ["ours-gst-bc", "ours-cv-bc", "ours-cv-bc-wide", "ours-gst-bc-wide", "ours-cv-bc-wide-fixedstd"]
+)
 def test_the_batched_planner_gives_an_environment_the_same_bits_whatever_shares_its_call(method):
     """Where a call's kernels stop depending on its size varies with the processor; the batched planner's
     floors (its network's rows, GST's scenes) must cover it: 32 environments acted on in one call give, to the

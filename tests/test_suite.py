@@ -129,6 +129,26 @@ def test_every_learned_method_is_shipped_and_on_the_paper_page():
     assert {d.name for d in POLICY_DIR.iterdir() if d.is_dir() and not d.name.startswith("_")} == set(LEARNED)
 
 
+def test_the_committed_results_page_holds_every_method_of_the_paper_suite():
+    """A method added to the suite but never run into the committed page (its resume not yet done) fails here:
+    the page and the run archive beside it must hold a row for it in every scenario."""
+    from pathlib import Path
+
+    from harness.suite import SUITES
+
+    docs = Path(__file__).resolve().parents[1] / "docs"
+    suite = SUITES["paper"]
+    archived = json.loads((docs / "data" / "suite-paper" / "run.json").read_text())
+    methods = [*suite.methods, *suite.learned]
+    assert set(methods) - set(archived["methods"]) == set()
+    sections = (docs / "results.md").read_text().split("## Learned policies")[0].split("\n### ")[1:]
+    tables = {section.split("\n", 1)[0]: section for section in sections}
+    assert set(tables) == set(suite.scenarios)
+    for scenario, table in tables.items():
+        missing = [m for m in methods if f"\n| `{m}` |" not in table]
+        assert missing == [], f"{scenario}: no row for {missing}"
+
+
 def test_every_learned_method_of_the_paper_suite_runs_an_episode(tmp_path):
     """Each of the suite's learned methods (its shipped weights, its predictor, its fallback) runs under
     evaluate: the page test runs only a few of them."""
