@@ -134,14 +134,14 @@ def test_the_committed_results_page_holds_every_method_of_the_paper_suite():
     the page and the run archive beside it must hold a row for it in every scenario."""
     from pathlib import Path
 
-    from harness.suite import SUITES
+    from harness.suite import SUITES, archive_dir
 
-    docs = Path(__file__).resolve().parents[1] / "docs"
+    page = Path(__file__).resolve().parents[1] / "docs" / "results.md"
     suite = SUITES["paper"]
-    archived = json.loads((docs / "data" / "suite-paper" / "run.json").read_text())
+    archived = json.loads((archive_dir(page, suite) / "run.json").read_text())
     methods = [*suite.methods, *suite.learned]
     assert set(methods) - set(archived["methods"]) == set()
-    sections = (docs / "results.md").read_text().split("## Learned policies")[0].split("\n### ")[1:]
+    sections = page.read_text().split("## Learned policies")[0].split("\n### ")[1:]
     tables = {section.split("\n", 1)[0]: section for section in sections}
     assert set(tables) == set(suite.scenarios)
     for scenario, table in tables.items():
