@@ -24,6 +24,16 @@ from .env import SafeCrowdVectorEnv
 from .network import CrowdNavNet, observation_tensors
 
 
+class WarmStartStopped(KeyboardInterrupt):
+    """A stop request between DAgger rounds. Nothing is checkpointed before the warm start ends (its
+    teachers' solver states are not saved), so the run has nothing to resume: it starts again."""
+
+    def __init__(self, finished_rounds: int, rounds: int):
+        super().__init__(f"stopped after {finished_rounds} of {rounds} behaviour-cloning rounds")
+        self.finished_rounds = finished_rounds
+        self.rounds = rounds
+
+
 class MPCTeacher:
     """One conformal MPC per environment, reset with each new episode."""
 
@@ -63,7 +73,7 @@ def clone(
     """Fit ``policy``'s mean action to the MPC's by DAgger; returns one log row per round.
 
     Leaves ``env`` wherever the last round ended (the caller resets it). ``stop`` is polled between
-    rounds: KeyboardInterrupt there (a resumed run clones again from the start)."""
+    rounds: :class:`WarmStartStopped` there (a run stopped there starts again; nothing is saved)."""
     rng = np.random.default_rng(seed)
     optimizer = torch.optim.Adam([p for n, p in policy.named_parameters() if n != "log_std"], lr=config.lr)
     teacher = MPCTeacher(env, seed)
@@ -76,7 +86,7 @@ def clone(
     rows = []
     for round_index in range(config.rounds):
         if stop():
-            raise KeyboardInterrupt
+            raise WarmStartStopped(round_index, config.rounds)
         beta = config.beta_decay**round_index
         seq = {"humans": [], "mask": [], "robot": [], "starts": [], "target": [], "state": state.clone()}
         outcomes, costs = [], []

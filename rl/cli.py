@@ -26,6 +26,7 @@ import yaml
 
 from common import MissingExtraError, require, version
 from common.config import load_yaml
+from common.files import write_atomic
 from common.stopping import init_ray_keeping_signals, stop_requests
 
 from .config import PRESETS_TRAIN, RESUME_SETTINGS, TrainConfig
@@ -161,7 +162,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.resume is not None:
             if not (Path(args.resume) / "checkpoint.pt").is_file():
-                raise RLConfigError(f"--resume {args.resume!r}: no checkpoint.pt there")
+                started = (Path(args.resume) / "train.log").is_file()  # a warm start stopped: nothing saved yet
+                hint = "; the run there stopped before its first checkpoint: start it again with its train command"
+                raise RLConfigError(f"--resume {args.resume!r}: no checkpoint.pt there{hint if started else ''}")
             out = Path(args.resume)
             config = None
             changes = resume_changes(out, args.set)
@@ -316,6 +319,7 @@ def _train(
 ) -> int:
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
+    from .bc import WarmStartStopped
     from .ppo_lag import Trainer, TrainFileError, config_to_dict
 
     out.mkdir(parents=True, exist_ok=True)
@@ -341,8 +345,8 @@ def _train(
             return EXIT_BAD_INPUT
     resumed = config is None  # a resume at step 0 too (a run stopped after its warm start)
     config = trainer.config
-    if not (out / "config.json").exists() or changes:
-        (out / "config.json").write_text(json.dumps(config_to_dict(config), indent=2) + "\n")
+    if not resumed or changes or not (out / "config.json").exists():  # a fresh start replaces a stopped one's
+        write_atomic(out / "config.json", json.dumps(config_to_dict(config), indent=2) + "\n")
     writer = _tensorboard(out, trainer.global_step)
     log(
         f"{'resumed' if resumed else 'started'} {config.method} at step {trainer.global_step}"
@@ -371,6 +375,15 @@ def _train(
 
         try:
             trainer.run(progress=progress, stop=stop_requested, writer=writer)
+        except WarmStartStopped as stopped:
+            again = f"start it again with {command}" if command else "start it again with its train command"
+            line = (
+                f"stopped during the behaviour-cloning warm start ({stopped.finished_rounds} of {stopped.rounds} "
+                f"rounds done), before the run's first checkpoint: nothing to resume; {again}"
+            )
+            log(line)
+            print(f"train: {line}", file=sys.stderr)
+            return EXIT_STOPPED
         except KeyboardInterrupt:
             log(f"stopped at step {trainer.global_step}; resume with: train --resume {out}")
             print(f"train: stopped at step {trainer.global_step}; resume with: train --resume {out}", file=sys.stderr)

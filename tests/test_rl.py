@@ -760,6 +760,40 @@ def test_resuming_from_a_damaged_checkpoint_is_one_line_and_exit_2(tmp_path, cap
     assert len(lines) == 1 and "--resume:" in lines[0] and "is not a file written by train" in lines[0], lines
 
 
+def test_a_run_stopped_in_its_warm_start_says_nothing_was_saved_and_names_the_command_that_starts_it(
+    tmp_path, capsys, monkeypatch
+):
+    """DAgger's teachers (an MPC per environment, solver state and all) are not checkpointed, so a stop
+    between its rounds leaves no checkpoint: train must say so and name the command that starts the run
+    again, not a ``--resume`` that then fails; that command starts it, with its own settings."""
+    import contextlib
+    import shlex
+
+    from rl import cli
+
+    run = tmp_path / "run"
+    first = ["--method", "ours-cv", "--threads", "1", "--out", str(run), "--set", f"env.scenario={TINY}"]
+    small = ["num_envs=4", "num_steps=8", "minibatches=2", "epochs=1", "total_steps=32", "eval_every=0"]
+    polls = []
+
+    @contextlib.contextmanager
+    def stop_after_one_round():
+        yield lambda: polls.append(1) or len(polls) > 1
+
+    monkeypatch.setattr(cli, "stop_requests", stop_after_one_round)
+    assert cli.main([*first, *small, "bc.rounds=2", "bc.epochs=1"]) == cli.EXIT_STOPPED
+    err = capsys.readouterr().err
+    assert "stopped during the behaviour-cloning warm start (1 of 2 rounds done)" in err, err
+    assert "nothing to resume; start it again with " + shlex.join(["train", *first, *small, "bc.rounds=2"]) in err
+    assert not (run / "checkpoint.pt").exists()
+    assert cli.main(["--resume", str(run)]) == 2
+    assert "no checkpoint.pt there; the run there stopped before its first checkpoint" in capsys.readouterr().err
+    monkeypatch.undo()
+    assert cli.main([*first, *small, "bc.rounds=1", "bc.epochs=1"]) == 0
+    assert json.loads((run / "config.json").read_text())["bc"]["rounds"] == 1  # not the stopped run's 2
+    assert (run / "checkpoint.pt").is_file()
+
+
 def test_resume_may_change_the_budget_and_the_optimisation_settings_and_nothing_else(tmp_path, capsys):
     from rl.cli import main
 
