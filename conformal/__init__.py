@@ -2,7 +2,7 @@
 
 from .dtaci import DtACI
 from .pipeline import DtACIConfig, UncertaintyEstimate, UncertaintyPipeline
-from .predictors import ConstantVelocityPredictor, History, Predictor
+from .predictors import ConstantVelocityPredictor, History, Predictor, TruthPredictor
 
 __all__ = [
     "ConstantVelocityPredictor",
@@ -10,6 +10,7 @@ __all__ = [
     "DtACIConfig",
     "History",
     "Predictor",
+    "TruthPredictor",
     "UncertaintyEstimate",
     "UncertaintyPipeline",
 ]

@@ -141,9 +141,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--visible", action="store_true", help="make the robot visible to humans in every scenario")
     p.add_argument(
         "--predictor",
-        choices=["cv", "gst"],
+        choices=["cv", "gst", "truth"],
         default=None,
-        help="trajectory predictor of every MPC (and safety fallback); default: the method's own",
+        help="trajectory predictor of every MPC (and safety fallback); default: the method's own; truth: "
+        "the crowd's true future, rolled out by the simulator (privileged: what perfect prediction buys)",
     )
     p.add_argument(
         "--policy-predictor",

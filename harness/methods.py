@@ -412,6 +412,21 @@ def make_planners(name: str, num_envs: int, options: dict | None = None) -> tupl
     return [first] + [make_planner(name, options) for _ in range(num_envs - 1)], False
 
 
+def show_truth(planners: list, world, active=None) -> None:
+    """Show each per-environment planner (``planners[b]`` acts in environment b) whose MPC predicts with
+    the truth (``--predictor truth``) the crowd's true next steps, from one roll-out of ``world`` for the
+    batch; nothing when none does. Only the ``active`` environments (None: all) are shown."""
+    takers = [b for b, p in enumerate(planners) if getattr(p, "privileged", False) and (active is None or active[b])]
+    if not takers:
+        return
+    if world is None:
+        raise ValueError(f"{planners[takers[0]].name} predicts with the crowd's true future: pass world")
+    futures = world.human_futures(max(planners[b].future_steps for b in takers))
+    same_person = futures.id == world.human_id[:, None, :]
+    for b in takers:
+        planners[b].show_future(futures.pos[b], same_person[b])
+
+
 def act_all(planners: list[Planner], batched: bool, observation, world=None, active=None) -> np.ndarray:
     """(B, 2) commands of :func:`make_planners`' planners for a batched observation. A privileged planner
     (the authors' baselines) is also shown ``world``'s true future; a planner with a state per environment
@@ -419,6 +434,7 @@ def act_all(planners: list[Planner], batched: bool, observation, world=None, act
     if batched:
         planner = planners[0]
         if hasattr(planner, "reset_envs"):
+            show_truth(getattr(planner, "fallbacks", []), world, active)
             return np.asarray(planner.act_batch(observation, active), dtype=np.float64)
         if getattr(planner, "privileged", False):
             if world is None:
@@ -427,4 +443,5 @@ def act_all(planners: list[Planner], batched: bool, observation, world=None, act
                 planner.act_batch(observation, world.human_futures(planner.future_steps)), dtype=np.float64
             )
         return np.asarray(planner.act_batch(observation), dtype=np.float64)
+    show_truth(planners, world)
     return np.stack([p.act(observation[b]) for b, p in enumerate(planners)])

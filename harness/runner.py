@@ -29,7 +29,7 @@ from sim.scenario import Scenario
 from sim.trajectory import Trajectory, TrajectoryRecorder
 from sim.world import CrowdWorld, episode_seed
 
-from .methods import act_all, make_planners
+from .methods import act_all, make_planners, show_truth
 
 
 @dataclass(frozen=True)
@@ -237,6 +237,7 @@ def _run_episodes(
                     step_records[b].append(planners[0].step_record(int(b)))
         else:
             actions = np.zeros((B, 2))
+            show_truth(planners, world, active)
             for b in np.flatnonzero(active):
                 actions[b] = planners[b].act(obs[b])
                 if keep_steps and hasattr(planners[b], "step_record"):

@@ -132,6 +132,19 @@ class SafetyFallback:
             data = dataclasses.replace(data, reference=guided)
         return self.mpc.plan(observation, estimate, data).action
 
+    @property
+    def privileged(self) -> bool:
+        """Whether its MPC predicts with the crowd's true future (``--predictor truth``, a diagnostic)."""
+        return self.mpc.privileged
+
+    @property
+    def future_steps(self) -> int:
+        return self.mpc.future_steps
+
+    def show_future(self, future_pos: np.ndarray, same_person: np.ndarray) -> None:
+        """Its MPC's truth for the next step (:meth:`ConformalMPC.show_future`)."""
+        self.mpc.show_future(future_pos, same_person)
+
     def stuck(self) -> bool:
         """The robot got less than ``stuck_progress`` m closer to its goal over the last ``stuck_steps``."""
         d = self._distances

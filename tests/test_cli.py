@@ -355,6 +355,23 @@ def test_batched_policies_give_the_same_episodes_whatever_shares_their_batch(tmp
     assert any(r[-1] for r in first), "the MPC never took over"
 
 
+def test_the_mpc_on_the_truth_runs_alone_and_under_a_batched_policy_and_is_recorded(tmp_path, capsys):
+    """``--predictor truth`` (the crowd's true future, a diagnostic) runs the MPC alone, under the fallback
+    and under a batched learned policy's fallback, the same episodes on 1 and 2 workers; the run records it."""
+    records = {}
+    for name, extra in {"1": [], "2": ["--workers", "2"]}.items():
+        out = tmp_path / f"truth-{name}"
+        args = ["--method", "mpc", "orca+fallback", "--episodes", 4, "--quiet", "--predictor", "truth", *extra]
+        assert run_cli([*args, "--out", out], capsys)[0] == 0
+        records[name] = _records(out)
+        assert json.loads((out / "run.json").read_text())["method_options"]["predictor"] == "truth"
+    assert records["1"] == records["2"] and len(records["1"]) == 8
+    out = tmp_path / "batched"
+    args = ["--method", "ours-cv+fallback", "--episodes", 3, "--batch-policies", "--quiet", "--predictor", "truth"]
+    assert run_cli([*args, "--out", out], capsys)[0] == 0
+    assert len(_records(out)) == 3
+
+
 def test_a_resume_refuses_records_made_with_other_mpc_settings(tmp_path, capsys):
     """A default changed in the code since the run began (here: the run.json says the evasion gap was 0.2)
     would mix two MPCs in one table: refused, naming the setting, and nothing is written. A run whose

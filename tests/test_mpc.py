@@ -956,3 +956,38 @@ def test_evasion_keeps_the_gap_to_a_slowed_rusher_coming_from_behind():
     assert results[0.0].safe_action == "" and np.allclose(results[0.0].action, [1.0, 0.0])
     assert results[1.5].safe_action == "evade"
     assert abs(results[1.5].action[1]) > 0.2  # out of the person's line, not running on ahead of them
+
+
+@pytest.mark.parametrize("method", ["mpc", "orca+fallback"])
+def test_an_mpc_on_the_truth_is_shown_where_people_go_before_each_step(method):
+    """``--predictor truth``: before each step the harness shows every environment's MPC (alone or under
+    the fallback) the crowd's true next steps, so its predictions are where the people it observes then
+    are (exactly: they do not see the robot) and their DtACI scores are zero; a planner not shown the truth
+    refuses to predict."""
+    from harness.methods import act_all, make_planners
+
+    B = 3
+    world = CrowdWorld(WorldConfig(), B)
+    world.reset([episode_seed(5, e) for e in range(B)])
+    planners, batched = make_planners(method, B, {"predictor": "truth"})
+    assert not batched and all(p.privileged and p.future_steps == 5 for p in planners)
+    for b, planner in enumerate(planners):
+        planner.reset(b, INFO)
+    mpcs = [getattr(p, "mpc", p) for p in planners]
+    checked = 0
+    for _ in range(30):
+        running = ~world.done
+        before = world.observe()
+        actions = act_all(planners, False, before, world)
+        shown = [m.estimate for m in mpcs]
+        world.step(actions)
+        for b in np.flatnonzero(running & ~world.done):
+            same = shown[b].mask[0] & (world.human_id[b] == before.human_id[b])
+            np.testing.assert_allclose(shown[b].predictions[0][same, 0], world.human_pos[b, same], atol=1e-12)
+            np.testing.assert_array_equal(shown[b].scores[0][shown[b].score_valid[0]], 0.0)
+            checked += int(same.sum())
+    assert checked > 100
+    with pytest.raises(ValueError, match="pass world"):
+        act_all(planners, False, world.observe())
+    with pytest.raises(RuntimeError, match="before show"):
+        planners[0].act(world.observe()[0])

@@ -124,3 +124,31 @@ def test_authors_preset_clips_samples_and_keeps_streams_across_gaps():
     assert (kept > reset + 0.5).all()  # ... while the kept streams remember the person's big errors
     clipped, _ = run(DtACIConfig(clip=1.0), gap=False, steps=40)
     assert clipped.max() <= 1.0 and run(DtACIConfig(), gap=False, steps=40)[0].max() > 1.0
+
+
+def test_truth_predictor_returns_what_it_was_shown_and_holds_a_replaced_slot():
+    from conformal import History, TruthPredictor
+
+    B, H, S = 2, 3, 6
+    rng = np.random.default_rng(0)
+    now = rng.normal(size=(B, H, 2))
+    future = rng.normal(size=(B, S, H, 2))
+    same = np.ones((B, S, H), dtype=bool)
+    same[0, 2, 1] = False  # slot 1 of env 0 holds someone new from step 3 (and back at step 5: still someone else)
+    same[1, 0, 2] = False  # slot 2 of env 1 from step 1
+    history = History(np.repeat(now[:, :, None], 4, axis=2), np.ones((B, H, 4), dtype=bool), 0.25)
+    predictor = TruthPredictor()
+    predictor.show(future, same)
+    predicted = predictor.predict(history)
+    assert predicted.shape == (B, H, 5, 2)
+    np.testing.assert_array_equal(predicted[1, :2], future[1, :5, :2].transpose(1, 0, 2))
+    np.testing.assert_array_equal(predicted[0, 1, :2], future[0, :2, 1])
+    np.testing.assert_array_equal(predicted[0, 1, 2:], np.repeat(future[0, 1:2, 1], 3, axis=0))  # held at step 2
+    np.testing.assert_array_equal(predicted[1, 2], np.repeat(now[1, 2][None], 5, axis=0))  # held where seen now
+    with pytest.raises(RuntimeError, match="before show"):
+        predictor.predict(history)  # each showing is used once
+    with pytest.raises(ValueError, match="at least 5 future steps"):
+        predictor.show(future[:, :4], same[:, :4])
+    predictor.show(future[:1], same[:1])
+    with pytest.raises(ValueError, match="1 environments x 3 slots, the history 2 x 3"):
+        predictor.predict(history)

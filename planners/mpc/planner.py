@@ -7,7 +7,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from conformal import ConstantVelocityPredictor, DtACIConfig, Predictor, UncertaintyEstimate, UncertaintyPipeline
+from conformal import (
+    ConstantVelocityPredictor,
+    DtACIConfig,
+    Predictor,
+    TruthPredictor,
+    UncertaintyEstimate,
+    UncertaintyPipeline,
+)
 from sim.observation import Observation
 
 from ..base import EpisodeInfo
@@ -114,6 +121,24 @@ class ConformalMPC:
                 1, num_humans, self.predictor, info.dt, dtaci=self.dtaci, seed=self._seed
             )
             self._key = key
+
+    @property
+    def privileged(self) -> bool:
+        """Whether it predicts with the crowd's true future (a :class:`~conformal.TruthPredictor`), which
+        the caller must then show it before each step (:meth:`show_future`)."""
+        return isinstance(self.predictor, TruthPredictor)
+
+    @property
+    def future_steps(self) -> int:
+        """Steps of the true future it must be shown (0 for a planner that predicts for itself)."""
+        return self.predictor.horizon if self.privileged else 0
+
+    def show_future(self, future_pos: np.ndarray, same_person: np.ndarray) -> None:
+        """This environment's true future for the next step: (S, H, 2) positions of every slot 1..S steps
+        ahead and (S, H) whether the slot still holds the same person (see :meth:`TruthPredictor.show`)."""
+        if not self.privileged:
+            raise RuntimeError(f"{self.name} predicts with {self.predictor.name}, not the truth: nothing to show")
+        self.predictor.show(future_pos[None], same_person[None])
 
     def forget_plan(self) -> None:
         """Drop the last plan (the safety fallback calls this while the wrapped policy drives: a plan made
