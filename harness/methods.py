@@ -413,18 +413,21 @@ def make_planners(name: str, num_envs: int, options: dict | None = None) -> tupl
 
 
 def show_truth(planners: list, world, active=None) -> None:
-    """Show each per-environment planner (``planners[b]`` acts in environment b) whose MPC predicts with
-    the truth (``--predictor truth``) the crowd's true next steps, from one roll-out of ``world`` for the
-    batch; nothing when none does. Only the ``active`` environments (None: all) are shown."""
+    """Show each per-environment planner (``planners[b]`` acts in environment b) that plans on the crowd's
+    true future (an MPC with ``--predictor truth``, or an authors' baseline under the fallback) its
+    environment's next steps, from one roll-out of ``world`` for the batch; nothing when none does. Only
+    the ``active`` environments (None: all) are shown."""
+    from sim.world import HumanFutures
+
     takers = [b for b, p in enumerate(planners) if getattr(p, "privileged", False) and (active is None or active[b])]
     if not takers:
         return
     if world is None:
-        raise ValueError(f"{planners[takers[0]].name} predicts with the crowd's true future: pass world")
+        raise ValueError(f"{planners[takers[0]].name} plans on the crowd's true future: pass world")
     futures = world.human_futures(max(planners[b].future_steps for b in takers))
-    same_person = futures.id == world.human_id[:, None, :]
     for b in takers:
-        planners[b].show_future(futures.pos[b], same_person[b])
+        one = slice(b, b + 1)
+        planners[b].show_future(HumanFutures(pos=futures.pos[one], vel=futures.vel[one], id=futures.id[one]))
 
 
 def act_all(planners: list[Planner], batched: bool, observation, world=None, active=None) -> np.ndarray:

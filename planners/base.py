@@ -143,9 +143,17 @@ class CrowdFuturePlanner:
 
     def reset(self, seed: int, info: EpisodeInfo) -> None:
         self.dt = info.dt
+        self._future = None
+
+    def show_future(self, futures) -> None:
+        """The true future (a one-environment :class:`~sim.world.HumanFutures`) for the next :meth:`act`
+        of a planner with ``future="truth"`` run one environment at a time (under the safety fallback)."""
+        steps = self.future_steps
+        self._future = type(futures)(pos=futures.pos[:, :steps], vel=futures.vel[:, :steps], id=futures.id[:, :steps])
 
     def act(self, observation: Observation) -> np.ndarray:
-        return self.act_batch(Observation.stack([observation]))[0]
+        futures, self._future = getattr(self, "_future", None), None
+        return self.act_batch(Observation.stack([observation]), futures)[0]
 
     @property
     def privileged(self) -> bool:

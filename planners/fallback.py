@@ -134,16 +134,25 @@ class SafetyFallback:
 
     @property
     def privileged(self) -> bool:
-        """Whether its MPC predicts with the crowd's true future (``--predictor truth``, a diagnostic)."""
-        return self.mpc.privileged
+        """Whether its MPC (``--predictor truth``, a diagnostic) or the policy it wraps (the authors'
+        baselines) must be shown the crowd's true future before each step."""
+        return self.mpc.privileged or getattr(self.policy, "privileged", False)
 
     @property
     def future_steps(self) -> int:
-        return self.mpc.future_steps
+        return max(self.mpc.future_steps, getattr(self.policy, "future_steps", 0) if self.policy_privileged else 0)
 
-    def show_future(self, future_pos: np.ndarray, same_person: np.ndarray) -> None:
-        """Its MPC's truth for the next step (:meth:`ConformalMPC.show_future`)."""
-        self.mpc.show_future(future_pos, same_person)
+    @property
+    def policy_privileged(self) -> bool:
+        return bool(getattr(self.policy, "privileged", False))
+
+    def show_future(self, futures) -> None:
+        """The truth for the next step (a one-environment :class:`~sim.world.HumanFutures`), to whichever
+        of its MPC and its policy plans on it."""
+        if self.mpc.privileged:
+            self.mpc.show_future(futures)
+        if self.policy_privileged:
+            self.policy.show_future(futures)
 
     def stuck(self) -> bool:
         """The robot got less than ``stuck_progress`` m closer to its goal over the last ``stuck_steps``."""

@@ -357,7 +357,9 @@ def test_batched_policies_give_the_same_episodes_whatever_shares_their_batch(tmp
 
 def test_the_mpc_on_the_truth_runs_alone_and_under_a_batched_policy_and_is_recorded(tmp_path, capsys):
     """``--predictor truth`` (the crowd's true future, a diagnostic) runs the MPC alone, under the fallback
-    and under a batched learned policy's fallback, the same episodes on 1 and 2 workers; the run records it."""
+    and under a batched learned policy's fallback, the same episodes on 1 and 2 workers; the run records it.
+    An authors' baseline, which plans on that future itself, runs under the fallback too (it used to stop
+    with "pass futures")."""
     records = {}
     for name, extra in {"1": [], "2": ["--workers", "2"]}.items():
         out = tmp_path / f"truth-{name}"
@@ -370,6 +372,10 @@ def test_the_mpc_on_the_truth_runs_alone_and_under_a_batched_policy_and_is_recor
     args = ["--method", "ours-cv+fallback", "--episodes", 3, "--batch-policies", "--quiet", "--predictor", "truth"]
     assert run_cli([*args, "--out", out], capsys)[0] == 0
     assert len(_records(out)) == 3
+    out = tmp_path / "paper"
+    args = ["--method", "orca-paper+fallback", "sf-paper+fallback", "--episodes", 2, "--quiet", "--out", out]
+    assert run_cli(args, capsys)[0] == 0
+    assert len(_records(out)) == 4
 
 
 def test_a_resume_refuses_records_made_with_other_mpc_settings(tmp_path, capsys):

@@ -93,6 +93,7 @@ class ConformalMPC:
         self._step = 0  # steps observed this episode
         self._stats = _fresh_stats()
         self._seed = 0
+        self._future = None  # the true future shown for the next step (a TruthPredictor's)
         self.info: EpisodeInfo | None = None
 
     # ------------------------------------------------------------------ Planner
@@ -133,12 +134,12 @@ class ConformalMPC:
         """Steps of the true future it must be shown (0 for a planner that predicts for itself)."""
         return self.predictor.horizon if self.privileged else 0
 
-    def show_future(self, future_pos: np.ndarray, same_person: np.ndarray) -> None:
-        """This environment's true future for the next step: (S, H, 2) positions of every slot 1..S steps
-        ahead and (S, H) whether the slot still holds the same person (see :meth:`TruthPredictor.show`)."""
+    def show_future(self, futures) -> None:
+        """This environment's true future for the next :meth:`observe`: a one-environment
+        :class:`~sim.world.HumanFutures` (leading dimension 1) of at least :attr:`future_steps` steps."""
         if not self.privileged:
             raise RuntimeError(f"{self.name} predicts with {self.predictor.name}, not the truth: nothing to show")
-        self.predictor.show(future_pos[None], same_person[None])
+        self._future = futures
 
     def forget_plan(self) -> None:
         """Drop the last plan (the safety fallback calls this while the wrapped policy drives: a plan made
@@ -150,6 +151,9 @@ class ConformalMPC:
         """Update the uncertainty pipeline with this step's observation (done by :meth:`act`); this is
         what advances the planner's step count."""
         self._ensure(observation.human_mask.shape[0])
+        if self.privileged and self._future is not None:
+            futures, self._future = self._future, None
+            self.predictor.show(futures.pos, futures.id == observation.human_id[None, None, :])
         self._step += 1
         if self.config.evasion_top_speed > 0:
             self._remember_top_speeds(observation)
