@@ -46,6 +46,7 @@ from .methods import (
     required_extras,
     train_command,
 )
+from .predictors import MPC_PREDICTORS, PREDICTORS
 from .records import (
     EPISODES_FILE,
     RUN_FILE,
@@ -141,14 +142,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--visible", action="store_true", help="make the robot visible to humans in every scenario")
     p.add_argument(
         "--predictor",
-        choices=["cv", "gst", "truth"],
+        choices=MPC_PREDICTORS,
         default=None,
         help="trajectory predictor of every MPC (and safety fallback); default: the method's own; truth: "
         "the crowd's true future, rolled out by the simulator (privileged: what perfect prediction buys)",
     )
     p.add_argument(
         "--policy-predictor",
-        choices=["cv", "gst"],
+        choices=PREDICTORS,
         default=None,
         help="trajectory predictor of every learned policy's observation (a cross-evaluation: a policy "
         "trained on CV predictions driven with GST's); default: the one each policy was trained with",

@@ -140,6 +140,7 @@ class CrowdFuturePlanner:
             raise ValueError(f"future must be 'none', 'truth' or 'cv', got {self.future!r}")
         if self.future != "none" and self.future_steps < 1:
             raise ValueError(f"future={self.future!r} needs future_steps >= 1, got {self.future_steps!r}")
+        self._future = None  # the true future shown for the next act (under the safety fallback)
 
     def reset(self, seed: int, info: EpisodeInfo) -> None:
         self.dt = info.dt
@@ -152,7 +153,7 @@ class CrowdFuturePlanner:
         self._future = type(futures)(pos=futures.pos[:, :steps], vel=futures.vel[:, :steps], id=futures.id[:, :steps])
 
     def act(self, observation: Observation) -> np.ndarray:
-        futures, self._future = getattr(self, "_future", None), None
+        futures, self._future = self._future, None
         return self.act_batch(Observation.stack([observation]), futures)[0]
 
     @property

@@ -136,7 +136,7 @@ class SafetyFallback:
     def privileged(self) -> bool:
         """Whether its MPC (``--predictor truth``, a diagnostic) or the policy it wraps (the authors'
         baselines) must be shown the crowd's true future before each step."""
-        return self.mpc.privileged or getattr(self.policy, "privileged", False)
+        return self.mpc.privileged or self.policy_privileged
 
     @property
     def future_steps(self) -> int:
