@@ -463,15 +463,6 @@ def test_a_setting_added_since_a_run_counts_with_the_value_runs_had_before_it():
     now["mpc"]["evasion_top_speed"] = 1.5
     assert config_changes(then, now, records) == ["mpc.evasion_top_speed: 0.0 -> 1.5 (mpc, orca+fallback)"]
     assert config_changes(then, now, records[2:]) == []  # orca reads no MPC setting
-    # nor did it know the group bridges (off); and with them off their own settings are read by no plan
-    now["mpc"]["evasion_top_speed"] = 0.0
-    del then["mpc"]["group_bridges"]
-    now["mpc"]["bridge_distance"] = 2.5
-    assert config_changes(then, now, records) == []
-    now["mpc"]["group_bridges"] = True
-    assert config_changes(then, now, records) == ["mpc.group_bridges: False -> True (mpc, orca+fallback)"]
-    then["mpc"]["group_bridges"] = True
-    assert config_changes(then, now, records) == ["mpc.bridge_distance: 1.6 -> 2.5 (mpc, orca+fallback)"]
 
 
 def test_a_run_that_recorded_no_fallback_settings_counts_with_the_defaults_it_ran_with():

@@ -12,14 +12,12 @@ from planners import EpisodeInfo, ORCAPlanner
 from planners.fallback import SafetyFallback
 from planners.mpc import ConformalMPC, MPCConfig, StepData, make_solver
 from planners.mpc.problem import (
-    bridge_disks,
     disk_steps,
     disk_violation,
     extend_predictions,
     plan_cost,
     reference_path,
     step_weights,
-    with_bridges,
 )
 from sim.config import WorldConfig
 from sim.world import CrowdWorld, episode_seed
@@ -169,83 +167,6 @@ def test_plan_takes_a_gap_wide_enough_and_only_then(backend, config):
         np.linalg.norm(narrow.positions[-1] - [2.0, 0.7]) == pytest.approx(0.75, abs=0.03)
         or np.abs(narrow.positions[:, 1]).max() > 0.3
     )
-
-
-def test_bridge_disks_by_hand():
-    """Pairs closer than the distance and walking alike are joined, midway at every column, with the
-    narrower clearance; a pair walking apart, one too far, or one with someone unobserved is not."""
-    people = [[0.0, 0.0], [1.2, 0.0], [0.0, 1.0], [5.0, 5.0], [0.5, -0.5]]
-    data = standing_scene(people, [0.3, 0.4, 0.3, 0.3, 0.3], [0.1, 0.2, 0.1, 0.1, 0.1])
-    # walking: predicted centres move with the velocities, so the midpoints must follow them
-    velocity = np.array([[0.5, 0.0], [0.6, 0.1], [-0.5, 0.0], [0.5, 0.0], [0.5, 0.0]])
-    steps = np.arange(data.centers.shape[1]) * 0.25
-    data = dataclasses.replace(
-        data,
-        centers=data.centers + steps[None, :, None] * velocity[:, None],
-        active=np.array([True, True, True, True, False]),
-    )
-    centers, clearance, used = bridge_disks(data, velocity, distance=1.6, speed_difference=0.3)
-    assert used.tolist() == [True, False, False, False, False]  # only 0-1: 2 walks the other way, 3 is far, 4 unseen
-    np.testing.assert_allclose(centers[0], 0.5 * (data.centers[0] + data.centers[1]))
-    np.testing.assert_allclose(clearance[0], np.minimum(data.clearance[0], data.clearance[1]))
-    assert clearance[0, 1] == pytest.approx(0.3 + 0.3 + 0.1 + 0.05)  # person 0's: the narrower
-    # closest pairs first: with 2 alike too, pairs 0-2 (1.0 m) then 0-1 (1.2 m) then 1-2 (1.56 m)
-    velocity[2] = velocity[0]
-    centers, clearance, used = bridge_disks(data, velocity, distance=1.6, speed_difference=0.3)
-    assert used.tolist() == [True, True, True, False, False]
-    np.testing.assert_allclose(centers[0, 0], [0.0, 0.5])
-    np.testing.assert_allclose(centers[1, 0], [0.6, 0.0])
-    np.testing.assert_allclose(centers[2, 0], [0.6, 0.5])
-    assert not bridge_disks(data, velocity, distance=0.9, speed_difference=0.3)[2].any()
-    bridged = with_bridges(data, velocity, 1.6, 0.3)
-    assert bridged.centers.shape == (10, 9, 2) and bridged.active.tolist() == data.active.tolist() + used.tolist()
-
-
-@pytest.mark.parametrize("backend, config", HARD, ids=SOLVER_IDS)
-def test_a_bridged_pair_is_not_gone_through(backend, config):
-    # two people standing 1.56 m apart across the way, clearance 0.75 each: the 6 cm gap between their disks
-    # (off centre: a disk dead ahead is a symmetric local minimum) lets the plan through; bridged, the plan
-    # keeps 0.75 m from the point midway and so out of the gap
-    midway = np.array([2.0, 0.05])
-    data = standing_scene([[2.0, 0.83], [2.0, -0.73]], [0.3, 0.3], [0.1, 0.1], config=config)
-    alone = make_solver(backend, config, 2, 0.25, 1.0).solve(data)
-    assert alone.ok and alone.violation.max() < 2e-3
-    assert np.abs(alone.positions[:, 1]).max() < 0.1  # straight for the gap
-    assert np.linalg.norm(alone.positions - midway, axis=1).min() < 0.3
-    bridged = with_bridges(data, np.zeros((2, 2)), 1.6, 0.3)
-    np.testing.assert_allclose(bridged.centers[2], np.tile(midway, (9, 1)))
-    result = make_solver(backend, config, 4, 0.25, 1.0).solve(bridged)
-    assert result.ok and result.violation.max() < 2e-3
-    assert np.linalg.norm(result.positions - midway, axis=1).min() >= 0.75 - 2e-3
-
-
-def test_an_mpc_with_group_bridges_plans_round_the_bridges():
-    """The planner hands the solver its disks and the bridges between the people it sees walking alike
-    (one more slot per person), and its plan keeps out of both."""
-    from sim.scenario import get_scenario
-
-    world = CrowdWorld(get_scenario("groups").config, 1)
-    world.reset([episode_seed(0, 3)])
-    planner = ConformalMPC(config=MPCConfig(time_limit=30.0, group_bridges=True, slack_decay=1.0))
-    planner.reset(0, INFO)
-    world.step(planner.act(world.observe()[0])[None])  # builds the solver
-    solved = []
-    solve = planner._solver.solve
-    planner._solver.solve = lambda data, guess=None: solved.append(data) or solve(data, guess)
-    bridged_steps = 0
-    for _ in range(15):
-        obs = world.observe()[0]
-        world.step(planner.act(obs)[None])
-        H = obs.human_mask.shape[0]
-        data = with_bridges(planner.step_data(obs, planner.estimate), obs.human_vel, 1.6, 0.3)
-        for field in ("centers", "clearance", "active"):
-            np.testing.assert_array_equal(getattr(solved[-1], field), getattr(data, field))
-        assert planner.last.violation.shape == (2 * H, CONFIG.horizon + 1)
-        if data.active[H:].any() and planner.last.safe_action == "":
-            bridged_steps += 1
-            np.testing.assert_allclose(planner.last.violation, disk_violation(planner.last.positions, data))
-            assert planner.last.violation[:, data.steps <= 3].max() < 2e-3
-    assert bridged_steps >= 3
 
 
 @pytest.mark.parametrize("backend, config", HARD, ids=SOLVER_IDS)
@@ -496,10 +417,6 @@ def test_bad_options_are_clear_errors():
         MPCConfig(evasion_switch_step=6)
     with pytest.raises(ValueError, match="evasion_rule must be one of .*, got 'nearest'"):
         MPCConfig(evasion_rule="nearest")
-    with pytest.raises(ValueError, match="bridge_distance must be >= 0, got -1"):
-        MPCConfig(bridge_distance=-1.0)
-    with pytest.raises(ValueError, match="bridge_speed_difference must be >= 0, got -0.2"):
-        MPCConfig(bridge_speed_difference=-0.2)
 
 
 def observations(seed=0, steps=12):

@@ -32,7 +32,6 @@ from .problem import (
     held_velocity_step_gaps,
     reference_path,
     switched_velocity_step_gaps,
-    with_bridges,
 )
 from .route import route, walk
 
@@ -118,8 +117,7 @@ class ConformalMPC:
             raise RuntimeError("call reset(seed, info) before act")
         key = (num_humans, info.dt, info.v_max)
         if self._key != key:
-            slots = 2 * num_humans if self.config.group_bridges else num_humans  # a bridge slot per person
-            self._solver = make_solver(self.backend, self.config, slots, info.dt, info.v_max)
+            self._solver = make_solver(self.backend, self.config, num_humans, info.dt, info.v_max)
             self.pipeline = UncertaintyPipeline(
                 1, num_humans, self.predictor, info.dt, dtaci=self.dtaci, seed=self._seed
             )
@@ -248,11 +246,7 @@ class ConformalMPC:
             # the plan made `age` steps ago, shifted to start now and extended at its last velocity
             tail = self._plan[-1] + np.arange(1, age + 1)[:, None] * (self._plan[-1] - self._plan[-2])
             guess = np.vstack([self._plan[age:], tail])
-        planned = data
-        if self.config.group_bridges:
-            c = self.config
-            planned = with_bridges(data, observation.human_vel, c.bridge_distance, c.bridge_speed_difference)
-        result = self._solver.solve(planned, guess)  # the back ends turn their solvers' failures into results
+        result = self._solver.solve(data, guess)  # the back ends turn their solvers' failures into results
         if result.ok:
             self._plan, self._plan_controls, self._plan_step = result.positions, result.controls, self._step
         else:

@@ -38,10 +38,7 @@ EVASION_SETTINGS = (
 )
 """The evasion check's own settings: read only when ``evasion`` is on."""
 
-BRIDGE_SETTINGS = ("bridge_distance", "bridge_speed_difference")
-"""The group bridges' own settings: read only when ``group_bridges`` is on."""
-
-SETTINGS_ADDED = {"evasion_top_speed": 0.0, "group_bridges": False}
+SETTINGS_ADDED = {"evasion_top_speed": 0.0}
 """MPCConfig fields added after runs were recorded, each with the value that gives the plans every run made
 before it had: a resume compares a run that did not record the field against this value, so a later change
 of the field's default is still caught."""
@@ -128,15 +125,6 @@ class MPCConfig:
     """With a speed > 0 (m/s): a person seen faster than this earlier in the episode and slower now is also
     checked, by the evasion check, going on along their heading at the highest speed they were seen at (the
     check keeps the gap to both): a rusher slowed by the crowd speeds up again. 0 turns it off."""
-    group_bridges: bool = False
-    """Join every two observed people who walk close together and alike (centres within
-    ``bridge_distance``, velocities within ``bridge_speed_difference``) by one more disk, midway between
-    their disks at every step and as wide as the narrower: the plan then goes round a group instead of
-    through the gap between two of its members, which the crowd can close on it (:func:`bridge_disks`)."""
-    bridge_distance: float = 1.6
-    """Centre distance (m) under which two people walking alike are bridged."""
-    bridge_speed_difference: float = 0.3
-    """Largest difference of two people's velocities (m/s) for them to count as walking alike."""
     route: bool = True
     """Reference along the shortest way round the people who stand still (:mod:`planners.mpc.route`),
     instead of the straight line to the goal, whenever one of them blocks that line: without it the
@@ -227,10 +215,6 @@ class MPCConfig:
             raise ValueError(
                 f"mpc.standing_personal_space must lie in [0, personal_space], got {self.standing_personal_space!r}"
             )
-        if self.bridge_distance < 0:
-            raise ValueError(f"mpc.bridge_distance must be >= 0, got {self.bridge_distance!r}")
-        if self.bridge_speed_difference < 0:
-            raise ValueError(f"mpc.bridge_speed_difference must be >= 0, got {self.bridge_speed_difference!r}")
         if self.standing_speed < 0:
             raise ValueError(f"mpc.standing_speed must be >= 0, got {self.standing_speed!r}")
         if not 0.01 <= self.route_cell <= 1.0:
@@ -299,44 +283,6 @@ class MPCResult:
     extra: dict = field(default_factory=dict)
 
 
-def bridge_disks(
-    data: StepData, velocities: np.ndarray, distance: float, speed_difference: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The disks that join pairs of active people in ``data`` whose current centres lie within
-    ``distance`` of each other and whose velocities (H, 2) differ by less than ``speed_difference``: per
-    pair, a disk at the midpoint of the two people's disks at every column, with the smaller of their two
-    clearances (two disks of clearance R whose centres are under 4R apart, and the one midway, leave no
-    gap on the segment between them). Returns centres (H, D, 2), clearances (H, D) and which of the H
-    slots are used (the closest pairs first, at most H)."""
-    H = data.active.shape[0]
-    here = data.centers[:, 0]
-    separation = np.linalg.norm(here[:, None] - here[None], axis=-1)
-    alike = np.linalg.norm(velocities[:, None] - velocities[None], axis=-1) < speed_difference
-    pair = np.triu(data.active[:, None] & data.active[None] & alike & (separation < distance), k=1)
-    first, second = np.nonzero(pair)
-    order = np.argsort(separation[first, second], kind="stable")[:H]
-    first, second = first[order], second[order]
-    centers = np.zeros_like(data.centers)
-    clearance = np.zeros_like(data.clearance)
-    used = np.zeros(H, dtype=bool)
-    n = len(first)
-    centers[:n] = 0.5 * (data.centers[first] + data.centers[second])
-    clearance[:n] = np.minimum(data.clearance[first], data.clearance[second])
-    used[:n] = True
-    return centers, clearance, used
-
-
-def with_bridges(data: StepData, velocities: np.ndarray, distance: float, speed_difference: float) -> StepData:
-    """``data`` with H more disk slots: the :func:`bridge_disks` between its people."""
-    centers, clearance, used = bridge_disks(data, velocities, distance, speed_difference)
-    return dataclasses.replace(
-        data,
-        centers=np.concatenate([data.centers, centers]),
-        clearance=np.concatenate([data.clearance, clearance]),
-        active=np.concatenate([data.active, used]),
-    )
-
-
 def extend_predictions(predictions: np.ndarray, radii: np.ndarray, horizon: int) -> tuple[np.ndarray, np.ndarray]:
     """Predictions (H, K, 2) and radii (H, K) over ``horizon`` steps: beyond K the last predicted
     velocity is kept and the radius grows by its last increment (never shrinks)."""
@@ -353,11 +299,10 @@ def extend_predictions(predictions: np.ndarray, radii: np.ndarray, horizon: int)
 
 def settings_in_use(settings: dict) -> dict:
     """``settings`` (MPCConfig fields by name) without those the MPC they configure never reads (the
-    evasion check's when it is off, the group bridges' when they are): a change to these changes no plan."""
-    unread = (() if settings.get("evasion", True) else EVASION_SETTINGS) + (
-        BRIDGE_SETTINGS if not settings.get("group_bridges", False) else ()
-    )
-    return {key: value for key, value in settings.items() if key not in unread}
+    evasion check's, when it is off): a change to these changes no plan."""
+    if settings.get("evasion", True):
+        return dict(settings)
+    return {key: value for key, value in settings.items() if key not in EVASION_SETTINGS}
 
 
 def reference_path(position: np.ndarray, goal: np.ndarray, v_max: float, dt: float, horizon: int) -> np.ndarray:
