@@ -140,10 +140,11 @@ class SafetyFallback:
 
     @property
     def future_steps(self) -> int:
-        return max(self.mpc.future_steps, getattr(self.policy, "future_steps", 0) if self.policy_privileged else 0)
+        return max(self.mpc.future_steps, self.policy.future_steps if self.policy_privileged else 0)
 
     @property
     def policy_privileged(self) -> bool:
+        """Whether the policy it wraps plans on the true future (it then has ``future_steps``)."""
         return bool(getattr(self.policy, "privileged", False))
 
     def show_future(self, futures) -> None:
